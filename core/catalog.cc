@@ -1,0 +1,1221 @@
+#include "core/catalog.h"
+
+#include <sqlite3.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <ctime>
+#include <fstream>
+#include <unordered_map>
+
+#include "core/catalog_schema.h"
+#include "core/error.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+// ---------------------------------------------------------------------------------------------------
+// Helpers
+
+std::string NowUtc() {
+  const std::time_t t = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof(buf), "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+void CheckName(const std::string& name, const std::string& what) {
+  if (name.empty() || name.size() > 64) ThrowInput("{} '{}': must be 1 to 64 characters", what, name);
+  if (name[0] == '.' || name[0] == '-') ThrowInput("{} '{}': must not start with '.' or '-'", what, name);
+  for (char c : name) {
+    const bool ok = (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '_' ||
+                    c == '-' || c == '.';
+    if (!ok) ThrowInput("{} '{}': only letters, digits, '_', '-' and '.' are allowed", what, name);
+  }
+}
+
+namespace {
+
+[[noreturn]] void ThrowSqlite(sqlite3* db, int rc, const fs::path& path, const char* context) {
+  const std::string msg = db ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
+  switch (rc & 0xff) {
+    case SQLITE_CORRUPT:
+    case SQLITE_NOTADB:
+      ThrowInput("{}: the catalogue is corrupt ({}) while {}", path.string(), msg, context);
+    case SQLITE_FULL:
+      ThrowInput("{}: disk full while {}; nothing of this transaction was stored", path.string(), context);
+    case SQLITE_CONSTRAINT:
+      ThrowInput("{}: {} violates the catalogue's constraints: {}", path.string(), context, msg);
+    case SQLITE_BUSY:
+    case SQLITE_LOCKED:
+      ThrowInput("{}: the catalogue is busy (another process holds a write lock) while {}", path.string(), context);
+    case SQLITE_READONLY:
+      ThrowInput("{}: the catalogue is read-only while {}", path.string(), context);
+    case SQLITE_IOERR:
+    case SQLITE_CANTOPEN:
+    case SQLITE_PERM:
+      ThrowInput("{}: I/O error ({}) while {}", path.string(), msg, context);
+    default:
+      ThrowBug(fmt::format("{}: SQLite error {} ({}) while {}", path.string(), rc, msg, context));
+  }
+}
+
+template <typename T>
+std::vector<T> BlobTo(const void* data, int bytes) {
+  std::vector<T> out(bytes / sizeof(T));
+  if (bytes > 0) std::memcpy(out.data(), data, out.size() * sizeof(T));
+  return out;
+}
+
+}  // namespace
+
+// A prepared statement from the cache, reset and unbound when it goes out of scope.
+class Statement {
+ public:
+  Statement(const Catalog& catalog, const char* sql) : catalog_(catalog), stmt_(catalog.Prepare(sql)), sql_(sql) {}
+  ~Statement() {
+    sqlite3_reset(stmt_);
+    sqlite3_clear_bindings(stmt_);
+  }
+  Statement(const Statement&) = delete;
+  Statement& operator=(const Statement&) = delete;
+
+  Statement& Bind(int i, int64_t v) { return Check(sqlite3_bind_int64(stmt_, i, v)); }
+  Statement& Bind(int i, int v) { return Check(sqlite3_bind_int64(stmt_, i, v)); }
+  Statement& Bind(int i, double v) {
+    return std::isfinite(v) ? Check(sqlite3_bind_double(stmt_, i, v)) : Check(sqlite3_bind_null(stmt_, i));
+  }
+  Statement& Bind(int i, const std::string& v) {
+    return Check(sqlite3_bind_text(stmt_, i, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT));
+  }
+  Statement& Bind(int i, const char* v) { return Bind(i, std::string(v)); }
+  template <typename Tag>
+  Statement& Bind(int i, Id<Tag> id) { return Bind(i, id.value); }
+  template <typename T>
+  Statement& Bind(int i, const std::optional<T>& v) {
+    if (!v) return Check(sqlite3_bind_null(stmt_, i));
+    return Bind(i, *v);
+  }
+  Statement& BindBlob(int i, const void* data, size_t bytes) {
+    // SQLITE_STATIC is safe: the statement is stepped before the caller's data goes away.
+    return Check(sqlite3_bind_blob(stmt_, i, bytes ? data : "", static_cast<int>(bytes), SQLITE_STATIC));
+  }
+  template <typename C>
+  Statement& BindArray(int i, const C& c) { return BindBlob(i, c.data(), c.size() * sizeof(c[0])); }
+
+  // Steps once: true when a row is available.
+  bool Step() {
+    const int rc = sqlite3_step(stmt_);
+    if (rc == SQLITE_ROW) return true;
+    if (rc == SQLITE_DONE) return false;
+    ThrowSqlite(catalog_.handle(), rc, catalog_.path(), sql_context().c_str());
+  }
+  void Run() {
+    while (Step()) {
+    }
+    sqlite3_reset(stmt_);
+  }
+  void Reset() {
+    sqlite3_reset(stmt_);
+    sqlite3_clear_bindings(stmt_);
+  }
+
+  bool IsNull(int col) const { return sqlite3_column_type(stmt_, col) == SQLITE_NULL; }
+  int64_t Int(int col) const { return sqlite3_column_int64(stmt_, col); }
+  double Real(int col) const { return sqlite3_column_double(stmt_, col); }
+  std::string Text(int col) const {
+    const auto* p = sqlite3_column_text(stmt_, col);
+    return p ? std::string(reinterpret_cast<const char*>(p), sqlite3_column_bytes(stmt_, col)) : std::string();
+  }
+  std::optional<double> OptReal(int col) const { return IsNull(col) ? std::nullopt : std::optional(Real(col)); }
+  std::optional<int64_t> OptInt(int col) const { return IsNull(col) ? std::nullopt : std::optional(Int(col)); }
+  template <typename T>
+  std::vector<T> Blob(int col) const {
+    return BlobTo<T>(sqlite3_column_blob(stmt_, col), sqlite3_column_bytes(stmt_, col));
+  }
+  // Copies a fixed-size blob into `out`; throws InputError when its size breaks the contract.
+  template <typename C>
+  void BlobInto(int col, C& out, const char* what) const {
+    const int bytes = sqlite3_column_bytes(stmt_, col);
+    const size_t want = out.size() * sizeof(out[0]);
+    if (static_cast<size_t>(bytes) != want)
+      ThrowInput("{}: {} blob has {} bytes, the contract says {}", catalog_.path().string(), what, bytes, want);
+    if (bytes) std::memcpy(out.data(), sqlite3_column_blob(stmt_, col), want);
+  }
+
+ private:
+  Statement& Check(int rc) {
+    if (rc != SQLITE_OK) ThrowSqlite(catalog_.handle(), rc, catalog_.path(), sql_context().c_str());
+    return *this;
+  }
+  std::string sql_context() const {
+    std::string s(sql_);
+    const size_t cut = s.find_first_of("(\n");
+    return "running '" + s.substr(0, std::min<size_t>(cut, 60)) + "'";
+  }
+
+  const Catalog& catalog_;
+  sqlite3_stmt* stmt_;
+  const char* sql_;
+};
+
+class Catalog::StatementCache {
+ public:
+  ~StatementCache() {
+    for (auto& [sql, stmt] : map) sqlite3_finalize(stmt);
+  }
+  std::unordered_map<const char*, sqlite3_stmt*> map;
+};
+
+// ---------------------------------------------------------------------------------------------------
+// Opening
+
+namespace {
+
+// Inspects an existing file read-only; never writes. Returns true when it is an empty SQLite database.
+bool ProbeExisting(const fs::path& path) {
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) ThrowInput("{}: not a regular file", path.string());
+  const auto size = fs::file_size(path, ec);
+  if (ec) ThrowInput("{}: cannot read ({})", path.string(), ec.message());
+  if (size == 0) ThrowInput("{}: empty file, not a handrig catalogue (left as it is)", path.string());
+  char header[16] = {};
+  {
+    std::ifstream in(path, std::ios::binary);
+    in.read(header, sizeof(header));
+    if (!in) ThrowInput("{}: not a handrig catalogue (too short to be SQLite; left as it is)", path.string());
+  }
+  if (std::memcmp(header, "SQLite format 3\0", 16) != 0)
+    ThrowInput("{}: not a handrig catalogue (not an SQLite database; left as it is)", path.string());
+
+  sqlite3* db = nullptr;
+  int rc = sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX, nullptr);
+  if (rc != SQLITE_OK) {
+    const std::string msg = sqlite3_errmsg(db);
+    sqlite3_close(db);
+    ThrowInput("{}: cannot open ({})", path.string(), msg);
+  }
+  auto pragma_int = [&](const char* sql) -> int64_t {
+    sqlite3_stmt* st = nullptr;
+    int r = sqlite3_prepare_v2(db, sql, -1, &st, nullptr);
+    int64_t value = 0;
+    if (r == SQLITE_OK) r = sqlite3_step(st);
+    if (r == SQLITE_ROW) value = sqlite3_column_int64(st, 0);
+    else if (r != SQLITE_DONE) {
+      const std::string msg = sqlite3_errmsg(db);
+      sqlite3_finalize(st);
+      sqlite3_close(db);
+      ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), msg);
+    }
+    sqlite3_finalize(st);
+    return value;
+  };
+  const int64_t app_id = pragma_int("PRAGMA application_id");
+  const int64_t version = pragma_int("PRAGMA user_version");
+  const int64_t tables = pragma_int("SELECT count(*) FROM sqlite_master");
+  const int64_t page_count = pragma_int("PRAGMA page_count");
+  const int64_t page_size = pragma_int("PRAGMA page_size");
+  std::string check_result = "ok";
+  if (size < (64u << 20) && tables > 0) {
+    sqlite3_stmt* st = nullptr;
+    if (sqlite3_prepare_v2(db, "PRAGMA quick_check(1)", -1, &st, nullptr) == SQLITE_OK &&
+        sqlite3_step(st) == SQLITE_ROW) {
+      check_result = reinterpret_cast<const char*>(sqlite3_column_text(st, 0));
+    } else {
+      check_result = sqlite3_errmsg(db);
+    }
+    sqlite3_finalize(st);
+  }
+  sqlite3_close(db);
+
+  const fs::path wal = path.string() + "-wal";
+  const bool wal_has_data = fs::exists(wal, ec) && fs::file_size(wal, ec) > 0;
+  if (!wal_has_data && static_cast<int64_t>(size) < page_count * page_size)
+    ThrowInput("{}: corrupt catalogue (truncated: {} bytes, {} expected); the file was left as it is",
+               path.string(), size, page_count * page_size);
+  if (check_result != "ok")
+    ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), check_result);
+  if (tables == 0 && app_id == 0) return true;
+  if (app_id != kCatalogApplicationId)
+    ThrowInput("{}: an SQLite database but not a handrig catalogue (application_id {:#x}); left as it is",
+               path.string(), app_id);
+  if (version > kCatalogSchemaVersion)
+    ThrowInput("{}: catalogue schema v{} is newer than this handrig understands (v{}); upgrade handrig. "
+               "The file was left as it is", path.string(), version, kCatalogSchemaVersion);
+  return false;
+}
+
+}  // namespace
+
+Catalog::Catalog(const fs::path& path, OpenMode mode) : path_(path), mode_(mode), cache_(new StatementCache) {
+  std::error_code ec;
+  const bool exists = fs::exists(path, ec);
+  if (!exists && mode != OpenMode::kCreate)
+    ThrowInput("{}: no catalogue here (create one with 'handrig-catalog init --catalog {}')", path.string(),
+               path.string());
+  if (exists) ProbeExisting(path);
+  if (!exists && path.has_parent_path() && !fs::exists(path.parent_path()))
+    ThrowInput("{}: folder {} does not exist", path.string(), path.parent_path().string());
+
+  const int flags = mode == OpenMode::kReadOnly ? SQLITE_OPEN_READONLY
+                                                 : SQLITE_OPEN_READWRITE | (exists ? 0 : SQLITE_OPEN_CREATE);
+  const int rc = sqlite3_open_v2(path.c_str(), &db_, flags | SQLITE_OPEN_NOMUTEX, nullptr);
+  if (rc != SQLITE_OK) {
+    const std::string msg = sqlite3_errmsg(db_);
+    sqlite3_close(db_);
+    db_ = nullptr;
+    ThrowInput("{}: cannot open catalogue ({})", path.string(), msg);
+  }
+  sqlite3_busy_timeout(db_, 15000);
+  sqlite3_extended_result_codes(db_, 0);
+  Exec("PRAGMA foreign_keys=ON");
+  if (mode != OpenMode::kReadOnly) {
+    Exec("PRAGMA journal_mode=WAL");
+    Exec("PRAGMA synchronous=NORMAL");
+    Migrate();
+  }
+}
+
+Catalog::~Catalog() {
+  cache_.reset();
+  if (db_) sqlite3_close(db_);
+}
+
+void Catalog::Exec(const char* sql) const {
+  char* err = nullptr;
+  const int rc = sqlite3_exec(db_, sql, nullptr, nullptr, &err);
+  if (rc != SQLITE_OK) {
+    sqlite3_free(err);
+    ThrowSqlite(db_, rc, path_, sql);
+  }
+}
+
+sqlite3_stmt* Catalog::Prepare(const char* sql) const {
+  auto it = cache_->map.find(sql);
+  if (it != cache_->map.end()) return it->second;
+  sqlite3_stmt* stmt = nullptr;
+  const int rc = sqlite3_prepare_v3(db_, sql, -1, SQLITE_PREPARE_PERSISTENT, &stmt, nullptr);
+  if (rc != SQLITE_OK) ThrowSqlite(db_, rc, path_, "preparing a statement");
+  cache_->map.emplace(sql, stmt);
+  return stmt;
+}
+
+int Catalog::schema_version() const {
+  Statement st(*this, "PRAGMA user_version");
+  return st.Step() ? static_cast<int>(st.Int(0)) : 0;
+}
+
+void Catalog::Migrate() {
+  const int version = schema_version();
+  if (version >= kCatalogSchemaVersion) return;
+  Transaction tx(this);
+  if (version < 1) {
+    Exec(schema::kV1);
+    Exec(fmt::format("PRAGMA application_id={}", kCatalogApplicationId).c_str());
+  }
+  // Future migrations: if (version < 2) { ... }
+  Exec(fmt::format("PRAGMA user_version={}", kCatalogSchemaVersion).c_str());
+  tx.Commit();
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Transactions
+
+Catalog::Transaction::Transaction(Catalog* catalog) : catalog_(catalog), owner_(catalog->transaction_depth_ == 0) {
+  if (owner_) catalog_->Exec("BEGIN IMMEDIATE");
+  ++catalog_->transaction_depth_;
+}
+
+Catalog::Transaction::Transaction(Transaction&& other) noexcept
+    : catalog_(other.catalog_), owner_(other.owner_), done_(other.done_) {
+  other.done_ = true;
+  other.owner_ = false;
+  other.catalog_ = nullptr;
+}
+
+void Catalog::Transaction::Commit() {
+  HR_CHECK(!done_, "transaction committed twice");
+  done_ = true;
+  --catalog_->transaction_depth_;
+  if (owner_) catalog_->Exec("COMMIT");
+}
+
+Catalog::Transaction::~Transaction() {
+  if (done_ || !catalog_) return;
+  --catalog_->transaction_depth_;
+  if (owner_) sqlite3_exec(catalog_->db_, "ROLLBACK", nullptr, nullptr, nullptr);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Sessions and cameras
+
+session_id_t Catalog::AddSession(const SessionInfo& s) {
+  CheckName(s.name, "session name");
+  if (FindSession(s.name)) ThrowInput("{}: session '{}' already exists", path_.string(), s.name);
+  Statement st(*this,
+               "INSERT INTO sessions(name, root_dir, source, created_at, options_json) VALUES(?1, ?2, ?3, ?4, ?5)");
+  st.Bind(1, s.name).Bind(2, s.root_dir).Bind(3, s.source.empty() ? std::string("unknown") : s.source);
+  st.Bind(4, s.created_at.empty() ? NowUtc() : s.created_at).Bind(5, s.options_json.empty() ? "{}" : s.options_json);
+  st.Run();
+  return session_id_t(sqlite3_last_insert_rowid(db_));
+}
+
+namespace {
+SessionInfo ReadSession(const Statement& st) {
+  return {session_id_t(st.Int(0)), st.Text(1), st.Text(2), st.Text(3), st.Text(4), st.Text(5)};
+}
+}  // namespace
+
+std::optional<SessionInfo> Catalog::FindSession(const std::string& name) const {
+  Statement st(*this,
+               "SELECT session_id, name, root_dir, source, created_at, options_json FROM sessions WHERE name = ?1");
+  st.Bind(1, name);
+  if (!st.Step()) return std::nullopt;
+  return ReadSession(st);
+}
+
+SessionInfo Catalog::GetSession(session_id_t id) const {
+  Statement st(*this,
+               "SELECT session_id, name, root_dir, source, created_at, options_json FROM sessions WHERE session_id=?1");
+  st.Bind(1, id);
+  if (!st.Step()) ThrowInput("{}: no session with id {}", path_.string(), id.value);
+  return ReadSession(st);
+}
+
+std::vector<SessionInfo> Catalog::Sessions() const {
+  Statement st(*this,
+               "SELECT session_id, name, root_dir, source, created_at, options_json FROM sessions ORDER BY session_id");
+  std::vector<SessionInfo> out;
+  while (st.Step()) out.push_back(ReadSession(st));
+  return out;
+}
+
+void Catalog::SetSessionRoot(session_id_t id, const std::string& root_dir) {
+  Statement st(*this, "UPDATE sessions SET root_dir = ?2 WHERE session_id = ?1");
+  st.Bind(1, id).Bind(2, root_dir).Run();
+}
+
+camera_id_t Catalog::AddCamera(const CameraInfo& c) {
+  CheckName(c.name, "camera name");
+  Statement st(*this,
+               "INSERT INTO cameras(session_id, name, width, height, backend, serial) VALUES(?1, ?2, ?3, ?4, ?5, ?6)");
+  st.Bind(1, c.session).Bind(2, c.name).Bind(3, c.width).Bind(4, c.height).Bind(5, c.backend).Bind(6, c.serial);
+  st.Run();
+  return camera_id_t(sqlite3_last_insert_rowid(db_));
+}
+
+namespace {
+CameraInfo ReadCamera(const Statement& st) {
+  CameraInfo c;
+  c.id = camera_id_t(st.Int(0));
+  c.session = session_id_t(st.Int(1));
+  c.name = st.Text(2);
+  c.width = static_cast<int>(st.Int(3));
+  c.height = static_cast<int>(st.Int(4));
+  c.backend = st.Text(5);
+  c.serial = st.Text(6);
+  return c;
+}
+}  // namespace
+
+std::vector<CameraInfo> Catalog::Cameras(session_id_t session) const {
+  Statement st(*this,
+               "SELECT camera_id, session_id, name, width, height, backend, serial FROM cameras WHERE session_id = ?1 "
+               "ORDER BY camera_id");
+  st.Bind(1, session);
+  std::vector<CameraInfo> out;
+  while (st.Step()) out.push_back(ReadCamera(st));
+  return out;
+}
+
+std::vector<CameraInfo> Catalog::AllCameras() const {
+  Statement st(*this,
+               "SELECT camera_id, session_id, name, width, height, backend, serial FROM cameras ORDER BY camera_id");
+  std::vector<CameraInfo> out;
+  while (st.Step()) out.push_back(ReadCamera(st));
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Calibrations
+
+namespace {
+// cam_from_world blob: 1x7 float64 (qw qx qy qz tx ty tz).
+std::array<double, 7> PoseBlob(const Rigid3d& p) {
+  const Eigen::Quaterniond q = p.rotation.normalized();
+  return {q.w(), q.x(), q.y(), q.z(), p.translation.x(), p.translation.y(), p.translation.z()};
+}
+Rigid3d PoseFromBlob(const std::array<double, 7>& b) {
+  Rigid3d p;
+  p.rotation = Eigen::Quaterniond(b[0], b[1], b[2], b[3]).normalized();
+  p.translation = Eigen::Vector3d(b[4], b[5], b[6]);
+  return p;
+}
+void CheckParameters(const CameraParameters& c, const fs::path& path) {
+  for (double v : c.intrinsics)
+    if (!std::isfinite(v)) ThrowInput("{}: camera {}: intrinsics are not finite", path.string(), c.camera.value);
+  for (double v : c.distortion)
+    if (!std::isfinite(v)) ThrowInput("{}: camera {}: distortion is not finite", path.string(), c.camera.value);
+  if (!c.cam_from_world.translation.allFinite() || !c.cam_from_world.rotation.coeffs().allFinite())
+    ThrowInput("{}: camera {}: pose is not finite", path.string(), c.camera.value);
+}
+}  // namespace
+
+calibration_id_t Catalog::AddCalibration(const CalibrationInfo& info, const std::vector<CameraParameters>& cameras) {
+  for (const auto& c : cameras) CheckParameters(c, path_);
+  Transaction tx(this);
+  int version = 1;
+  {
+    Statement st(*this, "SELECT COALESCE(MAX(version), 0) + 1 FROM calibrations WHERE session_id = ?1");
+    st.Bind(1, info.session);
+    if (st.Step()) version = static_cast<int>(st.Int(0));
+  }
+  {
+    Statement st(*this,
+                 "INSERT INTO calibrations(session_id, version, method, rms_px, created_at, options_json) "
+                 "VALUES(?1, ?2, ?3, ?4, ?5, ?6)");
+    st.Bind(1, info.session).Bind(2, version).Bind(3, info.method).Bind(4, info.rms_px);
+    st.Bind(5, info.created_at.empty() ? NowUtc() : info.created_at);
+    st.Bind(6, info.options_json.empty() ? "{}" : info.options_json).Run();
+  }
+  const calibration_id_t id(sqlite3_last_insert_rowid(db_));
+  Statement st(*this,
+               "INSERT INTO camera_parameters(calibration_id, camera_id, model, intrinsics, distortion, cam_from_world, "
+               "rms_px) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7)");
+  for (const auto& c : cameras) {
+    const auto pose = PoseBlob(c.cam_from_world);
+    st.Bind(1, id).Bind(2, c.camera).Bind(3, c.model).BindArray(4, c.intrinsics).BindArray(5, c.distortion);
+    st.BindArray(6, pose).Bind(7, c.rms_px).Run();
+  }
+  tx.Commit();
+  return id;
+}
+
+std::vector<CalibrationInfo> Catalog::Calibrations(session_id_t session) const {
+  Statement st(*this,
+               "SELECT calibration_id, session_id, version, method, rms_px, created_at, options_json FROM calibrations "
+               "WHERE session_id = ?1 ORDER BY version");
+  st.Bind(1, session);
+  std::vector<CalibrationInfo> out;
+  while (st.Step())
+    out.push_back({calibration_id_t(st.Int(0)), session_id_t(st.Int(1)), static_cast<int>(st.Int(2)), st.Text(3),
+                   st.OptReal(4), st.Text(5), st.Text(6)});
+  return out;
+}
+
+std::optional<CalibrationInfo> Catalog::LatestCalibration(session_id_t session) const {
+  auto all = Calibrations(session);
+  if (all.empty()) return std::nullopt;
+  return all.back();
+}
+
+namespace {
+const char* kParamsSql =
+    "SELECT camera_id, model, intrinsics, distortion, cam_from_world, rms_px FROM camera_parameters "
+    "WHERE calibration_id = ?1 ORDER BY camera_id";
+const char* kGtCamerasSql =
+    "SELECT camera_id, model, intrinsics, distortion, cam_from_world, NULL FROM ground_truth_cameras "
+    "WHERE session_id = ?1 ORDER BY camera_id";
+CameraParameters ReadParameters(const Statement& st) {
+  CameraParameters c;
+  c.camera = camera_id_t(st.Int(0));
+  c.model = st.Text(1);
+  st.BlobInto(2, c.intrinsics, "camera_parameters.intrinsics");
+  c.distortion = st.Blob<double>(3);
+  std::array<double, 7> pose{};
+  st.BlobInto(4, pose, "camera_parameters.cam_from_world");
+  c.cam_from_world = PoseFromBlob(pose);
+  c.rms_px = st.OptReal(5);
+  return c;
+}
+}  // namespace
+
+std::vector<CameraParameters> Catalog::CalibrationCameras(calibration_id_t calibration) const {
+  Statement st(*this, kParamsSql);
+  st.Bind(1, calibration);
+  std::vector<CameraParameters> out;
+  while (st.Step()) out.push_back(ReadParameters(st));
+  return out;
+}
+
+Rig Catalog::LoadRig(session_id_t session, std::optional<calibration_id_t> calibration) const {
+  if (!calibration) {
+    const auto latest = LatestCalibration(session);
+    if (!latest)
+      ThrowInput("{}: session '{}' has no calibration (run handrig-calibrate first)", path_.string(),
+                 GetSession(session).name);
+    calibration = latest->id;
+  }
+  const auto params = CalibrationCameras(*calibration);
+  Rig rig;
+  for (const auto& cam : Cameras(session)) {
+    auto it = std::find_if(params.begin(), params.end(), [&](const CameraParameters& p) { return p.camera == cam.id; });
+    if (it == params.end())
+      ThrowInput("{}: camera '{}' has no parameters in calibration {}", path_.string(), cam.name, calibration->value);
+    Camera c;
+    c.name = cam.name;
+    c.width = cam.width;
+    c.height = cam.height;
+    c.intrinsics = it->intrinsics;
+    for (size_t i = 0; i < std::min<size_t>(5, it->distortion.size()); ++i) c.distortion[i] = it->distortion[i];
+    c.cam_from_world = it->cam_from_world;
+    rig.cameras.push_back(c);
+  }
+  return rig;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Recordings
+
+recording_id_t Catalog::AddRecording(const RecordingInfo& r) {
+  Statement st(*this,
+               "INSERT INTO recordings(session_id, camera_id, kind, segment, path, sidecar_path, codec, frame_count, "
+               "dropped, complete) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)");
+  st.Bind(1, r.session).Bind(2, r.camera).Bind(3, r.kind).Bind(4, r.segment).Bind(5, r.path).Bind(6, r.sidecar_path);
+  st.Bind(7, r.codec).Bind(8, r.frame_count).Bind(9, r.dropped).Bind(10, r.complete ? 1 : 0).Run();
+  return recording_id_t(sqlite3_last_insert_rowid(db_));
+}
+
+std::vector<RecordingInfo> Catalog::Recordings(session_id_t session) const {
+  Statement st(*this,
+               "SELECT recording_id, session_id, camera_id, kind, segment, path, sidecar_path, codec, frame_count, "
+               "dropped, complete FROM recordings WHERE session_id = ?1 ORDER BY kind, camera_id, segment");
+  st.Bind(1, session);
+  std::vector<RecordingInfo> out;
+  while (st.Step()) {
+    RecordingInfo r;
+    r.id = recording_id_t(st.Int(0));
+    r.session = session_id_t(st.Int(1));
+    r.camera = camera_id_t(st.Int(2));
+    r.kind = st.Text(3);
+    r.segment = static_cast<int>(st.Int(4));
+    r.path = st.Text(5);
+    r.sidecar_path = st.Text(6);
+    r.codec = st.Text(7);
+    r.frame_count = st.Int(8);
+    r.dropped = st.Int(9);
+    r.complete = st.Int(10) != 0;
+    out.push_back(r);
+  }
+  return out;
+}
+
+void Catalog::PutFrameImages(std::span<const FrameImage> images) {
+  Transaction tx(this);
+  Statement st(*this,
+               "INSERT OR REPLACE INTO frame_images(frame_id, camera_id, recording_id, position, camera_frame_id, "
+               "device_timestamp_ns, host_timestamp_ns) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7)");
+  for (const auto& im : images) {
+    st.Bind(1, im.frame).Bind(2, im.camera).Bind(3, im.recording).Bind(4, im.position).Bind(5, im.camera_frame_id);
+    st.Bind(6, im.device_timestamp_ns).Bind(7, im.host_timestamp_ns).Run();
+  }
+  tx.Commit();
+}
+
+std::vector<FrameImage> Catalog::FrameImagesOfFrame(frame_id_t frame) const {
+  Statement st(*this,
+               "SELECT frame_id, camera_id, recording_id, position, camera_frame_id, device_timestamp_ns, "
+               "host_timestamp_ns FROM frame_images WHERE frame_id = ?1 ORDER BY camera_id");
+  st.Bind(1, frame);
+  std::vector<FrameImage> out;
+  while (st.Step()) {
+    FrameImage im;
+    im.frame = frame_id_t(st.Int(0));
+    im.camera = camera_id_t(st.Int(1));
+    if (auto r = st.OptInt(2)) im.recording = recording_id_t(*r);
+    im.position = st.OptInt(3);
+    im.camera_frame_id = st.OptInt(4);
+    im.device_timestamp_ns = st.OptInt(5);
+    im.host_timestamp_ns = st.OptInt(6);
+    out.push_back(im);
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Sequences and frames
+
+sequence_id_t Catalog::AddSequence(const SequenceInfo& s) {
+  CheckName(s.name, "sequence name");
+  if (FindSequence(s.name)) ThrowInput("{}: sequence '{}' already exists", path_.string(), s.name);
+  if (!(s.fps > 0) || !std::isfinite(s.fps)) ThrowInput("sequence '{}': fps {} is not positive", s.name, s.fps);
+  Statement st(*this, "INSERT INTO sequences(session_id, name, category, fps) VALUES(?1, ?2, ?3, ?4)");
+  st.Bind(1, s.session).Bind(2, s.name).Bind(3, s.category).Bind(4, s.fps).Run();
+  return sequence_id_t(sqlite3_last_insert_rowid(db_));
+}
+
+namespace {
+const char* kSequenceSelect =
+    "SELECT s.sequence_id, s.session_id, s.name, s.category, s.fps, "
+    "(SELECT count(*) FROM frames f WHERE f.sequence_id = s.sequence_id) FROM sequences s ";
+SequenceInfo ReadSequence(const Statement& st) {
+  return {sequence_id_t(st.Int(0)), session_id_t(st.Int(1)), st.Text(2), st.Text(3), st.Real(4), st.Int(5)};
+}
+}  // namespace
+
+std::optional<SequenceInfo> Catalog::FindSequence(const std::string& name) const {
+  static const std::string sql = std::string(kSequenceSelect) + "WHERE s.name = ?1";
+  Statement st(*this, sql.c_str());
+  st.Bind(1, name);
+  if (!st.Step()) return std::nullopt;
+  return ReadSequence(st);
+}
+
+std::vector<SequenceInfo> Catalog::Sequences(std::optional<session_id_t> session) const {
+  static const std::string all = std::string(kSequenceSelect) + "ORDER BY s.sequence_id";
+  static const std::string one = std::string(kSequenceSelect) + "WHERE s.session_id = ?1 ORDER BY s.sequence_id";
+  Statement st(*this, session ? one.c_str() : all.c_str());
+  if (session) st.Bind(1, *session);
+  std::vector<SequenceInfo> out;
+  while (st.Step()) out.push_back(ReadSequence(st));
+  return out;
+}
+
+std::vector<frame_id_t> Catalog::AddFrames(std::span<const FrameInfo> frames) {
+  Transaction tx(this);
+  Statement st(*this,
+               "INSERT INTO frames(sequence_id, frame_index, timestamp_s, needs_review) VALUES(?1, ?2, ?3, ?4)");
+  std::vector<frame_id_t> ids;
+  ids.reserve(frames.size());
+  for (const auto& f : frames) {
+    st.Bind(1, f.sequence).Bind(2, f.index).Bind(3, f.timestamp_s).Bind(4, f.needs_review ? 1 : 0).Run();
+    ids.emplace_back(sqlite3_last_insert_rowid(db_));
+  }
+  tx.Commit();
+  return ids;
+}
+
+std::vector<FrameInfo> Catalog::Frames(sequence_id_t sequence) const {
+  Statement st(*this,
+               "SELECT frame_id, sequence_id, frame_index, timestamp_s, needs_review FROM frames WHERE sequence_id = ?1 "
+               "ORDER BY frame_index");
+  st.Bind(1, sequence);
+  std::vector<FrameInfo> out;
+  while (st.Step())
+    out.push_back({frame_id_t(st.Int(0)), sequence_id_t(st.Int(1)), st.Int(2), st.OptReal(3), st.Int(4) != 0});
+  return out;
+}
+
+void Catalog::SetNeedsReview(frame_id_t frame, bool needs_review) {
+  Statement st(*this, "UPDATE frames SET needs_review = ?2 WHERE frame_id = ?1");
+  st.Bind(1, frame).Bind(2, needs_review ? 1 : 0).Run();
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Keypoints
+
+void Catalog::PutKeypoints2d(std::span<const Keypoints2dRow> rows) {
+  Transaction tx(this);
+  Statement st(*this, "INSERT OR REPLACE INTO keypoints2d(frame_id, camera_id, source, points) VALUES(?1, ?2, ?3, ?4)");
+  for (const auto& r : rows) {
+    st.Bind(1, r.frame).Bind(2, r.camera).Bind(3, static_cast<int>(r.source)).BindArray(4, r.points).Run();
+  }
+  tx.Commit();
+}
+
+std::vector<Keypoints2dRow> Catalog::Keypoints2dOfFrame(frame_id_t frame, KeypointSource source) const {
+  Statement st(*this,
+               "SELECT frame_id, camera_id, source, points FROM keypoints2d WHERE frame_id = ?1 AND source = ?2 "
+               "ORDER BY camera_id");
+  st.Bind(1, frame).Bind(2, static_cast<int>(source));
+  std::vector<Keypoints2dRow> out;
+  while (st.Step()) {
+    Keypoints2dRow r;
+    r.frame = frame_id_t(st.Int(0));
+    r.camera = camera_id_t(st.Int(1));
+    r.source = static_cast<KeypointSource>(st.Int(2));
+    st.BlobInto(3, r.points, "keypoints2d.points");
+    out.push_back(r);
+  }
+  return out;
+}
+
+std::vector<Keypoints2dRow> Catalog::Keypoints2dOfSequence(sequence_id_t sequence, KeypointSource source) const {
+  Statement st(*this,
+               "SELECT k.frame_id, k.camera_id, k.source, k.points FROM frames f JOIN keypoints2d k "
+               "ON k.frame_id = f.frame_id WHERE f.sequence_id = ?1 AND k.source = ?2 ORDER BY f.frame_index, "
+               "k.camera_id");
+  st.Bind(1, sequence).Bind(2, static_cast<int>(source));
+  std::vector<Keypoints2dRow> out;
+  while (st.Step()) {
+    Keypoints2dRow r;
+    r.frame = frame_id_t(st.Int(0));
+    r.camera = camera_id_t(st.Int(1));
+    r.source = static_cast<KeypointSource>(st.Int(2));
+    st.BlobInto(3, r.points, "keypoints2d.points");
+    out.push_back(r);
+  }
+  return out;
+}
+
+int64_t Catalog::DeleteKeypoints2d(sequence_id_t sequence, KeypointSource source) {
+  Statement st(*this,
+               "DELETE FROM keypoints2d WHERE source = ?2 AND frame_id IN "
+               "(SELECT frame_id FROM frames WHERE sequence_id = ?1)");
+  st.Bind(1, sequence).Bind(2, static_cast<int>(source)).Run();
+  return sqlite3_changes64(db_);
+}
+
+void Catalog::PutKeypoints3d(std::span<const Keypoints3dRow> rows) {
+  Transaction tx(this);
+  Statement st(*this,
+               "INSERT OR REPLACE INTO keypoints3d(frame_id, joints, flags, inliers, method) VALUES(?1, ?2, ?3, ?4, ?5)");
+  for (const auto& r : rows)
+    st.Bind(1, r.frame).BindArray(2, r.joints).BindArray(3, r.flags).BindArray(4, r.inliers).Bind(5, r.method).Run();
+  tx.Commit();
+}
+
+namespace {
+Keypoints3dRow ReadKeypoints3d(const Statement& st) {
+  Keypoints3dRow r;
+  r.frame = frame_id_t(st.Int(0));
+  st.BlobInto(1, r.joints, "keypoints3d.joints");
+  st.BlobInto(2, r.flags, "keypoints3d.flags");
+  st.BlobInto(3, r.inliers, "keypoints3d.inliers");
+  r.method = st.Text(4);
+  return r;
+}
+}  // namespace
+
+std::optional<Keypoints3dRow> Catalog::Keypoints3dOfFrame(frame_id_t frame) const {
+  Statement st(*this, "SELECT frame_id, joints, flags, inliers, method FROM keypoints3d WHERE frame_id = ?1");
+  st.Bind(1, frame);
+  if (!st.Step()) return std::nullopt;
+  return ReadKeypoints3d(st);
+}
+
+std::vector<Keypoints3dRow> Catalog::Keypoints3dOfSequence(sequence_id_t sequence) const {
+  Statement st(*this,
+               "SELECT k.frame_id, k.joints, k.flags, k.inliers, k.method FROM frames f JOIN keypoints3d k "
+               "ON k.frame_id = f.frame_id WHERE f.sequence_id = ?1 ORDER BY f.frame_index");
+  st.Bind(1, sequence);
+  std::vector<Keypoints3dRow> out;
+  while (st.Step()) out.push_back(ReadKeypoints3d(st));
+  return out;
+}
+
+void Catalog::PutViewScores(std::span<const ViewScore> scores) {
+  Transaction tx(this);
+  Statement st(*this,
+               "INSERT OR REPLACE INTO view_scores(frame_id, camera_id, occlusion, agreement_px, overlap, score, rank) "
+               "VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7)");
+  for (const auto& s : scores) {
+    st.Bind(1, s.frame).Bind(2, s.camera).Bind(3, s.occlusion).Bind(4, s.agreement_px).Bind(5, s.overlap);
+    st.Bind(6, s.score).Bind(7, s.rank).Run();
+  }
+  tx.Commit();
+}
+
+std::vector<ViewScore> Catalog::ViewScoresOfFrame(frame_id_t frame) const {
+  Statement st(*this,
+               "SELECT frame_id, camera_id, occlusion, agreement_px, overlap, score, rank FROM view_scores "
+               "WHERE frame_id = ?1 ORDER BY rank IS NULL, rank, camera_id");
+  st.Bind(1, frame);
+  std::vector<ViewScore> out;
+  while (st.Step()) {
+    ViewScore s;
+    s.frame = frame_id_t(st.Int(0));
+    s.camera = camera_id_t(st.Int(1));
+    s.occlusion = st.Real(2);
+    s.agreement_px = st.OptReal(3);
+    s.overlap = st.OptReal(4);
+    s.score = st.Real(5);
+    if (auto r = st.OptInt(6)) s.rank = static_cast<int>(*r);
+    out.push_back(s);
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Hand fits
+
+void Catalog::PutHandFits(std::span<const HandFitRow> fits) {
+  Transaction tx(this);
+  Statement st(*this,
+               "INSERT OR REPLACE INTO hand_fits(frame_id, hand, model_id, betas, global_orient, hand_pose, "
+               "translation, joints, joint_residuals, residual_mm, iterations, converged, summary) "
+               "VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)");
+  for (const auto& f : fits) {
+    st.Bind(1, f.frame).Bind(2, static_cast<int>(f.hand));
+    if (f.model) st.Bind(3, *f.model); else st.Bind(3, std::optional<int64_t>());
+    st.BindArray(4, f.params.betas).BindArray(5, f.params.global_orient).BindArray(6, f.params.hand_pose);
+    st.BindArray(7, f.params.translation).BindArray(8, f.joints).BindArray(9, f.joint_residuals);
+    st.Bind(10, f.residual_mm).Bind(11, f.iterations).Bind(12, f.converged ? 1 : 0).Bind(13, f.summary).Run();
+  }
+  tx.Commit();
+}
+
+std::vector<HandFitRow> Catalog::HandFitsOfSequence(sequence_id_t sequence) const {
+  Statement st(*this,
+               "SELECT h.frame_id, h.hand, h.model_id, h.betas, h.global_orient, h.hand_pose, h.translation, h.joints, "
+               "h.joint_residuals, h.residual_mm, h.iterations, h.converged, h.summary FROM frames f JOIN hand_fits h "
+               "ON h.frame_id = f.frame_id WHERE f.sequence_id = ?1 ORDER BY f.frame_index, h.hand");
+  st.Bind(1, sequence);
+  std::vector<HandFitRow> out;
+  while (st.Step()) {
+    HandFitRow f;
+    f.frame = frame_id_t(st.Int(0));
+    f.hand = static_cast<Hand>(st.Int(1));
+    if (auto m = st.OptInt(2)) f.model = model_id_t(*m);
+    f.params.betas = st.Blob<float>(3);
+    st.BlobInto(4, f.params.global_orient, "hand_fits.global_orient");
+    st.BlobInto(5, f.params.hand_pose, "hand_fits.hand_pose");
+    st.BlobInto(6, f.params.translation, "hand_fits.translation");
+    st.BlobInto(7, f.joints, "hand_fits.joints");
+    st.BlobInto(8, f.joint_residuals, "hand_fits.joint_residuals");
+    f.residual_mm = st.Real(9);
+    f.iterations = static_cast<int>(st.Int(10));
+    f.converged = st.Int(11) != 0;
+    f.summary = st.Text(12);
+    out.push_back(std::move(f));
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Annotations
+
+int64_t Catalog::AddAnnotation(const AnnotationRow& a) {
+  Statement st(*this,
+               "INSERT INTO annotations(frame_id, camera_id, joint, annotator, created_at, action, before, after, note) "
+               "VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)");
+  st.Bind(1, a.frame);
+  if (a.camera) st.Bind(2, *a.camera); else st.Bind(2, std::optional<int64_t>());
+  st.Bind(3, a.joint).Bind(4, a.annotator).Bind(5, a.created_at.empty() ? NowUtc() : a.created_at).Bind(6, a.action);
+  if (a.before) st.BindArray(7, *a.before); else st.Bind(7, std::optional<int64_t>());
+  if (a.after) st.BindArray(8, *a.after); else st.Bind(8, std::optional<int64_t>());
+  st.Bind(9, a.note).Run();
+  return sqlite3_last_insert_rowid(db_);
+}
+
+std::vector<AnnotationRow> Catalog::AnnotationsOfFrame(frame_id_t frame) const {
+  Statement st(*this,
+               "SELECT annotation_id, frame_id, camera_id, joint, annotator, created_at, action, before, after, note "
+               "FROM annotations WHERE frame_id = ?1 ORDER BY annotation_id");
+  st.Bind(1, frame);
+  std::vector<AnnotationRow> out;
+  while (st.Step()) {
+    AnnotationRow a;
+    a.id = st.Int(0);
+    a.frame = frame_id_t(st.Int(1));
+    if (auto c = st.OptInt(2)) a.camera = camera_id_t(*c);
+    if (auto j = st.OptInt(3)) a.joint = static_cast<int>(*j);
+    a.annotator = st.Text(4);
+    a.created_at = st.Text(5);
+    a.action = st.Text(6);
+    if (!st.IsNull(7)) { std::array<float, 3> v{}; st.BlobInto(7, v, "annotations.before"); a.before = v; }
+    if (!st.IsNull(8)) { std::array<float, 3> v{}; st.BlobInto(8, v, "annotations.after"); a.after = v; }
+    a.note = st.Text(9);
+    out.push_back(a);
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Ground truth
+
+void Catalog::PutGroundTruthFrames(std::span<const GroundTruthFrame> frames) {
+  Transaction tx(this);
+  Statement joints(*this, "INSERT OR REPLACE INTO ground_truth_joints(frame_id, joints) VALUES(?1, ?2)");
+  Statement hands(*this,
+                  "INSERT OR REPLACE INTO ground_truth_hands(frame_id, hand, betas, global_orient, hand_pose, "
+                  "translation) VALUES(?1, ?2, ?3, ?4, ?5, ?6)");
+  for (const auto& f : frames) {
+    joints.Bind(1, f.frame).BindArray(2, f.joints).Run();
+    for (int h = 0; h < 2; ++h) {
+      const auto& p = f.hands[h];
+      hands.Bind(1, f.frame).Bind(2, h).BindArray(3, p.betas).BindArray(4, p.global_orient);
+      hands.BindArray(5, p.hand_pose).BindArray(6, p.translation).Run();
+    }
+  }
+  tx.Commit();
+}
+
+std::vector<GroundTruthFrame> Catalog::GroundTruthOfSequence(sequence_id_t sequence) const {
+  Statement st(*this,
+               "SELECT g.frame_id, g.joints FROM frames f JOIN ground_truth_joints g ON g.frame_id = f.frame_id "
+               "WHERE f.sequence_id = ?1 ORDER BY f.frame_index");
+  Statement hands(*this,
+                  "SELECT hand, betas, global_orient, hand_pose, translation FROM ground_truth_hands WHERE frame_id = ?1");
+  st.Bind(1, sequence);
+  std::vector<GroundTruthFrame> out;
+  while (st.Step()) {
+    GroundTruthFrame g;
+    g.frame = frame_id_t(st.Int(0));
+    st.BlobInto(1, g.joints, "ground_truth_joints.joints");
+    hands.Bind(1, g.frame);
+    while (hands.Step()) {
+      const int h = static_cast<int>(hands.Int(0));
+      if (h < 0 || h > 1) continue;
+      auto& p = g.hands[h];
+      p.betas = hands.Blob<float>(1);
+      hands.BlobInto(2, p.global_orient, "ground_truth_hands.global_orient");
+      hands.BlobInto(3, p.hand_pose, "ground_truth_hands.hand_pose");
+      hands.BlobInto(4, p.translation, "ground_truth_hands.translation");
+    }
+    hands.Reset();
+    out.push_back(std::move(g));
+  }
+  return out;
+}
+
+void Catalog::PutGroundTruthCameras(session_id_t session, const std::vector<CameraParameters>& cameras) {
+  for (const auto& c : cameras) CheckParameters(c, path_);
+  Transaction tx(this);
+  Statement st(*this,
+               "INSERT OR REPLACE INTO ground_truth_cameras(session_id, camera_id, model, intrinsics, distortion, "
+               "cam_from_world) VALUES(?1, ?2, ?3, ?4, ?5, ?6)");
+  for (const auto& c : cameras) {
+    const auto pose = PoseBlob(c.cam_from_world);
+    st.Bind(1, session).Bind(2, c.camera).Bind(3, c.model).BindArray(4, c.intrinsics).BindArray(5, c.distortion);
+    st.BindArray(6, pose).Run();
+  }
+  tx.Commit();
+}
+
+std::vector<CameraParameters> Catalog::GroundTruthCameras(session_id_t session) const {
+  Statement st(*this, kGtCamerasSql);
+  st.Bind(1, session);
+  std::vector<CameraParameters> out;
+  while (st.Step()) out.push_back(ReadParameters(st));
+  return out;
+}
+
+void Catalog::PutGroundTruthViews(std::span<const GroundTruthView> views) {
+  Transaction tx(this);
+  Statement st(*this, "INSERT OR REPLACE INTO ground_truth_views(frame_id, camera_id, occlusion) VALUES(?1, ?2, ?3)");
+  for (const auto& v : views) st.Bind(1, v.frame).Bind(2, v.camera).BindArray(3, v.occlusion).Run();
+  tx.Commit();
+}
+
+std::vector<GroundTruthView> Catalog::GroundTruthViewsOfFrame(frame_id_t frame) const {
+  Statement st(*this,
+               "SELECT frame_id, camera_id, occlusion FROM ground_truth_views WHERE frame_id = ?1 ORDER BY camera_id");
+  st.Bind(1, frame);
+  std::vector<GroundTruthView> out;
+  while (st.Step()) {
+    GroundTruthView v;
+    v.frame = frame_id_t(st.Int(0));
+    v.camera = camera_id_t(st.Int(1));
+    st.BlobInto(2, v.occlusion, "ground_truth_views.occlusion");
+    out.push_back(v);
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Models, generated motions, runs
+
+model_id_t Catalog::AddModel(const ModelInfo& m) {
+  CheckName(m.name, "model name");
+  Statement st(*this,
+               "INSERT INTO models(name, kind, path, data, options_json, metrics_json, created_at) "
+               "VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7) ON CONFLICT(name) DO UPDATE SET kind=excluded.kind, "
+               "path=excluded.path, data=excluded.data, options_json=excluded.options_json, "
+               "metrics_json=excluded.metrics_json, created_at=excluded.created_at");
+  st.Bind(1, m.name).Bind(2, m.kind).Bind(3, m.path);
+  if (m.data.empty()) st.Bind(4, std::optional<int64_t>()); else st.BindArray(4, m.data);
+  st.Bind(5, m.options_json.empty() ? "{}" : m.options_json).Bind(6, m.metrics_json.empty() ? "{}" : m.metrics_json);
+  st.Bind(7, m.created_at.empty() ? NowUtc() : m.created_at).Run();
+  return FindModel(m.name)->id;
+}
+
+namespace {
+const char* kModelSelect = "SELECT model_id, name, kind, path, data, options_json, metrics_json, created_at FROM models ";
+ModelInfo ReadModel(const Statement& st) {
+  ModelInfo m;
+  m.id = model_id_t(st.Int(0));
+  m.name = st.Text(1);
+  m.kind = st.Text(2);
+  m.path = st.Text(3);
+  m.data = st.Blob<uint8_t>(4);
+  m.options_json = st.Text(5);
+  m.metrics_json = st.Text(6);
+  m.created_at = st.Text(7);
+  return m;
+}
+}  // namespace
+
+std::optional<ModelInfo> Catalog::FindModel(const std::string& name) const {
+  static const std::string sql = std::string(kModelSelect) + "WHERE name = ?1";
+  Statement st(*this, sql.c_str());
+  st.Bind(1, name);
+  if (!st.Step()) return std::nullopt;
+  return ReadModel(st);
+}
+
+std::vector<ModelInfo> Catalog::Models() const {
+  static const std::string sql = std::string(kModelSelect) + "ORDER BY model_id";
+  Statement st(*this, sql.c_str());
+  std::vector<ModelInfo> out;
+  while (st.Step()) out.push_back(ReadModel(st));
+  return out;
+}
+
+int64_t Catalog::AddGeneratedMotion(const GeneratedMotion& g) {
+  if (g.joints.size() != static_cast<size_t>(g.num_frames) * kFrameJoints * 3)
+    ThrowInput("{}: generated motion has {} values, {} frames x 42 x 3 expected", path_.string(), g.joints.size(),
+               g.num_frames);
+  Statement st(*this,
+               "INSERT INTO generated_motions(model_id, task, seed, num_frames, joints, condition_json, created_at) "
+               "VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7)");
+  st.Bind(1, g.model).Bind(2, g.task).Bind(3, g.seed).Bind(4, g.num_frames).BindArray(5, g.joints);
+  st.Bind(6, g.condition_json.empty() ? "{}" : g.condition_json).Bind(7, g.created_at.empty() ? NowUtc() : g.created_at);
+  st.Run();
+  return sqlite3_last_insert_rowid(db_);
+}
+
+std::vector<GeneratedMotion> Catalog::GeneratedMotions(std::optional<model_id_t> model) const {
+  Statement st(*this,
+               "SELECT motion_id, model_id, task, seed, num_frames, joints, condition_json, created_at "
+               "FROM generated_motions WHERE ?1 IS NULL OR model_id = ?1 ORDER BY motion_id");
+  if (model) st.Bind(1, *model);
+  std::vector<GeneratedMotion> out;
+  while (st.Step()) {
+    GeneratedMotion g;
+    g.id = st.Int(0);
+    g.model = model_id_t(st.Int(1));
+    g.task = st.Text(2);
+    g.seed = st.Int(3);
+    g.num_frames = static_cast<int>(st.Int(4));
+    g.joints = st.Blob<float>(5);
+    g.condition_json = st.Text(6);
+    g.created_at = st.Text(7);
+    out.push_back(std::move(g));
+  }
+  return out;
+}
+
+run_id_t Catalog::AddRun(const RunInfo& r) {
+  Statement st(*this,
+               "INSERT INTO runs(stage, session_id, started_at, options_json, summary_json) VALUES(?1, ?2, ?3, ?4, ?5)");
+  st.Bind(1, r.stage);
+  if (r.session) st.Bind(2, *r.session); else st.Bind(2, std::optional<int64_t>());
+  st.Bind(3, r.started_at.empty() ? NowUtc() : r.started_at).Bind(4, r.options_json.empty() ? "{}" : r.options_json);
+  st.Bind(5, r.summary_json.empty() ? "{}" : r.summary_json).Run();
+  return run_id_t(sqlite3_last_insert_rowid(db_));
+}
+
+std::vector<RunInfo> Catalog::Runs() const {
+  Statement st(*this, "SELECT run_id, stage, session_id, started_at, options_json, summary_json FROM runs ORDER BY run_id");
+  std::vector<RunInfo> out;
+  while (st.Step()) {
+    RunInfo r;
+    r.id = run_id_t(st.Int(0));
+    r.stage = st.Text(1);
+    if (auto s = st.OptInt(2)) r.session = session_id_t(*s);
+    r.started_at = st.Text(3);
+    r.options_json = st.Text(4);
+    r.summary_json = st.Text(5);
+    out.push_back(r);
+  }
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Info and check
+
+std::vector<std::pair<std::string, int64_t>> Catalog::TableCounts() const {
+  std::vector<std::pair<std::string, int64_t>> out;
+  for (const char* table : schema::kTables) {
+    // Table names come from the schema constant, never from the user.
+    const std::string sql = std::string("SELECT count(*) FROM ") + table;
+    sqlite3_stmt* st = nullptr;
+    int rc = sqlite3_prepare_v2(db_, sql.c_str(), -1, &st, nullptr);
+    int64_t n = 0;
+    if (rc == SQLITE_OK && (rc = sqlite3_step(st)) == SQLITE_ROW) n = sqlite3_column_int64(st, 0);
+    sqlite3_finalize(st);
+    if (rc != SQLITE_ROW) ThrowSqlite(db_, rc, path_, "counting rows");
+    out.emplace_back(table, n);
+  }
+  return out;
+}
+
+namespace {
+struct BlobRule {
+  const char* table;
+  const char* column;
+  int64_t bytes;  // exact size; -1: multiple of `unit`
+  int64_t unit;
+  bool nullable;
+};
+constexpr BlobRule kBlobRules[] = {
+    {"camera_parameters", "intrinsics", 32, 8, false},
+    {"camera_parameters", "distortion", -1, 8, false},
+    {"camera_parameters", "cam_from_world", 56, 8, false},
+    {"keypoints2d", "points", kFrameJoints * 3 * 4, 4, false},
+    {"keypoints3d", "joints", kFrameJoints * 5 * 4, 4, false},
+    {"keypoints3d", "flags", kFrameJoints, 1, false},
+    {"keypoints3d", "inliers", kFrameJoints * 8, 8, false},
+    {"hand_fits", "betas", -1, 4, false},
+    {"hand_fits", "global_orient", 12, 4, false},
+    {"hand_fits", "hand_pose", 180, 4, false},
+    {"hand_fits", "translation", 12, 4, false},
+    {"hand_fits", "joints", kJointsPerHand * 3 * 4, 4, false},
+    {"hand_fits", "joint_residuals", kJointsPerHand * 4, 4, false},
+    {"annotations", "before", 12, 4, true},
+    {"annotations", "after", 12, 4, true},
+    {"ground_truth_joints", "joints", kFrameJoints * 3 * 4, 4, false},
+    {"ground_truth_hands", "betas", -1, 4, false},
+    {"ground_truth_hands", "global_orient", 12, 4, false},
+    {"ground_truth_hands", "hand_pose", 180, 4, false},
+    {"ground_truth_hands", "translation", 12, 4, false},
+    {"ground_truth_cameras", "intrinsics", 32, 8, false},
+    {"ground_truth_cameras", "distortion", -1, 8, false},
+    {"ground_truth_cameras", "cam_from_world", 56, 8, false},
+    {"ground_truth_views", "occlusion", kFrameJoints * 4, 4, false},
+    {"generated_motions", "joints", -1, kFrameJoints * 3 * 4, false},
+};
+}  // namespace
+
+CheckReport Catalog::Check() const {
+  CheckReport report;
+  auto collect = [&](const std::string& sql, const std::string& prefix, bool ok_row_is_ok) {
+    sqlite3_stmt* st = nullptr;
+    int rc = sqlite3_prepare_v2(db_, sql.c_str(), -1, &st, nullptr);
+    if (rc != SQLITE_OK) {
+      report.problems.push_back(prefix + sqlite3_errmsg(db_));
+      return;
+    }
+    while ((rc = sqlite3_step(st)) == SQLITE_ROW) {
+      std::string row;
+      for (int c = 0; c < sqlite3_column_count(st); ++c) {
+        const auto* t = sqlite3_column_text(st, c);
+        row += (c ? " " : "") + std::string(t ? reinterpret_cast<const char*>(t) : "NULL");
+      }
+      if (ok_row_is_ok && row == "ok") continue;
+      report.problems.push_back(prefix + row);
+    }
+    if (rc != SQLITE_DONE) report.problems.push_back(prefix + sqlite3_errmsg(db_));
+    sqlite3_finalize(st);
+  };
+  collect("PRAGMA integrity_check", "integrity: ", true);
+  collect("PRAGMA foreign_key_check", "foreign key (table rowid parent fkid): ", false);
+  for (const auto& rule : kBlobRules) {
+    // Identifiers come from the constant table above.
+    std::string cond = rule.bytes >= 0 ? fmt::format("length({0}) != {1}", rule.column, rule.bytes)
+                                       : fmt::format("length({0}) % {1} != 0", rule.column, rule.unit);
+    if (!rule.nullable) cond = fmt::format("{0} IS NULL OR {1}", rule.column, cond);
+    else cond = fmt::format("{0} IS NOT NULL AND ({1})", rule.column, cond);
+    const std::string sql =
+        fmt::format("SELECT rowid, length({1}) FROM {0} WHERE {2} LIMIT 20", rule.table, rule.column, cond);
+    const bool without_rowid = std::string(rule.table) == "view_scores" || std::string(rule.table) == "frame_images" ||
+                               std::string(rule.table) == "ground_truth_views";
+    const std::string sql2 = without_rowid ? fmt::format("SELECT frame_id, camera_id, length({1}) FROM {0} WHERE {2} "
+                                                         "LIMIT 20", rule.table, rule.column, cond)
+                                           : sql;
+    collect(sql2, fmt::format("blob shape {}.{}: bad row ", rule.table, rule.column), false);
+    sqlite3_stmt* st = nullptr;
+    const std::string count = fmt::format("SELECT count(*) FROM {}", rule.table);
+    if (sqlite3_prepare_v2(db_, count.c_str(), -1, &st, nullptr) == SQLITE_OK && sqlite3_step(st) == SQLITE_ROW)
+      report.blobs_checked += sqlite3_column_int64(st, 0);
+    sqlite3_finalize(st);
+  }
+  return report;
+}
+
+}  // namespace handrig

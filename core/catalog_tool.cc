@@ -1,0 +1,239 @@
+#include "core/catalog_tool.h"
+
+#include <spdlog/spdlog.h>
+
+#include <cmath>
+#include <fstream>
+#include <limits>
+
+#include "core/cli.h"
+#include "core/error.h"
+#include "core/npy.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+void ExportOptions::Check() const {
+  if (sequence.empty()) ThrowInput("--sequence: a sequence name is required");
+  if (format != "npz" && format != "json") ThrowInput("--format: '{}' is not npz or json", format);
+  if (out_dir.empty()) ThrowInput("--out: an output folder is required");
+}
+
+namespace {
+
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+
+struct ExportArrays {
+  std::map<std::string, NpyArray> arrays;
+  nlohmann::json schema = nlohmann::json::object();
+  void Add(const std::string& key, NpyArray array, const std::string& meaning) {
+    schema[key] = {{"dtype", array.descr}, {"shape", array.shape}, {"meaning", meaning}};
+    arrays[key] = std::move(array);
+  }
+};
+
+nlohmann::json ToJsonValue(const NpyArray& a) {
+  const auto values = a.ToDoubles();
+  nlohmann::json flat = nlohmann::json::array();
+  for (double v : values) flat.push_back(std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr));
+  return {{"shape", a.shape}, {"dtype", a.descr}, {"data", flat}};
+}
+
+}  // namespace
+
+nlohmann::json ExportSequence(const Catalog& catalog, const ExportOptions& options) {
+  options.Check();
+  const auto seq = catalog.FindSequence(options.sequence);
+  if (!seq) ThrowInput("{}: no sequence named '{}'", catalog.path().string(), options.sequence);
+  const auto frames = catalog.Frames(seq->id);
+  const size_t F = frames.size();
+  std::map<int64_t, size_t> row_of;
+  std::vector<int64_t> frame_index(F);
+  std::vector<double> timestamps(F, std::numeric_limits<double>::quiet_NaN());
+  for (size_t i = 0; i < F; ++i) {
+    row_of[frames[i].id.value] = i;
+    frame_index[i] = frames[i].index;
+    if (frames[i].timestamp_s) timestamps[i] = *frames[i].timestamp_s;
+  }
+  ExportArrays ex;
+  ex.Add("frame_index", NpyArray::Int64({F}, frame_index), "frame index within the sequence");
+  ex.Add("timestamp_s", NpyArray::Float64({F}, timestamps), "frame time in seconds, NaN where unknown");
+
+  const auto k3d = catalog.Keypoints3dOfSequence(seq->id);
+  if (!k3d.empty()) {
+    std::vector<float> joints(F * kFrameJoints * 3, kNaN), error(F * kFrameJoints, kNaN), views(F * kFrameJoints, 0);
+    std::vector<uint8_t> flags(F * kFrameJoints, 0);
+    for (const auto& row : k3d) {
+      const size_t f = row_of.at(row.frame.value);
+      for (int j = 0; j < kFrameJoints; ++j) {
+        for (int c = 0; c < 3; ++c) joints[(f * kFrameJoints + j) * 3 + c] = row.joints[j * 5 + c];
+        error[f * kFrameJoints + j] = row.joints[j * 5 + 3];
+        views[f * kFrameJoints + j] = row.joints[j * 5 + 4];
+        flags[f * kFrameJoints + j] = row.flags[j];
+      }
+    }
+    ex.Add("joints3d", NpyArray::Float32({F, kFrameJoints, 3}, joints),
+           "triangulated joints in metres, world frame; joints 0-20 left hand, 21-41 right, Mediapipe order; NaN "
+           "where not triangulated");
+    ex.Add("joints3d_error_px", NpyArray::Float32({F, kFrameJoints}, error), "mean reprojection error over inlier views");
+    ex.Add("joints3d_views", NpyArray::Float32({F, kFrameJoints}, views), "number of inlier views");
+    ex.Add("joints3d_flags", NpyArray::UInt8({F, kFrameJoints}, flags),
+           "bit flags: 1 measured, 2 filled (interpolated), 4 needs review, 8 smoothed, 16 annotated");
+  }
+
+  const auto fits = catalog.HandFitsOfSequence(seq->id);
+  if (!fits.empty()) {
+    size_t B = 0;
+    for (const auto& fit : fits) B = std::max(B, fit.params.betas.size());
+    std::vector<float> betas(F * 2 * B, kNaN), orient(F * 2 * 3, kNaN), pose(F * 2 * 45, kNaN), trans(F * 2 * 3, kNaN),
+        fj(F * 2 * kJointsPerHand * 3, kNaN), residual(F * 2, kNaN);
+    std::vector<uint8_t> converged(F * 2, 0);
+    for (const auto& fit : fits) {
+      const size_t f = row_of.at(fit.frame.value), h = static_cast<size_t>(fit.hand), k = f * 2 + h;
+      for (size_t b = 0; b < fit.params.betas.size(); ++b) betas[k * B + b] = fit.params.betas[b];
+      for (int c = 0; c < 3; ++c) orient[k * 3 + c] = fit.params.global_orient[c];
+      for (int c = 0; c < 45; ++c) pose[k * 45 + c] = fit.params.hand_pose[c];
+      for (int c = 0; c < 3; ++c) trans[k * 3 + c] = fit.params.translation[c];
+      for (int c = 0; c < kJointsPerHand * 3; ++c) fj[k * kJointsPerHand * 3 + c] = fit.joints[c];
+      residual[k] = static_cast<float>(fit.residual_mm);
+      converged[k] = fit.converged ? 1 : 0;
+    }
+    ex.Add("betas", NpyArray::Float32({F, 2, B}, betas), "MANO shape parameters per frame and hand (0 left, 1 right)");
+    ex.Add("global_orient", NpyArray::Float32({F, 2, 3}, orient), "MANO global rotation, axis-angle");
+    ex.Add("hand_pose", NpyArray::Float32({F, 2, 45}, pose), "MANO local pose, 15 joints x axis-angle, MANO order");
+    ex.Add("transl", NpyArray::Float32({F, 2, 3}, trans), "hand translation in metres");
+    ex.Add("fit_joints", NpyArray::Float32({F, 2, kJointsPerHand, 3}, fj), "joints of the fitted model, Mediapipe order");
+    ex.Add("fit_residual_mm", NpyArray::Float32({F, 2}, residual), "mean joint residual of the fit in mm");
+    ex.Add("fit_converged", NpyArray::UInt8({F, 2}, converged), "1 where the solver converged");
+  }
+
+  std::error_code ec;
+  fs::create_directories(options.out_dir, ec);
+  if (ec) ThrowInput("{}: cannot create folder ({})", options.out_dir.string(), ec.message());
+  const fs::path data_path = options.out_dir / (seq->name + "." + options.format);
+  if (options.format == "npz") {
+    WriteNpz(data_path, ex.arrays);
+  } else {
+    nlohmann::json doc = nlohmann::json::object();
+    for (const auto& [key, array] : ex.arrays) doc[key] = ToJsonValue(array);
+    const fs::path tmp = data_path.string() + ".partial";
+    {
+      std::ofstream out(tmp);
+      out << doc.dump() << "\n";
+      if (!out) ThrowInput("{}: cannot write (disk full?)", data_path.string());
+    }
+    fs::rename(tmp, data_path);
+  }
+  nlohmann::json schema = {{"sequence", seq->name},
+                           {"category", seq->category},
+                           {"fps", seq->fps},
+                           {"frames", F},
+                           {"file", data_path.filename().string()},
+                           {"units", "metres, seconds, pixels; rotations axis-angle"},
+                           {"joint_layout", "42 joints per frame: left hand 0-20, right hand 21-41, Mediapipe order"},
+                           {"arrays", ex.schema}};
+  const fs::path schema_path = options.out_dir / (seq->name + ".schema.json");
+  {
+    std::ofstream out(schema_path);
+    out << schema.dump(2) << "\n";
+    if (!out) ThrowInput("{}: cannot write (disk full?)", schema_path.string());
+  }
+  return {{"sequence", seq->name}, {"frames", F}, {"keypoints3d_rows", k3d.size()}, {"hand_fit_rows", fits.size()},
+          {"file", data_path.string()}, {"schema", schema_path.string()}};
+}
+
+int RunCatalog(int argc, char** argv) {
+  CLI::App app{"handrig-catalog: create, inspect, check and export a handrig dataset catalogue"};
+  CommonOptions common;
+  AddCommonOptions(app, &common);
+  app.require_subcommand(1);
+  auto* init = app.add_subcommand("init", "Create an empty catalogue (schema v1) at --catalog");
+  auto* info = app.add_subcommand("info", "Row counts per table, file size and schema version");
+  auto* check = app.add_subcommand("check", "Integrity, foreign-key and blob-shape check; exit 1 on problems");
+  auto* list = app.add_subcommand("list", "List sessions, sequences or cameras");
+  std::string what;
+  list->add_option("what", what, "sessions | sequences | cameras")->required()->check(
+      CLI::IsMember({"sessions", "sequences", "cameras"}));
+  auto* exp = app.add_subcommand("export", "Export a sequence's 3D joints and hand fits as NPZ or JSON");
+  ExportOptions export_options;
+  std::string out_dir;
+  exp->add_option("--sequence", export_options.sequence, "Sequence name")->required();
+  exp->add_option("--format", export_options.format, "npz or json")->capture_default_str();
+  exp->add_option("--out", out_dir, "Output folder")->required();
+
+  return RunStage(app, argc, argv, common, [&]() -> int {
+    nlohmann::json summary = {{"catalog", common.catalog}};
+    if (*init) {
+      const bool existed = fs::exists(common.catalog);
+      Catalog catalog(common.catalog, OpenMode::kCreate);
+      spdlog::info("{}: {} catalogue, schema v{}", common.catalog, existed ? "existing" : "new",
+                   catalog.schema_version());
+      summary["schema_version"] = catalog.schema_version();
+      summary["created"] = !existed;
+    } else if (*info) {
+      Catalog catalog(common.catalog, OpenMode::kReadOnly);
+      const auto size = fs::file_size(common.catalog);
+      std::printf("catalogue       %s\nschema version  %d\nfile size       %.1f MB\n", common.catalog.c_str(),
+                  catalog.schema_version(), size / 1e6);
+      nlohmann::json counts = nlohmann::json::object();
+      for (const auto& [table, n] : catalog.TableCounts()) {
+        std::printf("  %-22s %12lld\n", table.c_str(), static_cast<long long>(n));
+        counts[table] = n;
+      }
+      summary["schema_version"] = catalog.schema_version();
+      summary["file_size_bytes"] = size;
+      summary["counts"] = counts;
+    } else if (*check) {
+      Catalog catalog(common.catalog, OpenMode::kReadOnly);
+      const auto report = catalog.Check();
+      for (const auto& p : report.problems) std::printf("problem: %s\n", p.c_str());
+      std::printf("%s: %zu problem(s); %lld blob rows checked\n", common.catalog.c_str(), report.problems.size(),
+                  static_cast<long long>(report.blobs_checked));
+      summary["problems"] = report.problems;
+      summary["blob_rows_checked"] = report.blobs_checked;
+      WriteSummaryJson(common.summary_json, summary);
+      return report.problems.empty() ? 0 : 1;
+    } else if (*list) {
+      Catalog catalog(common.catalog, OpenMode::kReadOnly);
+      nlohmann::json rows = nlohmann::json::array();
+      if (what == "sessions") {
+        for (const auto& s : catalog.Sessions()) {
+          const auto cams = catalog.Cameras(s.id).size();
+          const auto seqs = catalog.Sequences(s.id).size();
+          std::printf("%-24s %-8s %3zu cameras %3zu sequences  %s  %s\n", s.name.c_str(), s.source.c_str(), cams, seqs,
+                      s.created_at.c_str(), s.root_dir.c_str());
+          rows.push_back({{"name", s.name}, {"source", s.source}, {"cameras", cams}, {"sequences", seqs},
+                          {"root_dir", s.root_dir}, {"created_at", s.created_at}});
+        }
+      } else if (what == "sequences") {
+        for (const auto& q : catalog.Sequences()) {
+          const auto session = catalog.GetSession(q.session);
+          std::printf("%-28s %-20s %-14s %6lld frames @ %.1f fps\n", q.name.c_str(), session.name.c_str(),
+                      q.category.c_str(), static_cast<long long>(q.frame_count), q.fps);
+          rows.push_back({{"name", q.name}, {"session", session.name}, {"category", q.category},
+                          {"frames", q.frame_count}, {"fps", q.fps}});
+        }
+      } else {
+        for (const auto& c : catalog.AllCameras()) {
+          const auto session = catalog.GetSession(c.session);
+          std::printf("%-20s %-12s %5dx%-5d %-10s %s\n", session.name.c_str(), c.name.c_str(), c.width, c.height,
+                      c.backend.c_str(), c.serial.c_str());
+          rows.push_back({{"session", session.name}, {"name", c.name}, {"width", c.width}, {"height", c.height},
+                          {"backend", c.backend}, {"serial", c.serial}});
+        }
+      }
+      summary[what] = rows;
+    } else if (*exp) {
+      Catalog catalog(common.catalog, OpenMode::kReadOnly);
+      export_options.out_dir = out_dir;
+      summary["export"] = ExportSequence(catalog, export_options);
+      spdlog::info("exported {} ({} frames) to {}", export_options.sequence, summary["export"]["frames"].get<size_t>(),
+                   summary["export"]["file"].get<std::string>());
+    }
+    WriteSummaryJson(common.summary_json, summary);
+    return 0;
+  });
+}
+
+}  // namespace handrig

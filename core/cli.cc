@@ -1,0 +1,62 @@
+#include "core/cli.h"
+
+#include <spdlog/spdlog.h>
+
+#include <fstream>
+
+#include "core/error.h"
+#include "core/log.h"
+
+namespace handrig {
+
+void AddCommonOptions(CLI::App& app, CommonOptions* options, bool catalog_required) {
+  // Subcommands created after this accept the common options anywhere on the line.
+  app.fallthrough();
+  auto* opt = app.add_option("--catalog", options->catalog, "The SQLite dataset catalogue");
+  if (catalog_required) opt->required();
+  app.add_option("--summary-json", options->summary_json, "Write this run's figures as JSON to PATH");
+  app.add_option("--log-level", options->log_level, "trace, debug, info, warn, error or off")
+      ->capture_default_str();
+}
+
+int RunStage(CLI::App& app, int argc, char** argv, const CommonOptions& common, const std::function<int()>& body) {
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForAllHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    return 1;
+  }
+  try {
+    SetLogLevel(common.log_level);
+    return body();
+  } catch (const InputError& e) {
+    spdlog::error("{}", e.what());
+    return 1;
+  } catch (const Bug& e) {
+    spdlog::critical("bug: {}", e.what());
+    return 2;
+  } catch (const std::exception& e) {
+    spdlog::critical("unexpected error (a bug): {}", e.what());
+    return 2;
+  }
+}
+
+void WriteSummaryJson(const std::string& path, const nlohmann::json& summary) {
+  if (path.empty()) return;
+  const std::string tmp = path + ".partial";
+  {
+    std::ofstream out(tmp);
+    if (!out) ThrowInput("{}: cannot write summary", path);
+    out << summary.dump(2) << "\n";
+    if (!out) ThrowInput("{}: cannot write summary (disk full?)", path);
+  }
+  std::filesystem::rename(tmp, path);
+}
+
+}  // namespace handrig
