@@ -8,7 +8,7 @@ function(handrig_app_if exe lib)
 endfunction()
 
 handrig_app_if(handrig-catalog handrig_core)
-handrig_app_if(handrig-synth handrig_capture)
+handrig_app_if(handrig-synth handrig_synth)
 handrig_app_if(handrig-record handrig_capture)
 handrig_app_if(handrig-calibrate handrig_calibration)
 handrig_app_if(handrig-import handrig_triangulation)

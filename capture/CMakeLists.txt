@@ -1,11 +1,16 @@
-# handrig_capture: camera sources, sync, writers and the recorder (record/), the virtual rig and
-# synthetic footage (synth/), and what both share (this folder).
+# handrig_capture: camera sources, sync, writers and the recorder (record/) and what the recorder and the
+# synthetic rig share (this folder). handrig_synth: the virtual rig and synthetic footage (synth/), a
+# separate target so the recorder builds without the renderer (docs/decisions.md).
 pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
 pkg_check_modules(LIBAV REQUIRED IMPORTED_TARGET libavformat libavcodec libavutil libswscale)
-file(GLOB _capture_sources CONFIGURE_DEPENDS
-  ${CMAKE_CURRENT_SOURCE_DIR}/*.cc ${CMAKE_CURRENT_SOURCE_DIR}/synth/*.cc ${CMAKE_CURRENT_SOURCE_DIR}/record/*.cc)
+file(GLOB _capture_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc ${CMAKE_CURRENT_SOURCE_DIR}/record/*.cc)
 handrig_add_library(handrig_capture
   SOURCES ${_capture_sources}
-  DEPS handrig_core ${OpenCV_LIBS} TBB::tbb tomlplusplus::tomlplusplus
-  PRIVATE_DEPS PkgConfig::ARAVIS PkgConfig::LIBAV)
+  DEPS handrig_core ${OpenCV_LIBS} TBB::tbb tomlplusplus::tomlplusplus PkgConfig::ARAVIS
+  PRIVATE_DEPS PkgConfig::LIBAV)
 target_include_directories(handrig_capture SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+
+file(GLOB _synth_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/synth/*.cc)
+if(_synth_sources)
+  handrig_add_library(handrig_synth SOURCES ${_synth_sources} DEPS handrig_capture)
+endif()
