@@ -1,0 +1,63 @@
+// Per-camera video files: FFV1 (lossless) or MJPEG in Matroska through libav, or headerless raw frames.
+// Owned by the recorder (capture/); the synthetic rig writes its footage through the same writer.
+#pragma once
+
+#include <opencv2/core.hpp>
+
+#include <cstdint>
+#include <filesystem>
+#include <memory>
+#include <string>
+
+namespace handrig {
+
+struct VideoWriterOptions {
+  std::string codec = "ffv1";  // ffv1 | mjpeg | raw
+  double fps = 30.0;
+  int width = 0;
+  int height = 0;
+  int channels = 1;            // 1: gray (Mono8), 3: BGR
+  int mjpeg_quality = 90;      // 1..100, mjpeg only
+  void Check() const;          // InputError naming the field
+};
+
+// Writes frames to one file. Frames must match the options' size and channels (CV_8UC1 or CV_8UC3).
+// Errors (disk full, codec failure) throw InputError naming the file; frames written before stay readable.
+class VideoWriter {
+ public:
+  VideoWriter(const std::filesystem::path& path, const VideoWriterOptions& options);
+  ~VideoWriter();  // closes (finalises the container) if Close() was not called
+  VideoWriter(const VideoWriter&) = delete;
+  VideoWriter& operator=(const VideoWriter&) = delete;
+
+  void Write(const cv::Mat& frame);
+  void Close();
+  int64_t frames_written() const;
+  int64_t bytes_written() const;
+  const std::filesystem::path& path() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// Reads frames back in order (FFV1/MJPEG .mkv through libav; .raw with the size given).
+class VideoReader {
+ public:
+  explicit VideoReader(const std::filesystem::path& path, int raw_width = 0, int raw_height = 0, int raw_channels = 1);
+  ~VideoReader();
+  VideoReader(const VideoReader&) = delete;
+  VideoReader& operator=(const VideoReader&) = delete;
+
+  // Next frame (CV_8UC1 for gray sources, CV_8UC3 BGR otherwise); false at the end. A truncated file ends
+  // early at the last complete frame.
+  bool Read(cv::Mat* frame);
+  int width() const;
+  int height() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace handrig
