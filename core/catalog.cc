@@ -173,9 +173,11 @@ Catalog::Catalog(const fs::path& path, OpenMode mode) : path_(path), mode_(mode)
   sqlite3_busy_timeout(db_, 15000);
   sqlite3_extended_result_codes(db_, 0);
   Exec("PRAGMA foreign_keys=ON");
+  Exec("PRAGMA cache_size=-65536");  // 64 MiB page cache
   if (mode != OpenMode::kReadOnly) {
     Exec("PRAGMA journal_mode=WAL");
     Exec("PRAGMA synchronous=NORMAL");
+    Exec("PRAGMA wal_autocheckpoint=8192");
     Migrate();
   }
 }
@@ -1104,7 +1106,8 @@ CheckReport Catalog::Check() const {
     const std::string sql =
         fmt::format("SELECT rowid, length({1}) FROM {0} WHERE {2} LIMIT 20", rule.table, rule.column, cond);
     const bool without_rowid = std::string(rule.table) == "view_scores" || std::string(rule.table) == "frame_images" ||
-                               std::string(rule.table) == "ground_truth_views";
+                               std::string(rule.table) == "ground_truth_views" ||
+                               std::string(rule.table) == "keypoints2d";
     const std::string sql2 = without_rowid ? fmt::format("SELECT frame_id, camera_id, length({1}) FROM {0} WHERE {2} "
                                                          "LIMIT 20", rule.table, rule.column, cond)
                                            : sql;

@@ -78,8 +78,7 @@ CREATE TABLE keypoints2d(
   camera_id INTEGER NOT NULL REFERENCES cameras(camera_id) ON DELETE CASCADE,
   source INTEGER NOT NULL CHECK(source IN (0, 1)),
   points BLOB NOT NULL,
-  PRIMARY KEY(frame_id, camera_id, source));
-CREATE INDEX keypoints2d_camera ON keypoints2d(camera_id);
+  PRIMARY KEY(frame_id, camera_id, source)) WITHOUT ROWID;
 CREATE TABLE keypoints3d(
   frame_id INTEGER PRIMARY KEY REFERENCES frames(frame_id) ON DELETE CASCADE,
   joints BLOB NOT NULL,
