@@ -1,6 +1,9 @@
 #include <catch2/catch.hpp>
 
+#include <sys/resource.h>
 #include <sys/wait.h>
+
+#include <csignal>
 #include <unistd.h>
 
 #include <cmath>
@@ -374,4 +377,51 @@ TEST_CASE("a reader in another process sees whole transactions while a writer wr
   CHECK(partial == 0);
   CHECK_FALSE(went_backwards);
   CHECK(reader.Keypoints2dOfSequence(small_sequence, KeypointSource::kDetector).size() == kCameras * kFrames);
+}
+
+TEST_CASE("a write that runs out of space fails clearly and keeps what was stored", "[catalog][safety]") {
+  test::TempDir dir;
+  const auto path = dir / "c.db";
+  sequence_id_t sequence;
+  {
+    Catalog catalog(path, OpenMode::kCreate);
+    const auto small = test::FillSmallCatalog(catalog, 50, 400);
+    sequence = small.sequence;
+    std::vector<Keypoints2dRow> rows;
+    for (auto c : small.cameras) rows.push_back({small.frames[0], c, KeypointSource::kDetector, test::MakePoints(1)});
+    catalog.PutKeypoints2d(rows);
+  }
+  // A child process whose files may not grow past a limit: the next big batch fails as a full disk would.
+  const pid_t child = fork();
+  REQUIRE(child >= 0);
+  if (child == 0) {
+    int rc = 10;
+    try {
+      signal(SIGXFSZ, SIG_IGN);
+      Catalog catalog(path, OpenMode::kReadWrite);
+      const auto frames = catalog.Frames(sequence);
+      const auto cams = catalog.Cameras(catalog.FindSession("s1")->id);
+      const rlimit limit{static_cast<rlim_t>(fs::file_size(path) + (1 << 20)),
+                         static_cast<rlim_t>(fs::file_size(path) + (1 << 20))};
+      setrlimit(RLIMIT_FSIZE, &limit);
+      std::vector<Keypoints2dRow> rows;
+      for (size_t f = 1; f < frames.size(); ++f)
+        for (const auto& c : cams) rows.push_back({frames[f].id, c.id, KeypointSource::kDetector, test::MakePoints(2)});
+      catalog.PutKeypoints2d(rows);  // ~10 MB: must fail
+      rc = 11;
+    } catch (const InputError& e) {
+      const std::string what = e.what();
+      rc = what.find("c.db") != std::string::npos ? 0 : 12;
+    } catch (...) {
+      rc = 13;
+    }
+    _exit(rc);
+  }
+  int status = 0;
+  waitpid(child, &status, 0);
+  REQUIRE(WIFEXITED(status));
+  CHECK(WEXITSTATUS(status) == 0);
+  Catalog after(path, OpenMode::kReadWrite);
+  CHECK(after.Keypoints2dOfSequence(sequence, KeypointSource::kDetector).size() == 50);
+  CHECK(after.Check().problems.empty());
 }
