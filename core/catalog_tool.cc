@@ -8,6 +8,7 @@
 
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/evaluate.h"
 #include "core/npy.h"
 
 namespace handrig {
@@ -161,6 +162,12 @@ int RunCatalog(int argc, char** argv) {
   exp->add_option("--sequence", export_options.sequence, "Sequence name")->required();
   exp->add_option("--format", export_options.format, "npz or json")->capture_default_str();
   exp->add_option("--out", out_dir, "Output folder")->required();
+  auto* eval = app.add_subcommand("evaluate", "Compare a synthetic session's 3D joints, hand fits and calibration "
+                                              "with its ground truth (MPJPE, PCK); the run is recorded");
+  EvaluateOptions evaluate_options;
+  eval->add_option("--session", evaluate_options.session, "Session name")->required();
+  eval->add_option("--sequence", evaluate_options.sequence, "Only this sequence (default: all with ground truth)");
+  eval->add_option("--pck-mm", evaluate_options.pck_threshold_mm, "PCK threshold in mm")->capture_default_str();
 
   return RunStage(app, argc, argv, common, [&]() -> int {
     nlohmann::json summary = {{"catalog", common.catalog}};
@@ -230,6 +237,33 @@ int RunCatalog(int argc, char** argv) {
       summary["export"] = ExportSequence(catalog, export_options);
       spdlog::info("exported {} ({} frames) to {}", export_options.sequence, summary["export"]["frames"].get<size_t>(),
                    summary["export"]["file"].get<std::string>());
+    } else if (*eval) {
+      Catalog catalog(common.catalog, OpenMode::kReadWrite);
+      const auto result = EvaluateSession(catalog, evaluate_options);
+      for (const char* part : {"keypoints3d", "hand_fits"}) {
+        const auto& r = result[part];
+        if (r.is_null()) {
+          std::printf("%-12s none in the catalogue\n", part);
+        } else {
+          std::printf("%-12s MPJPE %8.3f mm  median %8.3f mm  PCK@%.0fmm %6.1f %%  coverage %6.1f %%\n", part,
+                      r["mpjpe_mm"].is_null() ? NAN : r["mpjpe_mm"].get<double>(),
+                      r["median_mm"].is_null() ? NAN : r["median_mm"].get<double>(), evaluate_options.pck_threshold_mm,
+                      100.0 * r["pck"].get<double>(), 100.0 * r["coverage"].get<double>());
+        }
+      }
+      if (!result["calibration"].is_null()) {
+        const auto& c = result["calibration"];
+        std::printf("calibration  v%d %s: centre median %.2f mm, rotation median %.4f deg\n", c["version"].get<int>(),
+                    c["method"].get<std::string>().c_str(), c["centre_mm"]["median"].get<double>(),
+                    c["rotation_deg"]["median"].get<double>());
+      }
+      for (const auto& [key, value] : result.items()) summary[key] = value;
+      const nlohmann::json resolved = {{"session", evaluate_options.session}, {"sequence", evaluate_options.sequence},
+                                       {"pck_mm", evaluate_options.pck_threshold_mm}};
+      auto tx = catalog.Begin();
+      catalog.AddRun({run_id_t(), "evaluate", catalog.FindSession(evaluate_options.session)->id, "", resolved.dump(),
+                      result.dump()});
+      tx.Commit();
     }
     WriteSummaryJson(common.summary_json, summary);
     return 0;
