@@ -54,10 +54,15 @@ class VideoReader {
   bool Read(cv::Mat* frame);
   int width() const;
   int height() const;
+  int channels() const;  // 1 or 3: what Read gives back
 
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+// Frames decodable in a file (a truncated file counts its complete frames). Raw files need the frame size.
+int64_t CountVideoFrames(const std::filesystem::path& path, int raw_width = 0, int raw_height = 0,
+                         int raw_channels = 1);
 
 }  // namespace handrig

@@ -1,0 +1,451 @@
+#include "capture/video_io.h"
+
+extern "C" {
+#include <libavcodec/avcodec.h>
+#include <libavformat/avformat.h>
+#include <libavutil/imgutils.h>
+#include <libavutil/opt.h>
+#include <libswscale/swscale.h>
+}
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+
+#include "core/error.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string AvError(int rc) {
+  char buf[AV_ERROR_MAX_STRING_SIZE] = {0};
+  av_strerror(rc, buf, sizeof(buf));
+  return buf;
+}
+
+// The Matroska stream tag that says whether the footage was gray or colour before encoding (MJPEG stores
+// both as YUV, so the reader needs it to give back the channels the writer was given).
+constexpr const char* kChannelsTag = "HANDRIG_CHANNELS";
+
+}  // namespace
+
+void VideoWriterOptions::Check() const {
+  if (codec != "ffv1" && codec != "mjpeg" && codec != "raw")
+    ThrowInput("codec: '{}' is not one of ffv1, mjpeg, raw", codec);
+  if (!(fps > 0) || fps > 10000) ThrowInput("fps: {} must be in (0, 10000]", fps);
+  if (width <= 0 || height <= 0) ThrowInput("width/height: {}x{} must be positive", width, height);
+  if (codec == "mjpeg" && (width % 2 || height % 2))
+    ThrowInput("width/height: {}x{} must be even for mjpeg (4:2:0 chroma)", width, height);
+  if (channels != 1 && channels != 3) ThrowInput("channels: {} must be 1 (gray) or 3 (BGR)", channels);
+  if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("mjpeg_quality: {} must be in 1..100", mjpeg_quality);
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// Writer
+
+struct VideoWriter::Impl {
+  fs::path path;
+  VideoWriterOptions options;
+  int64_t frames = 0;
+  int64_t bytes = 0;
+  bool closed = false;
+  // raw
+  std::FILE* file = nullptr;
+  // libav
+  AVFormatContext* format = nullptr;
+  AVCodecContext* codec = nullptr;
+  AVStream* stream = nullptr;
+  AVFrame* frame = nullptr;
+  AVPacket* packet = nullptr;
+  SwsContext* sws = nullptr;
+
+  [[noreturn]] void Fail(const std::string& what, int rc) {
+    ThrowInput("{}: {}: {}", path.string(), what, AvError(rc));
+  }
+
+  void OpenLibav() {
+    int rc = avformat_alloc_output_context2(&format, nullptr, "matroska", path.c_str());
+    if (rc < 0 || !format) Fail("cannot create the Matroska muxer", rc);
+    // Same frames, same bytes: no random segment UIDs, no encoder version strings, no creation time.
+    format->flags |= AVFMT_FLAG_BITEXACT | AVFMT_FLAG_FLUSH_PACKETS;
+    const bool ffv1 = options.codec == "ffv1";
+    const AVCodec* encoder = avcodec_find_encoder(ffv1 ? AV_CODEC_ID_FFV1 : AV_CODEC_ID_MJPEG);
+    if (!encoder) ThrowInput("{}: libav has no {} encoder", path.string(), options.codec);
+    stream = avformat_new_stream(format, nullptr);
+    codec = avcodec_alloc_context3(encoder);
+    if (!stream || !codec) ThrowBug("out of memory allocating libav contexts");
+    codec->width = options.width;
+    codec->height = options.height;
+    codec->time_base = av_inv_q(av_d2q(options.fps, 1000000));
+    codec->framerate = av_d2q(options.fps, 1000000);
+    codec->flags |= AV_CODEC_FLAG_BITEXACT;
+    codec->thread_count = 1;  // one encoder per camera: the recorder parallelises across cameras
+    codec->gop_size = 1;
+    AVDictionary* codec_opts = nullptr;
+    if (ffv1) {
+      codec->pix_fmt = options.channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_0RGB32;  // 0RGB32 = bgr0 in memory
+      codec->level = 3;
+      av_dict_set(&codec_opts, "slicecrc", "1", 0);  // a damaged frame is detected, not shown
+      av_dict_set(&codec_opts, "context", "0", 0);
+      av_dict_set(&codec_opts, "coder", "rice", 0);  // Golomb-Rice: the fastest lossless FFV1 coder
+    } else {
+      codec->pix_fmt = AV_PIX_FMT_YUVJ420P;
+      codec->flags |= AV_CODEC_FLAG_QSCALE;
+      const int qscale = 2 + (100 - options.mjpeg_quality) * 29 / 99;
+      codec->global_quality = FF_QP2LAMBDA * qscale;
+      codec->color_range = AVCOL_RANGE_JPEG;
+      sws = sws_getContext(options.width, options.height, options.channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24,
+                           options.width, options.height, AV_PIX_FMT_YUVJ420P, SWS_BICUBIC | SWS_ACCURATE_RND |
+                           SWS_BITEXACT, nullptr, nullptr, nullptr);
+      if (!sws) ThrowInput("{}: cannot set up the colour conversion for mjpeg", path.string());
+    }
+    if (format->oformat->flags & AVFMT_GLOBALHEADER) codec->flags |= AV_CODEC_FLAG_GLOBAL_HEADER;
+    rc = avcodec_open2(codec, encoder, &codec_opts);
+    av_dict_free(&codec_opts);
+    if (rc < 0) Fail("cannot open the " + options.codec + " encoder", rc);
+    rc = avcodec_parameters_from_context(stream->codecpar, codec);
+    if (rc < 0) Fail("cannot set stream parameters", rc);
+    stream->time_base = codec->time_base;
+    av_dict_set(&stream->metadata, kChannelsTag, std::to_string(options.channels).c_str(), 0);
+    rc = avio_open(&format->pb, path.c_str(), AVIO_FLAG_WRITE);
+    if (rc < 0) Fail("cannot open for writing", rc);
+    AVDictionary* mux_opts = nullptr;
+    // Short clusters bound what a crash (kill -9) can cost: at most the last second of a segment.
+    av_dict_set(&mux_opts, "cluster_time_limit", "1000", 0);
+    av_dict_set(&mux_opts, "cluster_size_limit", "4194304", 0);
+    rc = avformat_write_header(format, &mux_opts);
+    av_dict_free(&mux_opts);
+    if (rc < 0) Fail("cannot write the Matroska header", rc);
+    frame = av_frame_alloc();
+    packet = av_packet_alloc();
+    if (!frame || !packet) ThrowBug("out of memory allocating libav frames");
+    frame->format = codec->pix_fmt;
+    frame->width = options.width;
+    frame->height = options.height;
+    rc = av_frame_get_buffer(frame, 0);
+    if (rc < 0) Fail("cannot allocate a frame", rc);
+  }
+
+  void Drain(bool flush) {
+    int rc = avcodec_send_frame(codec, flush ? nullptr : frame);
+    if (rc < 0 && !(flush && rc == AVERROR_EOF)) Fail("encoder rejected frame " + std::to_string(frames), rc);
+    while (true) {
+      rc = avcodec_receive_packet(codec, packet);
+      if (rc == AVERROR(EAGAIN) || rc == AVERROR_EOF) break;
+      if (rc < 0) Fail("encoding failed", rc);
+      av_packet_rescale_ts(packet, codec->time_base, stream->time_base);
+      packet->stream_index = stream->index;
+      rc = av_write_frame(format, packet);
+      av_packet_unref(packet);
+      if (rc < 0) Fail("write failed (disk full?)", rc);
+      if (format->pb->error < 0) Fail("write failed (disk full?)", format->pb->error);
+    }
+  }
+
+  void WriteLibav(const cv::Mat& image) {
+    int rc = av_frame_make_writable(frame);
+    if (rc < 0) Fail("frame buffer not writable", rc);
+    if (options.codec == "ffv1") {
+      if (options.channels == 1) {
+        for (int y = 0; y < options.height; ++y)
+          std::memcpy(frame->data[0] + y * frame->linesize[0], image.ptr(y), options.width);
+      } else {
+        for (int y = 0; y < options.height; ++y) {
+          const uint8_t* src = image.ptr(y);
+          uint8_t* dst = frame->data[0] + y * frame->linesize[0];
+          for (int x = 0; x < options.width; ++x) {
+            dst[4 * x] = src[3 * x];
+            dst[4 * x + 1] = src[3 * x + 1];
+            dst[4 * x + 2] = src[3 * x + 2];
+            dst[4 * x + 3] = 0;
+          }
+        }
+      }
+    } else {
+      const uint8_t* src[1] = {image.data};
+      const int stride[1] = {static_cast<int>(image.step[0])};
+      sws_scale(sws, src, stride, 0, options.height, frame->data, frame->linesize);
+    }
+    frame->pts = frames;
+    Drain(false);
+  }
+
+  void Release() {
+    if (file) std::fclose(file);
+    file = nullptr;
+    if (format && format->pb) avio_closep(&format->pb);
+    if (format) avformat_free_context(format);
+    format = nullptr;
+    avcodec_free_context(&codec);
+    av_frame_free(&frame);
+    av_packet_free(&packet);
+    if (sws) sws_freeContext(sws);
+    sws = nullptr;
+  }
+};
+
+VideoWriter::VideoWriter(const fs::path& path, const VideoWriterOptions& options) : impl_(std::make_unique<Impl>()) {
+  try {
+    options.Check();
+  } catch (const InputError& e) {
+    ThrowInput("{}: {}", path.string(), e.what());
+  }
+  impl_->path = path;
+  impl_->options = options;
+  try {
+    if (options.codec == "raw") {
+      impl_->file = std::fopen(path.c_str(), "wb");
+      if (!impl_->file) ThrowInput("{}: cannot open for writing: {}", path.string(), std::strerror(errno));
+    } else {
+      impl_->OpenLibav();
+    }
+  } catch (...) {
+    impl_->Release();
+    throw;
+  }
+}
+
+VideoWriter::~VideoWriter() {
+  try {
+    Close();
+  } catch (const std::exception&) {
+    // Destructors must not throw; a caller that wants the error calls Close().
+  }
+  impl_->Release();
+}
+
+void VideoWriter::Write(const cv::Mat& image) {
+  auto& o = impl_->options;
+  if (impl_->closed) ThrowBug("VideoWriter::Write after Close: " + impl_->path.string());
+  if (image.cols != o.width || image.rows != o.height || image.type() != (o.channels == 1 ? CV_8UC1 : CV_8UC3))
+    ThrowInput("{}: frame {} is {}x{} with {} channels (type {}), the file is {}x{} with {}", impl_->path.string(),
+               impl_->frames, image.cols, image.rows, image.channels(), image.type(), o.width, o.height, o.channels);
+  if (o.codec == "raw") {
+    const size_t row = static_cast<size_t>(o.width) * o.channels;
+    for (int y = 0; y < o.height; ++y)
+      if (std::fwrite(image.ptr(y), 1, row, impl_->file) != row)
+        ThrowInput("{}: write failed at frame {}: {}", impl_->path.string(), impl_->frames, std::strerror(errno));
+    // Flush so that a crash loses at most the frame in flight: the OS keeps what was written.
+    if (std::fflush(impl_->file) != 0)
+      ThrowInput("{}: write failed at frame {}: {}", impl_->path.string(), impl_->frames, std::strerror(errno));
+    impl_->bytes += static_cast<int64_t>(row) * o.height;
+  } else {
+    impl_->WriteLibav(image);
+    impl_->bytes = avio_tell(impl_->format->pb);
+  }
+  ++impl_->frames;
+}
+
+void VideoWriter::Close() {
+  if (impl_->closed) return;
+  impl_->closed = true;
+  if (impl_->file) {
+    const bool bad = std::fclose(impl_->file) != 0;
+    impl_->file = nullptr;
+    if (bad) ThrowInput("{}: close failed: {}", impl_->path.string(), std::strerror(errno));
+    return;
+  }
+  if (!impl_->format) return;
+  impl_->Drain(true);
+  const int rc = av_write_trailer(impl_->format);
+  if (rc < 0) impl_->Fail("cannot finalise the Matroska file", rc);
+  impl_->bytes = avio_tell(impl_->format->pb);
+  if (impl_->format->pb->error < 0) impl_->Fail("write failed (disk full?)", impl_->format->pb->error);
+  avio_closep(&impl_->format->pb);
+}
+
+int64_t VideoWriter::frames_written() const { return impl_->frames; }
+int64_t VideoWriter::bytes_written() const { return impl_->bytes; }
+const fs::path& VideoWriter::path() const { return impl_->path; }
+
+// ---------------------------------------------------------------------------------------------------------
+// Reader
+
+struct VideoReader::Impl {
+  fs::path path;
+  int width = 0, height = 0, channels = 1;
+  // raw
+  std::ifstream raw;
+  // libav
+  AVFormatContext* format = nullptr;
+  AVCodecContext* codec = nullptr;
+  AVFrame* frame = nullptr;
+  AVPacket* packet = nullptr;
+  SwsContext* sws = nullptr;
+  int stream_index = -1;
+  bool demux_done = false;
+  bool finished = false;
+
+  ~Impl() {
+    avcodec_free_context(&codec);
+    if (format) avformat_close_input(&format);
+    av_frame_free(&frame);
+    av_packet_free(&packet);
+    if (sws) sws_freeContext(sws);
+  }
+
+  void OpenLibav() {
+    int rc = avformat_open_input(&format, path.c_str(), nullptr, nullptr);
+    if (rc < 0) ThrowInput("{}: cannot open video: {}", path.string(), AvError(rc));
+    rc = avformat_find_stream_info(format, nullptr);
+    if (rc < 0) ThrowInput("{}: cannot read stream info: {}", path.string(), AvError(rc));
+    const AVCodec* decoder = nullptr;
+    stream_index = av_find_best_stream(format, AVMEDIA_TYPE_VIDEO, -1, -1, &decoder, 0);
+    if (stream_index < 0 || !decoder) ThrowInput("{}: no decodable video stream", path.string());
+    const AVStream* stream = format->streams[stream_index];
+    codec = avcodec_alloc_context3(decoder);
+    if (!codec) ThrowBug("out of memory allocating a decoder");
+    avcodec_parameters_to_context(codec, stream->codecpar);
+    codec->thread_count = 1;
+    rc = avcodec_open2(codec, decoder, nullptr);
+    if (rc < 0) ThrowInput("{}: cannot open the decoder: {}", path.string(), AvError(rc));
+    width = codec->width;
+    height = codec->height;
+    if (width <= 0 || height <= 0) ThrowInput("{}: video has no frame size", path.string());
+    const AVDictionaryEntry* tag = av_dict_get(stream->metadata, kChannelsTag, nullptr, 0);
+    if (tag) {
+      channels = std::atoi(tag->value) == 3 ? 3 : 1;
+    } else {
+      channels = (codec->pix_fmt == AV_PIX_FMT_GRAY8) ? 1 : 3;
+    }
+    frame = av_frame_alloc();
+    packet = av_packet_alloc();
+  }
+
+  // Converts the decoded frame into `out`; false when the frame is not the expected size.
+  bool Convert(cv::Mat* out) {
+    if (frame->width != width || frame->height != height) return false;
+    const auto fmt = static_cast<AVPixelFormat>(frame->format);
+    out->create(height, width, channels == 1 ? CV_8UC1 : CV_8UC3);
+    if (channels == 1 && (fmt == AV_PIX_FMT_GRAY8 || fmt == AV_PIX_FMT_YUVJ420P || fmt == AV_PIX_FMT_YUV420P ||
+                          fmt == AV_PIX_FMT_YUVJ444P || fmt == AV_PIX_FMT_YUVJ422P)) {
+      for (int y = 0; y < height; ++y) std::memcpy(out->ptr(y), frame->data[0] + y * frame->linesize[0], width);
+      return true;
+    }
+    if (channels == 3 && (fmt == AV_PIX_FMT_0RGB32 || fmt == AV_PIX_FMT_RGB32)) {
+      for (int y = 0; y < height; ++y) {
+        const uint8_t* src = frame->data[0] + y * frame->linesize[0];
+        uint8_t* dst = out->ptr(y);
+        for (int x = 0; x < width; ++x) {
+          dst[3 * x] = src[4 * x];
+          dst[3 * x + 1] = src[4 * x + 1];
+          dst[3 * x + 2] = src[4 * x + 2];
+        }
+      }
+      return true;
+    }
+    const AVPixelFormat want = channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24;
+    sws = sws_getCachedContext(sws, width, height, fmt, width, height, want, SWS_BICUBIC | SWS_ACCURATE_RND,
+                               nullptr, nullptr, nullptr);
+    if (!sws) ThrowInput("{}: cannot convert pixel format {}", path.string(), av_get_pix_fmt_name(fmt));
+    uint8_t* dst[1] = {out->data};
+    const int stride[1] = {static_cast<int>(out->step[0])};
+    sws_scale(sws, frame->data, frame->linesize, 0, height, dst, stride);
+    return true;
+  }
+
+  bool ReadLibav(cv::Mat* out) {
+    while (!finished) {
+      int rc = avcodec_receive_frame(codec, frame);
+      if (rc == 0) {
+        // A frame the decoder flags as damaged (a truncated last packet) ends the file: never show it.
+        if (frame->decode_error_flags || (frame->flags & AV_FRAME_FLAG_CORRUPT)) {
+          finished = true;
+          return false;
+        }
+        const bool ok = Convert(out);
+        av_frame_unref(frame);
+        if (!ok) {
+          finished = true;
+          return false;
+        }
+        return true;
+      }
+      if (rc == AVERROR_EOF) {
+        finished = true;
+        return false;
+      }
+      if (rc != AVERROR(EAGAIN)) {  // a damaged packet: the file ends here
+        finished = true;
+        return false;
+      }
+      if (demux_done) {
+        finished = true;
+        return false;
+      }
+      rc = av_read_frame(format, packet);
+      if (rc < 0) {  // end of file, or a truncated cluster after a crash
+        demux_done = true;
+        avcodec_send_packet(codec, nullptr);
+        continue;
+      }
+      if (packet->stream_index != stream_index) {
+        av_packet_unref(packet);
+        continue;
+      }
+      const bool corrupt = packet->flags & AV_PKT_FLAG_CORRUPT;
+      rc = corrupt ? AVERROR_INVALIDDATA : avcodec_send_packet(codec, packet);
+      av_packet_unref(packet);
+      if (rc < 0) {
+        // Frames decoded before the damage stay readable; the rest of the file is ignored.
+        demux_done = true;
+        avcodec_send_packet(codec, nullptr);
+      }
+    }
+    return false;
+  }
+};
+
+VideoReader::VideoReader(const fs::path& path, int raw_width, int raw_height, int raw_channels)
+    : impl_(std::make_unique<Impl>()) {
+  impl_->path = path;
+  if (!fs::exists(path)) ThrowInput("{}: no such video file", path.string());
+  if (path.extension() == ".raw") {
+    if (raw_width <= 0 || raw_height <= 0 || (raw_channels != 1 && raw_channels != 3))
+      ThrowInput("{}: a raw video needs its frame size and channels (got {}x{}x{})", path.string(), raw_width,
+                 raw_height, raw_channels);
+    impl_->width = raw_width;
+    impl_->height = raw_height;
+    impl_->channels = raw_channels;
+    impl_->raw.open(path, std::ios::binary);
+    if (!impl_->raw) ThrowInput("{}: cannot open: {}", path.string(), std::strerror(errno));
+  } else {
+    impl_->OpenLibav();
+  }
+}
+
+VideoReader::~VideoReader() = default;
+
+bool VideoReader::Read(cv::Mat* frame) {
+  if (impl_->format) return impl_->ReadLibav(frame);
+  cv::Mat image(impl_->height, impl_->width, impl_->channels == 1 ? CV_8UC1 : CV_8UC3);
+  const std::streamsize bytes = static_cast<std::streamsize>(image.total() * image.elemSize());
+  impl_->raw.read(reinterpret_cast<char*>(image.data), bytes);
+  if (impl_->raw.gcount() != bytes) return false;  // end, or a partial last frame after a crash
+  *frame = image;
+  return true;
+}
+
+int VideoReader::width() const { return impl_->width; }
+int VideoReader::height() const { return impl_->height; }
+int VideoReader::channels() const { return impl_->channels; }
+
+int64_t CountVideoFrames(const fs::path& path, int raw_width, int raw_height, int raw_channels) {
+  if (path.extension() == ".raw") {
+    if (!fs::exists(path)) ThrowInput("{}: no such video file", path.string());
+    const int64_t frame_bytes = static_cast<int64_t>(raw_width) * raw_height * raw_channels;
+    if (frame_bytes <= 0) ThrowInput("{}: a raw video needs its frame size", path.string());
+    return static_cast<int64_t>(fs::file_size(path)) / frame_bytes;
+  }
+  VideoReader reader(path, raw_width, raw_height, raw_channels);
+  cv::Mat frame;
+  int64_t n = 0;
+  while (reader.Read(&frame)) ++n;
+  return n;
+}
+
+}  // namespace handrig
