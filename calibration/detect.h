@@ -1,0 +1,98 @@
+// Board detection in a camera's calibration footage or image folder: checkerboard (findChessboardCornersSB)
+// and ChArUco (OpenCV 4.6 contrib aruco), sub-pixel corners with ids, and a quality per detection.
+#pragma once
+
+#include <Eigen/Core>
+#include <opencv2/aruco/charuco.hpp>
+#include <opencv2/core.hpp>
+
+#include <cstdint>
+#include <filesystem>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "calibration/board.h"
+
+namespace handrig {
+
+struct DetectionQuality {
+  int corners = 0;
+  double coverage = 0;   // area of the corners' convex hull / image area
+  double sharpness = 0;  // variance of the Laplacian over the board's bounding box (low = blurred)
+};
+
+// The board's corners found in one image. `frame` is the frame group shared by all cameras.
+struct BoardDetection {
+  int64_t frame = 0;
+  std::vector<int> ids;                 // corner ids (BoardSpec numbering), ascending
+  std::vector<Eigen::Vector2d> pixels;  // OpenCV pixel convention
+  DetectionQuality quality;
+};
+
+// Everything detected in one camera.
+struct CameraDetections {
+  std::string camera;
+  int width = 0;
+  int height = 0;
+  int64_t frames_read = 0;
+  std::vector<BoardDetection> detections;       // in frame order
+  std::vector<std::string> unreadable;          // files or frames that could not be read, with the reason
+  std::vector<std::pair<int64_t, std::string>> rejected;  // frame, why the detection was dropped
+};
+
+struct DetectOptions {
+  int min_corners = 6;           // fewer corners than this: the detection is dropped
+  double min_sharpness = 0;      // Laplacian variance below this: dropped as blurred (0 keeps all)
+  int frame_step = 1;            // use every n-th frame of a video
+  int64_t max_frames = 0;        // per camera, 0 = all
+  void Check() const;            // InputError naming the field
+  nlohmann::json ToJson() const;
+};
+
+// Detects one board. Not thread-safe per instance; make one per thread.
+class BoardDetector {
+ public:
+  explicit BoardDetector(const BoardSpec& board);
+  // Gray or BGR image; nullopt when no corner is found.
+  std::optional<BoardDetection> Detect(const cv::Mat& image, int64_t frame) const;
+  const BoardSpec& board() const { return board_; }
+
+ private:
+  std::optional<BoardDetection> DetectCheckerboard(const cv::Mat& gray) const;
+  std::optional<BoardDetection> DetectCharuco(const cv::Mat& gray) const;
+
+  BoardSpec board_;
+  cv::Ptr<cv::aruco::Dictionary> dictionary_;
+  cv::Ptr<cv::aruco::CharucoBoard> charuco_;
+  cv::Ptr<cv::aruco::DetectorParameters> params_;
+};
+
+// Draws the board flat (white margin `margin_px`), `px_per_square` pixels per square, as OpenCV prints it.
+cv::Mat DrawBoard(const BoardSpec& board, int px_per_square, int margin_px);
+
+// Where a camera's calibration images come from: video segments (.mkv through OpenCV's FFmpeg backend,
+// or .raw headerless 8-bit frames of width x height) with optional sidecar CSVs that give each
+// position's frame group, or a folder of images (same file name across cameras = same moment).
+struct CameraSource {
+  std::string camera;
+  int width = 0;   // required for .raw; otherwise taken from the images
+  int height = 0;
+  std::vector<std::filesystem::path> videos;
+  std::vector<std::filesystem::path> sidecars;  // one per video, empty path = none (position = frame)
+  std::filesystem::path image_dir;
+};
+
+// Image files of a folder (png, jpg, jpeg, bmp, tif, tiff, pgm, ppm), sorted by name.
+std::vector<std::filesystem::path> ListImages(const std::filesystem::path& dir);
+
+// Detects the board in every camera, in parallel over cameras. Unreadable files are named in
+// `unreadable` and skipped; a missing folder or video is an InputError naming it.
+std::vector<CameraDetections> DetectAll(const std::vector<CameraSource>& sources, const BoardSpec& board,
+                                        const DetectOptions& options);
+
+// Quality figures of a detection (coverage and, when `gray` is non-empty, sharpness).
+DetectionQuality MeasureQuality(const std::vector<Eigen::Vector2d>& pixels, int width, int height,
+                                const cv::Mat& gray);
+
+}  // namespace handrig
