@@ -1,0 +1,59 @@
+#include "core/catalog_keypoints.h"
+
+#include "core/catalog_internal.h"
+
+namespace handrig {
+
+std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequence_id_t sequence,
+                                                    int64_t first_index, int64_t last_index,
+                                                    std::optional<KeypointSource> source) {
+  Statement st(catalog,
+               "SELECT k.frame_id, k.camera_id, k.source, k.points FROM frames f JOIN keypoints2d k "
+               "ON k.frame_id = f.frame_id WHERE f.sequence_id = ?1 AND f.frame_index BETWEEN ?2 AND ?3 "
+               "AND (?4 < 0 OR k.source = ?4) ORDER BY f.frame_index, k.camera_id, k.source");
+  st.Bind(1, sequence).Bind(2, first_index).Bind(3, last_index).Bind(4, source ? static_cast<int>(*source) : -1);
+  std::vector<Keypoints2dRow> out;
+  while (st.Step()) {
+    Keypoints2dRow r;
+    r.frame = frame_id_t(st.Int(0));
+    r.camera = camera_id_t(st.Int(1));
+    r.source = static_cast<KeypointSource>(st.Int(2));
+    st.BlobInto(3, r.points, "keypoints2d.points");
+    out.push_back(r);
+  }
+  return out;
+}
+
+int64_t DeleteKeypoints2dOfFrames(Catalog& catalog, std::span<const frame_id_t> frames, KeypointSource source) {
+  auto tx = catalog.Begin();
+  Statement st(catalog, "DELETE FROM keypoints2d WHERE frame_id = ?1 AND source = ?2");
+  int64_t deleted = 0;
+  for (frame_id_t f : frames) {
+    st.Bind(1, f).Bind(2, static_cast<int>(source)).Run();
+    deleted += sqlite3_changes64(catalog.handle());
+  }
+  tx.Commit();
+  return deleted;
+}
+
+int64_t DeleteViewScoresOfFrames(Catalog& catalog, std::span<const frame_id_t> frames) {
+  auto tx = catalog.Begin();
+  Statement st(catalog, "DELETE FROM view_scores WHERE frame_id = ?1");
+  int64_t deleted = 0;
+  for (frame_id_t f : frames) {
+    st.Bind(1, f).Run();
+    deleted += sqlite3_changes64(catalog.handle());
+  }
+  tx.Commit();
+  return deleted;
+}
+
+int64_t CountKeypoints2d(const Catalog& catalog, sequence_id_t sequence, KeypointSource source) {
+  Statement st(catalog,
+               "SELECT COUNT(*) FROM frames f JOIN keypoints2d k ON k.frame_id = f.frame_id "
+               "WHERE f.sequence_id = ?1 AND k.source = ?2");
+  st.Bind(1, sequence).Bind(2, static_cast<int>(source));
+  return st.Step() ? st.Int(0) : 0;
+}
+
+}  // namespace handrig
