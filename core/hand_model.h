@@ -146,15 +146,13 @@ void ShapedRest(const HandModel& model, const T* betas, T* rest_out) {
   }
 }
 
-// Poses shaped rest joints (MANO-21 rows, scalar R: double or T). Each joint rotates about its rest
-// position; the root (wrist) by `global_orient`, the 15 others by `hand_pose` (MANO order, axis-angle
-// relative to the parent, in the rest frame as MANO); then `translation` is added. Writes the 21 joints
-// in Mediapipe order (63 values, metres).
+// World transforms of the 16 MANO joints for shaped rest joints `rest` (MANO-21 rows; scalar R: double
+// or T): joint j maps a rest point x of its bone to rot[j]·(x - rest_j) + pos[j]. Each joint rotates
+// about its rest position; the root (wrist) by `global_orient`, the 15 others by `hand_pose` (MANO
+// order, axis-angle relative to the parent, in the rest frame as MANO). No translation.
 template <typename T, typename R>
-void PoseRest(const R* rest, const T* global_orient, const T* hand_pose, const T* translation, T* joints_out) {
+void PoseJointTransforms(const R* rest, const T* global_orient, const T* hand_pose, T (*rot)[9], T (*pos)[3]) {
   using namespace hand_model_internal;
-  T rot[kManoJoints][9];
-  T pos[kManoJoints][3];
   T local[9];
   AxisAngleToMatrix(global_orient, rot[0]);
   for (int a = 0; a < 3; ++a) pos[0][a] = T(rest[a]);
@@ -167,6 +165,16 @@ void PoseRest(const R* rest, const T* global_orient, const T* hand_pose, const T
     MatVec3(rot[p], offset, pos[j]);
     for (int a = 0; a < 3; ++a) pos[j][a] += pos[p][a];
   }
+}
+
+// Poses shaped rest joints (MANO-21 rows) with PoseJointTransforms, adds `translation`, and writes the
+// 21 joints in Mediapipe order (63 values, metres). Tips move rigidly with their distal joint.
+template <typename T, typename R>
+void PoseRest(const R* rest, const T* global_orient, const T* hand_pose, const T* translation, T* joints_out) {
+  using namespace hand_model_internal;
+  T rot[kManoJoints][9];
+  T pos[kManoJoints][3];
+  PoseJointTransforms(rest, global_orient, hand_pose, rot, pos);
   T mano21[kModelRows][3];
   for (int j = 0; j < kManoJoints; ++j) {
     for (int a = 0; a < 3; ++a) mano21[j][a] = pos[j][a] + translation[a];

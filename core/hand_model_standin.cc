@@ -1,7 +1,10 @@
 #include "core/hand_model_standin.h"
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <Eigen/SVD>
+
+#include <zip.h>
 
 #include <cmath>
 #include <numbers>
@@ -123,6 +126,202 @@ HandModel MakeStandinModel(Hand hand) {
   }
   model.Validate("stand-in model");
   return hand == Hand::kRight ? model : MirrorHandModel(model);
+}
+
+}  // namespace handrig
+
+namespace handrig {
+
+namespace {
+
+// One mesh vertex: (1 - t)·J_a + t·J_b + offset, skinned to up to two joints.
+struct VertexRecipe {
+  int row_a, row_b;
+  double t;
+  Eigen::Vector3d offset;  // metres, at the mean shape
+  int joint0;
+  double weight0;
+  int joint1;  // -1 when unused
+  double weight1;
+};
+
+constexpr int kFingerRing = 8;   // vertices per finger ring
+constexpr int kPalmRing = 12;    // vertices per palm (metacarpal) ring
+constexpr int kPalmRings = 6;    // rings per palm bone
+constexpr int kWristRing = 26;   // vertices per wrist disc ring
+constexpr double kPi = std::numbers::pi;
+
+Eigen::Vector3d RowOf(const std::array<double, kModelCoords>& rest, int row) {
+  return Eigen::Vector3d(rest[row * 3], rest[row * 3 + 1], rest[row * 3 + 2]);
+}
+
+}  // namespace
+
+HandMesh MakeStandinMesh(Hand hand) {
+  const HandModel model = MakeStandinModel(Hand::kRight);
+  const auto& rest = model.rest;
+  const Eigen::Vector3d palm_normal(0.0, -1.0, 0.0);
+  std::vector<VertexRecipe> recipes;
+  std::vector<int64_t> faces;
+  auto ring = [&](int a, int b, double t, double radius, int n, int j0, double w0, int j1, double w1) {
+    const Eigen::Vector3d d = (RowOf(rest, b) - RowOf(rest, a)).normalized();
+    const Eigen::Vector3d e1 = (palm_normal - palm_normal.dot(d) * d).normalized();
+    const Eigen::Vector3d e2 = d.cross(e1);
+    const int first = static_cast<int>(recipes.size());
+    for (int k = 0; k < n; ++k) {
+      const double phi = 2.0 * kPi * k / n;
+      recipes.push_back({a, b, t, radius * (std::cos(phi) * e1 + std::sin(phi) * e2), j0, w0, j1, w1});
+    }
+    return first;
+  };
+  auto strip = [&](int ring0, int ring1, int n) {
+    for (int k = 0; k < n; ++k) {
+      const int k1 = (k + 1) % n;
+      faces.insert(faces.end(), {ring0 + k, ring1 + k, ring1 + k1, ring0 + k, ring1 + k1, ring0 + k1});
+    }
+  };
+  // Wrist disc in the y-z plane: a centre vertex and two rings (the outer one is the wrist's regressor ring).
+  std::vector<int> wrist_ring;
+  {
+    const int centre = static_cast<int>(recipes.size());
+    recipes.push_back({0, 0, 0.0, Eigen::Vector3d::Zero(), 0, 1.0, -1, 0.0});
+    int rings[2];
+    for (int r = 0; r < 2; ++r) {
+      rings[r] = static_cast<int>(recipes.size());
+      const double radius = r == 0 ? 0.011 : 0.022;
+      for (int k = 0; k < kWristRing; ++k) {
+        const double phi = 2.0 * kPi * k / kWristRing;
+        recipes.push_back({0, 0, 0.0, radius * Eigen::Vector3d(0.0, std::cos(phi), std::sin(phi)), 0, 1.0, -1, 0.0});
+      }
+    }
+    for (int k = 0; k < kWristRing; ++k) faces.insert(faces.end(), {centre, rings[0] + (k + 1) % kWristRing, rings[0] + k});
+    strip(rings[0], rings[1], kWristRing);
+    for (int k = 0; k < kWristRing; ++k) wrist_ring.push_back(rings[1] + k);
+  }
+  // Palm bones from the wrist to the thumb CMC and the four MCPs: skinned to the wrist, blending into the
+  // finger's base joint over the last rings.
+  const int chains[5][4] = {{13, 14, 15, 16}, {1, 2, 3, 17}, {4, 5, 6, 18}, {10, 11, 12, 19}, {7, 8, 9, 20}};
+  for (const auto& chain : chains) {
+    int previous = -1;
+    for (int r = 1; r <= kPalmRings; ++r) {
+      const double t = static_cast<double>(r) / (kPalmRings + 1);
+      const double w_base = std::max(0.0, (t - 0.5) / 0.5) * 0.5;
+      const int first = ring(0, chain[0], t, 0.010, kPalmRing, 0, 1.0 - w_base, chain[0], w_base);
+      if (previous >= 0) strip(previous, first, kPalmRing);
+      previous = first;
+    }
+  }
+  // Finger bones: three rings per bone, the first centred on the bone's proximal joint (its regressor
+  // ring, skinned half to the parent bone), then the fingertip vertex skinned fully to the distal joint.
+  std::array<std::vector<int>, kManoJoints> joint_rings;
+  std::array<int, kFingertips> tips{};
+  for (int f = 0; f < 5; ++f) {
+    const auto& chain = chains[f];
+    const double scale = f == 0 ? 1.15 : f == 4 ? 0.85 : 1.0;
+    int previous = -1;
+    for (int s = 0; s < 3; ++s) {
+      const int a = chain[s], b = chain[s + 1];
+      const double radius = (0.009 - 0.001 * s) * scale;
+      for (int r = 0; r < 3; ++r) {
+        const double t = r / 3.0;
+        const int parent = kMano21Parent[a];
+        const int first = r == 0 ? ring(a, b, t, radius, kFingerRing, a, 0.5, parent, 0.5)
+                                  : ring(a, b, t, radius, kFingerRing, a, 1.0, -1, 0.0);
+        if (r == 0) {
+          for (int k = 0; k < kFingerRing; ++k) joint_rings[a].push_back(first + k);
+        }
+        if (previous >= 0) strip(previous, first, kFingerRing);
+        previous = first;
+      }
+    }
+    const int tip = static_cast<int>(recipes.size());
+    recipes.push_back({chain[2], chain[3], 1.0, Eigen::Vector3d::Zero(), chain[2], 1.0, -1, 0.0});
+    for (int k = 0; k < kFingerRing; ++k) faces.insert(faces.end(), {previous + k, tip, previous + (k + 1) % kFingerRing});
+    tips[f] = tip;
+  }
+  joint_rings[0] = wrist_ring;
+
+  HandMesh mesh;
+  mesh.name = "handrig-standin-mesh-right";
+  mesh.hand = Hand::kRight;
+  mesh.num_vertices = static_cast<int>(recipes.size());
+  HR_CHECK(mesh.num_vertices == 778, "stand-in mesh has {} vertices, expected MANO's 778", mesh.num_vertices);
+  const int V = mesh.num_vertices, B = model.num_betas;
+  mesh.num_betas = B;
+  mesh.v_template.assign(static_cast<size_t>(V) * 3, 0.0);
+  mesh.shapedirs.assign(static_cast<size_t>(V) * 3 * B, 0.0);
+  mesh.weights.assign(static_cast<size_t>(V) * kManoJoints, 0.0);
+  for (int v = 0; v < V; ++v) {
+    const VertexRecipe& r = recipes[v];
+    for (int a = 0; a < 3; ++a) {
+      mesh.v_template[v * 3 + a] = (1.0 - r.t) * rest[r.row_a * 3 + a] + r.t * rest[r.row_b * 3 + a] + r.offset[a];
+      for (int b = 0; b < B; ++b) {
+        mesh.shapedirs[(static_cast<size_t>(v) * 3 + a) * B + b] =
+            (1.0 - r.t) * model.shape_basis[(r.row_a * 3 + a) * B + b] + r.t * model.shape_basis[(r.row_b * 3 + a) * B + b];
+      }
+    }
+    mesh.weights[v * kManoJoints + r.joint0] += r.weight0;
+    if (r.joint1 >= 0 && r.weight1 > 0) mesh.weights[v * kManoJoints + r.joint1] += r.weight1;
+  }
+  mesh.j_regressor.assign(static_cast<size_t>(kManoJoints) * V, 0.0);
+  for (int j = 0; j < kManoJoints; ++j) {
+    HR_CHECK(!joint_rings[j].empty(), "joint {} has no regressor ring", j);
+    for (int v : joint_rings[j]) mesh.j_regressor[static_cast<size_t>(j) * V + v] = 1.0 / joint_rings[j].size();
+  }
+  mesh.faces = faces;
+  mesh.tip_vertex_ids = tips;
+  if (hand == Hand::kLeft) {
+    mesh.name = "handrig-standin-mesh-left";
+    mesh.hand = Hand::kLeft;
+    for (int v = 0; v < V; ++v) {
+      mesh.v_template[v * 3] = -mesh.v_template[v * 3];
+      for (int b = 0; b < B; ++b) mesh.shapedirs[(static_cast<size_t>(v) * 3) * B + b] *= -1.0;
+    }
+    // Mirroring turns the surface inside out; swapping two corners keeps the faces' winding outward.
+    for (size_t f = 0; f < mesh.faces.size(); f += 3) std::swap(mesh.faces[f + 1], mesh.faces[f + 2]);
+  }
+  mesh.Finalize(mesh.name);
+  return mesh;
+}
+
+namespace {
+
+// Sets every member's modification time to a fixed date so regenerated files are byte-identical.
+void FixZipTimestamps(const std::filesystem::path& path) {
+  int err = 0;
+  zip_t* zip = zip_open(path.c_str(), 0, &err);
+  if (zip == nullptr) ThrowInput("{}: cannot reopen the archive (libzip error {})", path.string(), err);
+  const time_t kFixed = 946684800;  // 2000-01-01T00:00:00Z
+  const zip_int64_t n = zip_get_num_entries(zip, 0);
+  for (zip_int64_t i = 0; i < n; ++i) {
+    if (zip_file_set_mtime(zip, static_cast<zip_uint64_t>(i), kFixed, 0) != 0) {
+      const std::string msg = zip_strerror(zip);
+      zip_discard(zip);
+      ThrowInput("{}: cannot set a member's time: {}", path.string(), msg);
+    }
+  }
+  if (zip_close(zip) != 0) {
+    const std::string msg = zip_strerror(zip);
+    zip_discard(zip);
+    ThrowInput("{}: cannot rewrite the archive: {}", path.string(), msg);
+  }
+}
+
+}  // namespace
+
+void WriteStandinFiles(const std::filesystem::path& dir) {
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) ThrowInput("{}: cannot create the folder: {}", dir.string(), ec.message());
+  for (Hand hand : {Hand::kRight, Hand::kLeft}) {
+    const std::string side(HandName(hand));
+    const auto model_path = dir / ("handrig_standin_" + side + ".npz");
+    const auto mesh_path = dir / ("handrig_standin_mesh_" + side + ".npz");
+    SaveHandModel(MakeStandinModel(hand), model_path);
+    WriteManoNpz(MakeStandinMesh(hand), mesh_path);
+    FixZipTimestamps(model_path);
+    FixZipTimestamps(mesh_path);
+  }
 }
 
 }  // namespace handrig

@@ -6,6 +6,7 @@
 #include <array>
 #include <vector>
 
+#include "core/hand_mesh.h"
 #include "core/hand_model.h"
 
 namespace handrig {
@@ -35,5 +36,16 @@ std::array<double, kModelCoords> StandinJoints(const std::array<double, kStandin
 // the factors' Jacobian (orthogonal columns in the 63-dimensional joint space, ordered by the standard
 // deviation σ_k they explain, so β ~ N(0, I) as MANO's). The left hand is the right mirrored in x.
 HandModel MakeStandinModel(Hand hand);
+
+// The full-mesh version of the same stand-in: 778 vertices on capsule surfaces around the 20 bones and a
+// wrist disc, each vertex an affine combination of two joints plus a fixed offset (so its blend shapes
+// are combinations of the joint basis rows), linear-blend skinning weights, a joint regressor averaging
+// a ring of vertices centred on each joint (so J_regressor·(v_template + shapedirs·β) = the compressed
+// joints exactly), and a vertex at each fingertip skinned fully to its distal joint.
+HandMesh MakeStandinMesh(Hand hand);
+
+// Writes the stand-in files (compressed and full mesh, both hands) into `dir`:
+// handrig_standin_{right,left}.npz and handrig_standin_mesh_{right,left}.npz. Bit-for-bit reproducible.
+void WriteStandinFiles(const std::filesystem::path& dir);
 
 }  // namespace handrig
