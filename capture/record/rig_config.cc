@@ -1,0 +1,199 @@
+#include "capture/record/rig_config.h"
+
+#include <toml++/toml.h>
+
+#include <cmath>
+#include <set>
+
+#include "capture/video_io.h"
+#include "core/catalog.h"
+#include "core/error.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+int64_t RigConfig::frames_per_segment() const {
+  return std::max<int64_t>(1, std::llround(segment_s * fps));
+}
+
+void RigConfig::Check() const {
+  CheckName(name, "rig.name");
+  if (sync != "software" && sync != "hardware" && sync != "free" && sync != "replay")
+    ThrowInput("rig.sync: '{}' is not software, hardware, free or replay", sync);
+  if (!(fps > 0) || fps > 1000) ThrowInput("rig.fps: {} must be in (0, 1000]", fps);
+  if (codec != "ffv1" && codec != "mjpeg" && codec != "raw") ThrowInput("output.codec: '{}' is not ffv1, mjpeg or raw", codec);
+  if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("output.mjpeg_quality: {} must be in 1..100", mjpeg_quality);
+  if (!(segment_s > 0)) ThrowInput("output.segment_s: {} must be positive", segment_s);
+  if (queue_frames < 2 || queue_frames > 100000) ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
+  if (!(stall_timeout_s > 0)) ThrowInput("rig.stall_timeout_s: {} must be positive", stall_timeout_s);
+  if (sync == "free" && sync_tolerance_ms >= 0 && sync_tolerance_ms * 1e-3 > period_s() / 2)
+    ThrowInput("rig.sync_tolerance_ms: {} ms exceeds half the frame period ({:.1f} ms): groups would overlap",
+               sync_tolerance_ms, period_s() * 500);
+  if (!(disk.min_free_mb >= 0)) ThrowInput("disk.min_free_mb: {} must be non-negative", disk.min_free_mb);
+  if (!(disk.max_used_percent > 0 && disk.max_used_percent <= 100))
+    ThrowInput("disk.max_used_percent: {} must be in (0, 100]", disk.max_used_percent);
+  if (cameras.empty()) ThrowInput("cameras: the rig has no cameras");
+  if (cameras.size() > 64) ThrowInput("cameras: {} cameras; a session holds at most 64", cameras.size());
+  std::set<std::string> names, ids;
+  for (const auto& c : cameras) {
+    CheckName(c.name, "camera '" + c.name + "': name");
+    c.Check();
+    if (!names.insert(c.name).second) ThrowInput("camera '{}': name appears twice", c.name);
+    if (c.backend != "synthetic" && c.backend != "replay" && !ids.insert(c.backend + ":" + c.id).second)
+      ThrowInput("camera '{}': id '{}' is used by another camera", c.name, c.id);
+    if (std::abs(c.fps - fps) > 1e-9) ThrowInput("camera '{}': fps {} differs from rig.fps {}", c.name, c.fps, fps);
+    const bool replay = c.backend == "replay";
+    if (replay != (sync == "replay"))
+      ThrowInput("camera '{}': backend '{}' needs rig.sync = {}", c.name, c.backend, replay ? "\"replay\"" : "software, hardware or free");
+    if (sync == "software" && (c.backend == "v4l2" || c.backend == "libcamera"))
+      ThrowInput("camera '{}': backend {} has no software trigger; use rig.sync = \"free\"", c.name, c.backend);
+    if (sync == "hardware" && c.backend != "aravis")
+      ThrowInput("camera '{}': backend {} has no hardware trigger input", c.name, c.backend);
+    if (codec == "mjpeg" && (c.width % 2 || c.height % 2))
+      ThrowInput("camera '{}': width/height {}x{} must be even for mjpeg", c.name, c.width, c.height);
+  }
+}
+
+namespace {
+
+struct Reader {
+  fs::path path;
+
+  [[noreturn]] void Fail(const std::string& where, const std::string& what) const {
+    ThrowInput("{}: {}: {}", path.string(), where, what);
+  }
+  void KnownKeys(const toml::table& t, const std::string& where, std::initializer_list<const char*> keys) const {
+    for (const auto& [key, value] : t) {
+      bool known = false;
+      for (const char* k : keys) known = known || key.str() == k;
+      if (!known) Fail(where, "unknown key '" + std::string(key.str()) + "'");
+    }
+  }
+  template <typename T>
+  void Get(const toml::table& t, const char* key, const std::string& where, T* out) const {
+    const toml::node* node = t.get(key);
+    if (!node) return;
+    if constexpr (std::is_same_v<T, std::string>) {
+      if (!node->is_string()) Fail(where + "." + key, "must be a string");
+      *out = *node->value<std::string>();
+    } else if constexpr (std::is_same_v<T, bool>) {
+      if (!node->is_boolean()) Fail(where + "." + key, "must be true or false");
+      *out = *node->value<bool>();
+    } else if constexpr (std::is_integral_v<T>) {
+      if (!node->is_integer()) Fail(where + "." + key, "must be an integer");
+      *out = static_cast<T>(*node->value<int64_t>());
+    } else {
+      if (!node->is_number()) Fail(where + "." + key, "must be a number");
+      *out = *node->value<double>();
+    }
+  }
+  void GetOpt(const toml::table& t, const char* key, const std::string& where, std::optional<double>* out) const {
+    if (!t.get(key)) return;
+    double v = 0;
+    Get(t, key, where, &v);
+    *out = v;
+  }
+  void Camera(const toml::table& t, const std::string& where, CameraSettings* c) const {
+    Get(t, "name", where, &c->name);
+    Get(t, "backend", where, &c->backend);
+    Get(t, "id", where, &c->id);
+    Get(t, "replay_camera", where, &c->replay_camera);
+    Get(t, "width", where, &c->width);
+    Get(t, "height", where, &c->height);
+    Get(t, "pixel_format", where, &c->pixel_format);
+    Get(t, "fps", where, &c->fps);
+    GetOpt(t, "exposure_us", where, &c->exposure_us);
+    GetOpt(t, "gain", where, &c->gain);
+    Get(t, "trigger_source", where, &c->trigger_source);
+    Get(t, "buffers", where, &c->buffers);
+    Get(t, "replay_paced", where, &c->replay_paced);
+  }
+};
+
+constexpr std::initializer_list<const char*> kCameraKeys = {
+    "name", "backend", "id", "replay_camera", "width", "height", "pixel_format", "fps", "exposure_us", "gain",
+    "trigger_source", "buffers", "replay_paced", "count"};
+
+}  // namespace
+
+RigConfig ReadRigConfig(const fs::path& path) {
+  if (!fs::exists(path)) ThrowInput("{}: no such rig config", path.string());
+  toml::table root;
+  try {
+    root = toml::parse_file(path.string());
+  } catch (const toml::parse_error& e) {
+    ThrowInput("{}:{}: {}", path.string(), e.source().begin.line, e.description());
+  }
+  Reader r{path};
+  r.KnownKeys(root, "top level", {"rig", "output", "disk", "defaults", "cameras"});
+  RigConfig config;
+  if (const auto* rig = root["rig"].as_table()) {
+    r.KnownKeys(*rig, "rig", {"name", "sync", "fps", "queue_frames", "sync_tolerance_ms", "stall_timeout_s"});
+    r.Get(*rig, "name", "rig", &config.name);
+    r.Get(*rig, "sync", "rig", &config.sync);
+    r.Get(*rig, "fps", "rig", &config.fps);
+    r.Get(*rig, "queue_frames", "rig", &config.queue_frames);
+    r.Get(*rig, "sync_tolerance_ms", "rig", &config.sync_tolerance_ms);
+    r.Get(*rig, "stall_timeout_s", "rig", &config.stall_timeout_s);
+  } else {
+    r.Fail("rig", "missing [rig] table");
+  }
+  if (const auto* out = root["output"].as_table()) {
+    r.KnownKeys(*out, "output", {"codec", "mjpeg_quality", "segment_s"});
+    r.Get(*out, "codec", "output", &config.codec);
+    r.Get(*out, "mjpeg_quality", "output", &config.mjpeg_quality);
+    r.Get(*out, "segment_s", "output", &config.segment_s);
+  }
+  if (const auto* disk = root["disk"].as_table()) {
+    r.KnownKeys(*disk, "disk", {"min_free_mb", "max_used_percent"});
+    r.Get(*disk, "min_free_mb", "disk", &config.disk.min_free_mb);
+    r.Get(*disk, "max_used_percent", "disk", &config.disk.max_used_percent);
+  }
+  CameraSettings defaults;
+  defaults.fps = config.fps;
+  if (const auto* d = root["defaults"].as_table()) {
+    r.KnownKeys(*d, "defaults", kCameraKeys);
+    if (d->get("name") || d->get("id") || d->get("count")) r.Fail("defaults", "name, id and count belong to a camera");
+    r.Camera(*d, "defaults", &defaults);
+  }
+  const toml::array* cameras = root["cameras"].as_array();
+  if (!cameras || cameras->empty()) r.Fail("cameras", "no [[cameras]] entries");
+  for (size_t i = 0; i < cameras->size(); ++i) {
+    const auto* t = (*cameras)[i].as_table();
+    std::string where = "cameras[" + std::to_string(i) + "]";
+    if (!t) r.Fail(where, "not a table");
+    if (const auto name = (*t)["name"].value<std::string>()) where = "camera '" + *name + "'";
+    r.KnownKeys(*t, where, kCameraKeys);
+    CameraSettings c = defaults;
+    r.Camera(*t, where, &c);
+    if (c.name.empty()) r.Fail(where, "name is required");
+    int count = 1;
+    r.Get(*t, "count", where, &count);
+    if (count < 1 || count > 64) r.Fail(where + ".count", std::to_string(count) + " must be within 1..64");
+    // count = N expands to N cameras: name00.., id00.. (ids get the same two-digit suffix).
+    for (int k = 0; k < count; ++k) {
+      CameraSettings ck = c;
+      if (count > 1) {
+        char suffix[8];
+        std::snprintf(suffix, sizeof(suffix), "%02d", k);
+        ck.name += suffix;
+        if (!ck.id.empty() && ck.backend != "replay") ck.id += suffix;
+      }
+      switch (config.sync == "software" ? 0 : config.sync == "hardware" ? 1 : 2) {
+        case 0: ck.trigger = "software"; break;
+        case 1: ck.trigger = "hardware"; break;
+        default: ck.trigger = "off"; break;
+      }
+      config.cameras.push_back(ck);
+    }
+  }
+  try {
+    config.Check();
+  } catch (const InputError& e) {
+    ThrowInput("{}: {}", path.string(), e.what());
+  }
+  return config;
+}
+
+}  // namespace handrig

@@ -1,0 +1,41 @@
+// The recorder's rig config (TOML, docs/recording.md): cameras, sync mode, output codec, segments, disk limits.
+#pragma once
+
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "capture/frame_source.h"
+
+namespace handrig {
+
+struct DiskLimits {
+  double min_free_mb = 1024;       // stop before free space falls below this
+  double max_used_percent = 95.0;  // or before the filesystem is this full
+};
+
+struct RigConfig {
+  std::string name = "rig";
+  std::string sync = "software";  // software | hardware | free | replay
+  double fps = 30.0;
+  std::string codec = "ffv1";     // ffv1 | mjpeg | raw
+  int mjpeg_quality = 90;
+  double segment_s = 60.0;        // time slice of each file
+  int queue_frames = 64;          // per-camera queue between acquisition and writer
+  double sync_tolerance_ms = -1;  // free run: a frame further than this from its group time is rejected;
+                                  // < 0: 0.45 period (nearest group)
+  double stall_timeout_s = 2.0;   // a camera silent this long while triggered is marked stopped
+  DiskLimits disk;
+  std::vector<CameraSettings> cameras;
+
+  double period_s() const { return 1.0 / fps; }
+  double tolerance_s() const { return sync_tolerance_ms >= 0 ? sync_tolerance_ms * 1e-3 : period_s() * 0.45; }
+  int64_t frames_per_segment() const;
+  void Check() const;  // InputError naming the key (and the camera)
+};
+
+// Parses and checks a rig config. Every error names the file, the camera (when it is one) and the key;
+// unknown keys are errors too (a typo must not silently fall back to a default).
+RigConfig ReadRigConfig(const std::filesystem::path& path);
+
+}  // namespace handrig
