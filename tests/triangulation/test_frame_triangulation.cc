@@ -156,7 +156,7 @@ TEST_CASE("a swapped view is detected, fixed and reported", "[triangulation]") {
   CHECK_FALSE(r.needs_review);
 }
 
-TEST_CASE("joints seen by too few views are flagged for review; view scores rank six views", "[triangulation]") {
+TEST_CASE("joints seen by too few views are flagged for review and view scores rank six views", "[triangulation]") {
   const Rig rig = TestRig(10);
   const auto cams = MakeTriangulationCameras(rig);
   NoiseModel clean;

@@ -1,0 +1,644 @@
+#include "triangulation/import_stage.h"
+
+#include <spdlog/spdlog.h>
+#include <tbb/global_control.h>
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <unordered_map>
+
+#include "core/catalog_keypoints.h"
+#include "core/cli.h"
+#include "core/error.h"
+#include "core/progress.h"
+#include "triangulation/frame_triangulation.h"
+#include "triangulation/json_scan.h"
+#include "triangulation/session_folder.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+void ImportOptions::Check() const {
+  if (input.empty() == detections.empty()) ThrowInput("give exactly one of --input SESSION_DIR and --detections DIR");
+  if (!detections.empty() && session.empty()) ThrowInput("--detections needs --session");
+  if (!session.empty()) CheckName(session, "--session");
+  if (!sequence.empty()) CheckName(sequence, "--sequence");
+  if (batch_frames < 1) ThrowInput("--batch-frames must be at least 1");
+  if (threads < 0) ThrowInput("--threads must not be negative");
+  if (handedness_check_every < 0) ThrowInput("--handedness-check-every must not be negative");
+}
+
+nlohmann::json ImportOptions::ToJson() const {
+  return {{"input", input},
+          {"detections", detections},
+          {"session", session},
+          {"sequence", sequence},
+          {"format", FormatName(format)},
+          {"handedness", handedness == Handedness::kSubject ? "subject" : "mirrored"},
+          {"match", match == FrameMatch::kIndex ? "index" : "timestamp"},
+          {"strict", strict},
+          {"batch_frames", batch_frames},
+          {"threads", threads},
+          {"handedness_check_every", handedness_check_every}};
+}
+
+namespace {
+
+// One detection to parse: a per-frame file, a JSON Lines line, or a CSV frame (already parsed).
+struct Unit {
+  int camera = 0;
+  std::string file;      // file name (per-frame) or the path of the JSON Lines / CSV file
+  int line = 0;          // JSON Lines / CSV line (0 for per-frame files)
+  int64_t name_frame = -1;  // frame index from the file name
+  std::string text;      // JSON Lines: the line
+  bool parsed = false;   // CSV: `view` is ready
+  ParsedView view;
+  std::string error;
+};
+
+enum class Layout { kFrameFiles, kJsonLines, kCsv };
+const char* LayoutName(Layout l) {
+  return l == Layout::kFrameFiles ? "per-frame files" : l == Layout::kJsonLines ? "json lines" : "csv";
+}
+
+struct CameraSource {
+  int camera = 0;
+  Layout layout = Layout::kFrameFiles;
+  fs::path path;  // folder (per-frame files) or file
+  std::vector<std::pair<int64_t, std::string>> frame_files;  // (frame index from the name, file name)
+};
+
+bool ParseFrameNumber(const std::string& stem, int64_t* out) {
+  if (stem.empty() || stem.size() > 12) return false;
+  int64_t v = 0;
+  for (char c : stem) {
+    if (c < '0' || c > '9') return false;
+    v = v * 10 + (c - '0');
+  }
+  *out = v;
+  return true;
+}
+
+std::string ReadWhole(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) ThrowInput("{}: cannot open", path.string());
+  std::string s;
+  in.seekg(0, std::ios::end);
+  s.resize(static_cast<size_t>(in.tellg()));
+  in.seekg(0);
+  in.read(s.data(), static_cast<std::streamsize>(s.size()));
+  if (!in) ThrowInput("{}: read failed", path.string());
+  return s;
+}
+
+struct Context {
+  const ImportOptions* options;
+  std::vector<CameraInfo> cameras;
+  std::vector<ParseContext> parse;  // per camera
+  std::vector<FrameInfo> frames;
+  std::unordered_map<int64_t, size_t> frame_of_index;  // frame index -> position in frames
+  std::vector<double> times;                           // sorted timestamps and their positions
+  std::vector<size_t> time_position;
+  double tolerance_s = 0;
+  std::optional<Rig> rig;
+  std::vector<TriangulationCamera> tri_cameras;
+};
+
+struct Stats {
+  int64_t units = 0, rows = 0, hands = 0, duplicate_labels = 0, dropped_hands = 0, malformed = 0, out_of_range = 0;
+  int64_t duplicates = 0, per_landmark_scores = 0, landmarks = 0, deleted = 0;
+  std::map<std::string, int64_t> formats;
+  std::vector<std::string> errors;  // the first 100
+  int64_t checked_views = 0, inconsistent_views = 0;
+  std::vector<int64_t> checked_per_camera, inconsistent_per_camera;
+  void Error(const std::string& e) {
+    if (errors.size() < 100) errors.push_back(e);
+  }
+};
+
+std::string Where(const CameraSource& src, const Unit& u) {
+  if (src.layout == Layout::kFrameFiles) return (src.path / u.file).string();
+  return fmt::format("{}:{}", src.path.string(), u.line);
+}
+
+// Parses the units in parallel (reading per-frame files on the way).
+void ParseUnits(const Context& ctx, const std::vector<CameraSource>& sources, std::vector<Unit>* units,
+                const std::vector<int>& source_of_unit) {
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, units->size(), 16), [&](const tbb::blocked_range<size_t>& r) {
+    JsonDocument doc;
+    std::string text, error;
+    for (size_t i = r.begin(); i < r.end(); ++i) {
+      Unit& u = (*units)[i];
+      if (u.parsed) continue;
+      const CameraSource& src = sources[source_of_unit[i]];
+      try {
+        const std::string* json = &u.text;
+        if (src.layout == Layout::kFrameFiles) {
+          text = ReadWhole(src.path / u.file);
+          json = &text;
+        }
+        if (!doc.Parse(*json, &error)) {
+          u.error = fmt::format("{}: {}", Where(src, u), error);
+          continue;
+        }
+        u.view = ParseDetectionJson(doc, ctx.parse[u.camera]);
+        u.parsed = true;
+      } catch (const InputError& e) {
+        u.error = fmt::format("{}: {}", Where(src, u), e.what());
+      }
+    }
+  });
+}
+
+}  // namespace
+
+nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
+  options.Check();
+  const auto start = std::chrono::steady_clock::now();
+  fs::path root;
+  std::string session_name = options.session;
+  std::optional<SessionFolder> folder;
+  if (!options.input.empty()) {
+    folder = ReadSessionFolder(options.input);
+    root = fs::path(options.input) / "detections";
+    if (session_name.empty()) session_name = folder->name;
+    if (!fs::is_directory(root)) ThrowInput("{}: no detections/ folder in the session", options.input);
+  } else {
+    root = options.detections;
+    if (!fs::is_directory(root)) ThrowInput("{}: not a folder", root.string());
+  }
+  const auto session = catalog.FindSession(session_name);
+  if (!session)
+    ThrowInput("{}: no session '{}' (register it first: handrig-synth or handrig-record replay)",
+               catalog.path().string(), session_name);
+  std::vector<SequenceInfo> sequences = catalog.Sequences(session->id);
+  std::optional<SequenceInfo> sequence;
+  for (const auto& s : sequences)
+    if (options.sequence.empty() ? sequences.size() == 1 : s.name == options.sequence) sequence = s;
+  if (!sequence) {
+    if (sequences.empty()) ThrowInput("session '{}' has no sequences (no frames to import into)", session->name);
+    if (options.sequence.empty())
+      ThrowInput("session '{}' has {} sequences: choose one with --sequence", session->name, sequences.size());
+    ThrowInput("--sequence: session '{}' has no sequence '{}'", session->name, options.sequence);
+  }
+
+  Context ctx;
+  ctx.options = &options;
+  ctx.cameras = catalog.Cameras(session->id);
+  std::unordered_map<std::string, int> camera_index;
+  for (size_t i = 0; i < ctx.cameras.size(); ++i) {
+    const CameraInfo& c = ctx.cameras[i];
+    camera_index[c.name] = static_cast<int>(i);
+    ParseContext p;
+    p.width = c.width;
+    p.height = c.height;
+    p.handedness = options.handedness;
+    p.format = options.format;
+    ctx.parse.push_back(p);
+  }
+  ctx.frames = catalog.Frames(sequence->id);
+  if (ctx.frames.empty()) ThrowInput("sequence '{}' has no frames", sequence->name);
+  for (size_t i = 0; i < ctx.frames.size(); ++i) ctx.frame_of_index[ctx.frames[i].index] = i;
+  if (options.match == FrameMatch::kTimestamp) {
+    std::vector<std::pair<double, size_t>> t;
+    for (size_t i = 0; i < ctx.frames.size(); ++i)
+      if (ctx.frames[i].timestamp_s) t.push_back({*ctx.frames[i].timestamp_s, i});
+    if (t.empty()) ThrowInput("--match timestamp: the frames of sequence '{}' have no timestamps", sequence->name);
+    std::sort(t.begin(), t.end());
+    for (auto& [time, pos] : t) {
+      ctx.times.push_back(time);
+      ctx.time_position.push_back(pos);
+    }
+    ctx.tolerance_s = 0.5 / (sequence->fps > 0 ? sequence->fps : 30.0);
+  }
+  if (options.handedness_check_every > 0 && catalog.LatestCalibration(session->id)) {
+    ctx.rig = catalog.LoadRig(session->id);
+    ctx.tri_cameras = MakeTriangulationCameras(*ctx.rig);
+  }
+
+  // Sources: <root>/<cam>/ (per-frame files; <root>/<cam>/<sequence>/ when present), <root>/<cam>.jsonl, <root>/<cam>.csv.
+  std::vector<CameraSource> sources;
+  std::vector<fs::directory_entry> entries;
+  for (const auto& e : fs::directory_iterator(root)) entries.push_back(e);
+  std::sort(entries.begin(), entries.end(), [](const auto& a, const auto& b) { return a.path() < b.path(); });
+  for (const auto& e : entries) {
+    const std::string name = e.path().filename().string();
+    if (name.empty() || name[0] == '.') continue;
+    CameraSource src;
+    std::string camera;
+    if (e.is_directory()) {
+      camera = name;
+      src.layout = Layout::kFrameFiles;
+      src.path = e.path();
+      if (fs::is_directory(e.path() / sequence->name)) src.path = e.path() / sequence->name;
+    } else {
+      const std::string ext = e.path().extension().string();
+      if (ext == ".jsonl" || ext == ".ndjson")
+        src.layout = Layout::kJsonLines;
+      else if (ext == ".csv")
+        src.layout = Layout::kCsv;
+      else
+        continue;  // notes, READMEs and the like
+      camera = e.path().stem().string();
+      src.path = e.path();
+    }
+    const auto it = camera_index.find(camera);
+    if (it == camera_index.end()) {
+      std::string known;
+      for (const auto& c : ctx.cameras) known += (known.empty() ? "" : ", ") + c.name;
+      ThrowInput("{}: unknown camera '{}': session '{}' has cameras {}", e.path().string(), camera, session->name,
+                 known);
+    }
+    src.camera = it->second;
+    if (src.layout == Layout::kFrameFiles) {
+      for (const auto& f : fs::directory_iterator(src.path)) {
+        if (!f.is_regular_file() || f.path().extension() != ".json") continue;
+        int64_t index = -1;
+        if (!ParseFrameNumber(f.path().stem().string(), &index))
+          ThrowInput("{}: the file name is not a frame number (expected NNNNNN.json)", f.path().string());
+        src.frame_files.push_back({index, f.path().filename().string()});
+      }
+      std::sort(src.frame_files.begin(), src.frame_files.end());
+    }
+    if (ctx.cameras[src.camera].width <= 0 || ctx.cameras[src.camera].height <= 0)
+      ThrowInput("camera '{}' has no image size in the catalogue: normalised coordinates cannot become pixels", camera);
+    sources.push_back(std::move(src));
+  }
+  for (size_t a = 0; a < sources.size(); ++a)
+    for (size_t b = 0; b < a; ++b)
+      if (sources[a].camera == sources[b].camera)
+        ThrowInput("{} and {}: two detection sources for camera '{}'", sources[b].path.string(),
+                   sources[a].path.string(), ctx.cameras[sources[a].camera].name);
+  if (sources.empty()) ThrowInput("{}: no detections (per-camera folders, .jsonl or .csv files)", root.string());
+
+  std::unique_ptr<tbb::global_control> threads;
+  if (options.threads > 0)
+    threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, options.threads);
+
+  // The whole import, as a function of whether it stores: strict mode runs it once without storing first.
+  auto run = [&](bool store, Stats* stats) {
+    stats->checked_per_camera.assign(ctx.cameras.size(), 0);
+    stats->inconsistent_per_camera.assign(ctx.cameras.size(), 0);
+    std::vector<std::vector<bool>> seen(ctx.cameras.size(), std::vector<bool>(ctx.frames.size(), false));
+    int64_t total = 0;  // per-frame files are counted; JSON Lines and CSV are assumed to cover every frame
+    for (const auto& s : sources)
+      total += s.layout == Layout::kFrameFiles ? s.frame_files.size() : ctx.frames.size();
+    std::unique_ptr<Progress> progress;
+    if (options.progress && store) progress = std::make_unique<Progress>("import " + sequence->name, total, "views");
+    bool deleted = false;
+
+    auto process = [&](std::vector<Unit>& units, const std::vector<int>& source_of_unit) {
+      ParseUnits(ctx, sources, &units, source_of_unit);
+      std::vector<Keypoints2dRow> rows;
+      rows.reserve(units.size());
+      std::vector<size_t> row_frame;  // position in ctx.frames of each row
+      std::vector<int> row_camera;    // camera index of each row
+      for (size_t i = 0; i < units.size(); ++i) {
+        Unit& u = units[i];
+        ++stats->units;
+        const CameraSource& src = sources[source_of_unit[i]];
+        if (!u.error.empty()) {
+          ++stats->malformed;
+          stats->Error(u.error);
+          continue;
+        }
+        // Which frame: by index (file name, "frame" member, or line order) or by timestamp.
+        std::optional<size_t> pos;
+        std::string what;
+        if (options.match == FrameMatch::kIndex) {
+          int64_t index = u.view.frame ? *u.view.frame : u.name_frame;
+          if (u.view.frame && u.name_frame >= 0 && *u.view.frame != u.name_frame) {
+            ++stats->malformed;
+            stats->Error(fmt::format("{}: frame {} inside, {} in the file name", Where(src, u), *u.view.frame,
+                                     u.name_frame));
+            continue;
+          }
+          if (index < 0) index = u.line - 1;  // JSON Lines without "frame": line n is frame n-1
+          const auto it = ctx.frame_of_index.find(index);
+          if (it != ctx.frame_of_index.end()) pos = it->second;
+          what = fmt::format("frame {}", index);
+        } else {
+          if (!u.view.timestamp_s) {
+            ++stats->malformed;
+            stats->Error(fmt::format("{}: --match timestamp but no timestamp_s/timestamp_ms", Where(src, u)));
+            continue;
+          }
+          const double t = *u.view.timestamp_s;
+          const auto it = std::lower_bound(ctx.times.begin(), ctx.times.end(), t);
+          double best = ctx.tolerance_s;
+          for (auto cand : {it, it == ctx.times.begin() ? it : it - 1}) {
+            if (cand == ctx.times.end()) continue;
+            if (std::abs(*cand - t) <= best) {
+              best = std::abs(*cand - t);
+              pos = ctx.time_position[cand - ctx.times.begin()];
+            }
+          }
+          what = fmt::format("timestamp {:.6f} s", t);
+        }
+        if (!pos) {
+          ++stats->out_of_range;
+          stats->Error(fmt::format("{}: {} is not in sequence '{}' (frames {}..{})", Where(src, u), what,
+                                   sequence->name, ctx.frames.front().index, ctx.frames.back().index));
+          continue;
+        }
+        if (seen[u.camera][*pos]) {
+          ++stats->duplicates;
+          stats->Error(fmt::format("{}: frame {} of camera '{}' was already imported from another line or file",
+                                   Where(src, u), ctx.frames[*pos].index, ctx.cameras[u.camera].name));
+          continue;
+        }
+        seen[u.camera][*pos] = true;
+        ++stats->formats[FormatName(u.view.format)];
+        stats->hands += u.view.hands;
+        stats->duplicate_labels += u.view.duplicate_labels;
+        stats->dropped_hands += u.view.dropped_hands;
+        stats->per_landmark_scores += u.view.per_landmark_scores;
+        stats->landmarks += u.view.hands * kJointsPerHand;
+        Keypoints2dRow row;
+        row.frame = ctx.frames[*pos].id;
+        row.camera = ctx.cameras[u.camera].id;
+        row.source = KeypointSource::kDetector;
+        row.points = u.view.points;
+        rows.push_back(row);
+        row_frame.push_back(*pos);
+        row_camera.push_back(u.camera);
+      }
+      // Handedness across views: triangulate every N-th frame and count the views the swap test flips.
+      if (ctx.rig) {
+        std::map<size_t, std::vector<ViewKeypoints>> by_frame;
+        for (size_t r = 0; r < rows.size(); ++r) {
+          if (ctx.frames[row_frame[r]].index % options.handedness_check_every != 0) continue;
+          by_frame[row_frame[r]].push_back({row_camera[r], &rows[r].points, nullptr});
+        }
+        std::vector<std::pair<size_t, std::vector<ViewKeypoints>>> work(by_frame.begin(), by_frame.end());
+        std::vector<FrameTriangulation> results(work.size());
+        FrameTriangulationOptions fo;
+        tbb::parallel_for(size_t(0), work.size(), [&](size_t i) {
+          std::sort(work[i].second.begin(), work[i].second.end(),
+                    [](const ViewKeypoints& a, const ViewKeypoints& b) { return a.view < b.view; });
+          if (work[i].second.size() >= 3)
+            results[i] = TriangulateFrame(*ctx.rig, ctx.tri_cameras, work[i].second, ctx.frames[work[i].first].index, fo);
+        });
+        for (size_t i = 0; i < work.size(); ++i) {
+          if (work[i].second.size() < 3) continue;
+          for (const auto& v : work[i].second) {
+            if (results[i].view_scores.empty()) break;
+            ++stats->checked_views;
+            ++stats->checked_per_camera[v.view];
+          }
+          for (int v : results[i].swapped_views) {
+            ++stats->inconsistent_views;
+            ++stats->inconsistent_per_camera[v];
+          }
+        }
+      }
+      if (store) {
+        std::vector<size_t> order(rows.size());
+        for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+        std::sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+          return rows[a].frame != rows[b].frame ? rows[a].frame < rows[b].frame : rows[a].camera < rows[b].camera;
+        });
+        std::vector<Keypoints2dRow> sorted;
+        sorted.reserve(rows.size());
+        for (size_t i : order) sorted.push_back(rows[i]);
+        auto tx = catalog.Begin();
+        if (!deleted) {
+          // Re-importing replaces the detector's rows of the sequence; manual rows are never touched.
+          stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
+          deleted = true;
+        }
+        catalog.PutKeypoints2d(sorted);
+        tx.Commit();
+        stats->rows += static_cast<int64_t>(sorted.size());
+      } else {
+        stats->rows += static_cast<int64_t>(rows.size());
+      }
+      if (progress) progress->Add(units.size());
+    };
+
+    // Per-frame files: all cameras together, frame-major, in batches of frames.
+    {
+      std::vector<std::pair<int64_t, int>> keys;  // (frame index, source)
+      for (size_t s = 0; s < sources.size(); ++s)
+        if (sources[s].layout == Layout::kFrameFiles)
+          for (const auto& f : sources[s].frame_files) keys.push_back({f.first, static_cast<int>(s)});
+      std::vector<size_t> next(sources.size(), 0);
+      std::sort(keys.begin(), keys.end());
+      size_t k = 0;
+      while (k < keys.size()) {
+        std::vector<Unit> units;
+        std::vector<int> source_of_unit;
+        const size_t limit = static_cast<size_t>(options.batch_frames) * std::max<size_t>(1, sources.size());
+        while (k < keys.size() && units.size() < limit) {
+          const int s = keys[k].second;
+          Unit u;
+          u.camera = sources[s].camera;
+          u.name_frame = keys[k].first;
+          u.file = sources[s].frame_files[next[s]++].second;
+          units.push_back(std::move(u));
+          source_of_unit.push_back(s);
+          ++k;
+        }
+        process(units, source_of_unit);
+      }
+    }
+    // JSON Lines: every camera's file read in lockstep, batch_frames lines from each per batch.
+    {
+      std::vector<int> jsonl;
+      std::vector<std::unique_ptr<std::ifstream>> streams;
+      std::vector<int> line_no;
+      for (size_t s = 0; s < sources.size(); ++s) {
+        if (sources[s].layout != Layout::kJsonLines) continue;
+        jsonl.push_back(static_cast<int>(s));
+        streams.push_back(std::make_unique<std::ifstream>(sources[s].path, std::ios::binary));
+        if (!*streams.back()) ThrowInput("{}: cannot open", sources[s].path.string());
+        line_no.push_back(0);
+      }
+      bool more = !jsonl.empty();
+      while (more) {
+        more = false;
+        std::vector<Unit> units;
+        std::vector<int> source_of_unit;
+        for (size_t i = 0; i < jsonl.size(); ++i) {
+          std::string line;
+          for (int n = 0; n < options.batch_frames && std::getline(*streams[i], line); ++n) {
+            ++line_no[i];
+            if (!line.empty() && line.back() == '\r') line.pop_back();
+            if (line.find_first_not_of(" \t") == std::string::npos) continue;
+            Unit u;
+            u.camera = sources[jsonl[i]].camera;
+            u.line = line_no[i];
+            u.text = std::move(line);
+            units.push_back(std::move(u));
+            source_of_unit.push_back(jsonl[i]);
+          }
+          if (*streams[i]) more = true;
+        }
+        if (!units.empty()) process(units, source_of_unit);
+      }
+    }
+    // CSV: one camera at a time (a CSV frame is many lines), in batches of frames.
+    for (size_t s = 0; s < sources.size(); ++s) {
+      if (sources[s].layout != Layout::kCsv) continue;
+      std::vector<CsvFrame> frames;
+      try {
+        frames = ParseDetectionCsv(ReadWhole(sources[s].path), ctx.parse[sources[s].camera]);
+      } catch (const InputError& e) {
+        ++stats->malformed;
+        stats->Error(fmt::format("{}: {}", sources[s].path.string(), e.what()));
+        continue;
+      }
+      for (size_t b = 0; b < frames.size(); b += options.batch_frames) {
+        std::vector<Unit> units;
+        std::vector<int> source_of_unit;
+        for (size_t f = b; f < std::min(frames.size(), b + options.batch_frames); ++f) {
+          Unit u;
+          u.camera = sources[s].camera;
+          u.line = frames[f].line;
+          u.view = frames[f].view;
+          u.parsed = true;
+          units.push_back(std::move(u));
+          source_of_unit.push_back(static_cast<int>(s));
+        }
+        process(units, source_of_unit);
+      }
+    }
+    if (store && !deleted) {
+      auto tx = catalog.Begin();
+      stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
+      tx.Commit();
+    }
+    if (progress) progress->Finish();
+  };
+
+  Stats stats;
+  if (options.strict) {
+    Stats check;
+    run(false, &check);
+    const int64_t bad = check.malformed + check.out_of_range + check.duplicates;
+    if (bad > 0) {
+      std::string list;
+      for (size_t i = 0; i < std::min<size_t>(check.errors.size(), 10); ++i) list += "\n  " + check.errors[i];
+      ThrowInput("--strict: {} malformed, {} out of range, {} duplicated of {} detections; nothing was stored:{}",
+                 check.malformed, check.out_of_range, check.duplicates, check.units, list);
+    }
+  }
+  run(true, &stats);
+  for (size_t i = 0; i < std::min<size_t>(stats.errors.size(), 20); ++i) spdlog::warn("skipped {}", stats.errors[i]);
+  if (stats.errors.size() > 20) spdlog::warn("... and more skipped inputs (see the summary)");
+
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  nlohmann::json cameras_json = nlohmann::json::object();
+  nlohmann::json mostly_swapped = nlohmann::json::array();
+  for (size_t c = 0; c < ctx.cameras.size(); ++c) {
+    if (stats.checked_per_camera[c] == 0) continue;
+    const double share = double(stats.inconsistent_per_camera[c]) / stats.checked_per_camera[c];
+    if (stats.inconsistent_per_camera[c] > 0) cameras_json[ctx.cameras[c].name] = share;
+    if (share > 0.5 && stats.checked_per_camera[c] >= 3) {
+      mostly_swapped.push_back(ctx.cameras[c].name);
+      spdlog::warn("camera '{}' labels the hands the other way round in {:.0f}% of the checked frames: is its image "
+                   "mirrored, or its --handedness convention different?",
+                   ctx.cameras[c].name, 100 * share);
+    }
+  }
+  nlohmann::json handedness_check = nullptr;
+  if (ctx.rig) {
+    handedness_check = {{"every_nth_frame", options.handedness_check_every},
+                        {"checked_views", stats.checked_views},
+                        {"inconsistent_views", stats.inconsistent_views},
+                        {"inconsistent_share_per_camera", cameras_json},
+                        {"cameras_mostly_swapped", mostly_swapped}};
+  }
+  std::string confidence_source = "none";
+  if (stats.landmarks > 0)
+    confidence_source = stats.per_landmark_scores == 0 ? "hand score"
+                        : stats.per_landmark_scores >= stats.landmarks ? "per-landmark"
+                                                                        : "mixed";
+  std::vector<std::string> layouts;
+  for (const auto& s : sources)
+    if (std::find(layouts.begin(), layouts.end(), LayoutName(s.layout)) == layouts.end())
+      layouts.push_back(LayoutName(s.layout));
+  nlohmann::json summary = {
+      {"session", session->name},
+      {"sequence", sequence->name},
+      {"root", root.string()},
+      {"layouts", layouts},
+      {"formats", stats.formats},
+      {"cameras_with_detections", sources.size()},
+      {"cameras", ctx.cameras.size()},
+      {"frames", ctx.frames.size()},
+      {"detections", stats.units},
+      {"rows_stored", stats.rows},
+      {"rows_replaced", stats.deleted},
+      {"hands", stats.hands},
+      {"duplicate_labels", stats.duplicate_labels},
+      {"dropped_hands", stats.dropped_hands},
+      {"malformed", stats.malformed},
+      {"out_of_range", stats.out_of_range},
+      {"duplicates", stats.duplicates},
+      {"skipped", stats.errors},
+      {"confidence_source", confidence_source},
+      {"handedness", options.handedness == Handedness::kSubject ? "subject" : "mirrored"},
+      {"handedness_check", handedness_check},
+      {"seconds", seconds},
+      {"frame_views_per_second", seconds > 0 ? stats.rows / seconds : 0.0}};
+  spdlog::info("import {}: {} rows from {} detections of {} cameras ({} malformed, {} out of range skipped), "
+               "{:.0f} frame-views/s",
+               sequence->name, stats.rows, stats.units, sources.size(), stats.malformed, stats.out_of_range,
+               seconds > 0 ? stats.rows / seconds : 0.0);
+  return summary;
+}
+
+int RunImport(int argc, char** argv) {
+  CLI::App app{"Imports 2D hand keypoints (Mediapipe, Mediapipe Tasks, OpenPose JSON, CSV) into the catalogue"};
+  CommonOptions common;
+  AddCommonOptions(app, &common);
+  ImportOptions o;
+  std::string format = "auto", handedness = "subject", match = "index";
+  bool quiet = false;
+  app.add_option("--input", o.input, "A session folder: its detections/<cam>/... are imported");
+  app.add_option("--detections", o.detections, "A folder of per-camera detections (<cam>/NNNNNN.json, <cam>.jsonl, <cam>.csv)");
+  app.add_option("--session", o.session, "Catalogue session (default with --input: the name in session.toml)");
+  app.add_option("--sequence", o.sequence, "Sequence (default: the session's only one)");
+  app.add_option("--format", format, "auto, mediapipe, tasks, openpose or csv")->capture_default_str();
+  app.add_option("--handedness", handedness, "What the labels mean: subject (the person's own hands) or mirrored")
+      ->check(CLI::IsMember({"subject", "mirrored"}))
+      ->capture_default_str();
+  app.add_option("--match", match, "Match frames by index or timestamp")
+      ->check(CLI::IsMember({"index", "timestamp"}))
+      ->capture_default_str();
+  app.add_flag("--strict", o.strict, "Stop at any malformed input (exit 1) and store nothing");
+  app.add_option("--batch-frames", o.batch_frames, "Frames per batch and transaction")->capture_default_str();
+  app.add_option("--threads", o.threads, "Worker threads (0: every core)")->capture_default_str();
+  app.add_option("--handedness-check-every", o.handedness_check_every,
+                 "Test the labels across views on every N-th frame (needs a calibration; 0: off)")
+      ->capture_default_str();
+  app.add_flag("--quiet", quiet, "No progress bar");
+  return RunStage(app, argc, argv, common, [&] {
+    o.format = ParseFormatName(format);
+    o.handedness = handedness == "mirrored" ? Handedness::kMirrored : Handedness::kSubject;
+    o.match = match == "timestamp" ? FrameMatch::kTimestamp : FrameMatch::kIndex;
+    o.progress = !quiet;
+    o.Check();
+    Catalog catalog(common.catalog, OpenMode::kReadWrite);
+    const std::string started = NowUtc();
+    const nlohmann::json summary = ImportKeypoints(catalog, o);
+    RunInfo run;
+    run.stage = "import";
+    run.session = catalog.FindSession(summary["session"].get<std::string>())->id;
+    run.started_at = started;
+    run.options_json = o.ToJson().dump();
+    run.summary_json = summary.dump();
+    catalog.AddRun(run);
+    WriteSummaryJson(common.summary_json, summary);
+    return 0;
+  });
+}
+
+}  // namespace handrig

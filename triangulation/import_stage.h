@@ -1,0 +1,39 @@
+// handrig-import: 2D detector output (Mediapipe legacy / Tasks JSON, OpenPose JSON, CSV; per-frame files or
+// JSON Lines per camera) -> keypoints2d rows of a catalogue sequence. docs/import.md.
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+#include <string>
+
+#include "core/catalog.h"
+#include "triangulation/keypoint_formats.h"
+
+namespace handrig {
+
+enum class FrameMatch { kIndex, kTimestamp };
+
+struct ImportOptions {
+  std::string input;       // a session folder (its detections/ are imported); or
+  std::string detections;  // a folder of per-camera detections (needs `session`)
+  std::string session;     // catalogue session (default with `input`: the name in its session.toml)
+  std::string sequence;    // default: the session's only sequence
+  KeypointFormat format = KeypointFormat::kAuto;
+  Handedness handedness = Handedness::kSubject;
+  FrameMatch match = FrameMatch::kIndex;
+  bool strict = false;           // any malformed input: exit 1, nothing stored
+  int batch_frames = 256;        // frames per batch (per camera for JSON Lines and CSV) and transaction
+  int threads = 0;               // 0: every core
+  int handedness_check_every = 10;  // triangulate every N-th frame to test the labels across views (0: off)
+  bool progress = true;
+  void Check() const;
+  nlohmann::json ToJson() const;
+};
+
+// Imports and returns the summary. Throws InputError for an unknown session, sequence or camera, and in
+// strict mode for any malformed input (before anything is stored).
+nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options);
+
+int RunImport(int argc, char** argv);
+
+}  // namespace handrig

@@ -1,0 +1,202 @@
+#include "triangulation/json_scan.h"
+
+#include <fmt/format.h>
+
+#include <charconv>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+namespace handrig {
+
+namespace {
+constexpr int kMaxDepth = 64;
+}
+
+const char* JsonKindName(JsonNode::Kind kind) {
+  switch (kind) {
+    case JsonNode::kNull: return "null";
+    case JsonNode::kFalse:
+    case JsonNode::kTrue: return "a boolean";
+    case JsonNode::kNumber: return "a number";
+    case JsonNode::kString: return "a string";
+    case JsonNode::kArray: return "an array";
+    case JsonNode::kObject: return "an object";
+  }
+  return "?";
+}
+
+std::pair<int, int> JsonDocument::Position(uint32_t offset) const {
+  int line = 1, column = 1;
+  for (size_t i = 0; i < offset && i < text_.size(); ++i) {
+    if (text_[i] == '\n') {
+      ++line;
+      column = 1;
+    } else {
+      ++column;
+    }
+  }
+  return {line, column};
+}
+
+bool JsonDocument::Fail(const char* reason) {
+  const auto [line, column] = Position(static_cast<uint32_t>(pos_));
+  if (pos_ >= text_.size())
+    *error_ = fmt::format("line {}, column {}: {} (the text ends here: truncated?)", line, column, reason);
+  else
+    *error_ = fmt::format("line {}, column {}: {}", line, column, reason);
+  return false;
+}
+
+bool JsonDocument::Parse(std::string_view text, std::string* error) {
+  text_ = text;
+  pos_ = 0;
+  error_ = error;
+  nodes_.clear();
+  uint32_t root = 0;
+  if (!Value(&root, 0)) return false;
+  SkipSpace();
+  if (pos_ != text_.size()) return Fail("unexpected text after the JSON value");
+  return true;
+}
+
+bool JsonDocument::StringToken(uint32_t* offset, uint32_t* length) {
+  // At the opening quote.
+  ++pos_;
+  const size_t start = pos_;
+  while (true) {
+    const void* hit = std::memchr(text_.data() + pos_, '"', text_.size() - pos_);
+    if (!hit) {
+      pos_ = text_.size();
+      return Fail("unterminated string");
+    }
+    const size_t quote = static_cast<const char*>(hit) - text_.data();
+    // Count the backslashes before the quote: an odd number escapes it.
+    size_t backslashes = 0;
+    while (quote - backslashes > start && text_[quote - backslashes - 1] == '\\') ++backslashes;
+    if (backslashes % 2 == 0) {
+      for (size_t i = start; i < quote; ++i)
+        if (static_cast<unsigned char>(text_[i]) < 0x20) {
+          pos_ = i;
+          return Fail("control character inside a string");
+        }
+      *offset = static_cast<uint32_t>(start);
+      *length = static_cast<uint32_t>(quote - start);
+      pos_ = quote + 1;
+      return true;
+    }
+    pos_ = quote + 1;
+  }
+}
+
+bool JsonDocument::Value(uint32_t* index, int depth) {
+  if (depth > kMaxDepth) return Fail("nested too deeply");
+  SkipSpace();
+  if (pos_ >= text_.size()) return Fail("a value is missing");
+  *index = static_cast<uint32_t>(nodes_.size());
+  nodes_.emplace_back();
+  nodes_[*index].offset = static_cast<uint32_t>(pos_);
+  const char c = text_[pos_];
+  auto literal = [&](const char* word, JsonNode::Kind kind, double number) {
+    const size_t n = std::strlen(word);
+    if (text_.compare(pos_, n, word) != 0) return Fail("invalid literal");
+    nodes_[*index].kind = kind;
+    nodes_[*index].number = number;
+    nodes_[*index].length = static_cast<uint32_t>(n);
+    pos_ += n;
+    return true;
+  };
+  switch (c) {
+    case '{':
+    case '[': {
+      const bool object = c == '{';
+      const char close = object ? '}' : ']';
+      nodes_[*index].kind = object ? JsonNode::kObject : JsonNode::kArray;
+      ++pos_;
+      SkipSpace();
+      if (pos_ < text_.size() && text_[pos_] == close) {
+        ++pos_;
+        return true;
+      }
+      uint32_t last = 0, count = 0;
+      while (true) {
+        SkipSpace();
+        uint32_t key_offset = 0, key_length = 0;
+        if (object) {
+          if (pos_ >= text_.size() || text_[pos_] != '"') return Fail("expected a member name in quotes");
+          if (!StringToken(&key_offset, &key_length)) return false;
+          SkipSpace();
+          if (pos_ >= text_.size() || text_[pos_] != ':') return Fail("expected ':' after the member name");
+          ++pos_;
+        }
+        uint32_t child = 0;
+        if (!Value(&child, depth + 1)) return false;
+        nodes_[child].key_offset = key_offset;
+        nodes_[child].key_length = key_length;
+        if (count == 0)
+          nodes_[*index].first = child;
+        else
+          nodes_[last].next = child;
+        last = child;
+        ++count;
+        SkipSpace();
+        if (pos_ >= text_.size()) return Fail(object ? "expected ',' or '}'" : "expected ',' or ']'");
+        if (text_[pos_] == ',') {
+          ++pos_;
+          continue;
+        }
+        if (text_[pos_] == close) {
+          ++pos_;
+          break;
+        }
+        return Fail(object ? "expected ',' or '}'" : "expected ',' or ']'");
+      }
+      nodes_[*index].count = count;
+      nodes_[*index].length = static_cast<uint32_t>(pos_ - nodes_[*index].offset);
+      return true;
+    }
+    case '"': {
+      uint32_t offset = 0, length = 0;
+      if (!StringToken(&offset, &length)) return false;
+      nodes_[*index].kind = JsonNode::kString;
+      nodes_[*index].offset = offset;
+      nodes_[*index].length = length;
+      return true;
+    }
+    case 't': return literal("true", JsonNode::kTrue, 1);
+    case 'f': return literal("false", JsonNode::kFalse, 0);
+    case 'n': return literal("null", JsonNode::kNull, 0);
+    case 'N': return literal("NaN", JsonNode::kNumber, std::numeric_limits<double>::quiet_NaN());
+    case 'I': return literal("Infinity", JsonNode::kNumber, std::numeric_limits<double>::infinity());
+    default: {
+      if (c == '-' && text_.compare(pos_, 9, "-Infinity") == 0)
+        return literal("-Infinity", JsonNode::kNumber, -std::numeric_limits<double>::infinity());
+      if (c != '-' && (c < '0' || c > '9')) return Fail("unexpected character");
+      double v = 0;
+      const char* begin = text_.data() + pos_;
+      const auto [end, ec] = std::from_chars(begin, text_.data() + text_.size(), v);
+      if (ec != std::errc() && ec != std::errc::result_out_of_range) return Fail("invalid number");
+      nodes_[*index].kind = JsonNode::kNumber;
+      nodes_[*index].number = v;
+      nodes_[*index].length = static_cast<uint32_t>(end - begin);
+      pos_ += end - begin;
+      return true;
+    }
+  }
+}
+
+const JsonNode* JsonDocument::Find(const JsonNode& object, std::string_view key) const {
+  if (object.kind != JsonNode::kObject) return nullptr;
+  for (uint32_t i = object.first; i; i = nodes_[i].next)
+    if (Key(nodes_[i]) == key) return &nodes_[i];
+  return nullptr;
+}
+
+std::vector<const JsonNode*> JsonDocument::Children(const JsonNode& n) const {
+  std::vector<const JsonNode*> out;
+  out.reserve(n.count);
+  for (uint32_t i = n.first; i; i = nodes_[i].next) out.push_back(&nodes_[i]);
+  return out;
+}
+
+}  // namespace handrig

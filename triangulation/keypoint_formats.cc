@@ -1,0 +1,412 @@
+#include "triangulation/keypoint_formats.h"
+
+#include <algorithm>
+#include <array>
+#include <charconv>
+#include <cmath>
+#include <limits>
+#include <map>
+
+#include <fmt/format.h>
+
+#include "core/error.h"
+#include "core/skeleton.h"
+
+namespace handrig {
+
+const char* FormatName(KeypointFormat format) {
+  switch (format) {
+    case KeypointFormat::kAuto: return "auto";
+    case KeypointFormat::kMediapipe: return "mediapipe";
+    case KeypointFormat::kTasks: return "tasks";
+    case KeypointFormat::kOpenPose: return "openpose";
+    case KeypointFormat::kCsv: return "csv";
+  }
+  return "?";
+}
+
+KeypointFormat ParseFormatName(const std::string& name) {
+  for (auto f : {KeypointFormat::kAuto, KeypointFormat::kMediapipe, KeypointFormat::kTasks, KeypointFormat::kOpenPose,
+                 KeypointFormat::kCsv})
+    if (name == FormatName(f)) return f;
+  ThrowInput("--format '{}': expected auto, mediapipe, tasks, openpose or csv", name);
+}
+
+namespace {
+
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+
+struct HandIn {
+  std::array<float, kJointsPerHand * 3> xyc;
+  double score = 1;
+  int label = -1;  // as written in the file: 0 "Left", 1 "Right"
+  std::string field;
+};
+
+int LabelOf(std::string_view label, const std::string& field) {
+  if (label == "Left" || label == "left" || label == "LEFT") return 0;
+  if (label == "Right" || label == "right" || label == "RIGHT") return 1;
+  ThrowInput("{}: label '{}' is neither Left nor Right", field, label);
+}
+
+double NumberOf(const JsonDocument& doc, const JsonNode& n, const std::string& field) {
+  if (n.kind != JsonNode::kNumber) ThrowInput("{}: expected a number, found {}", field, JsonKindName(n.kind));
+  if (!std::isfinite(n.number)) ThrowInput("{}: {} is not a finite number", field, doc.String(n));
+  return n.number;
+}
+
+const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key,
+                       const std::string& field, JsonNode::Kind kind) {
+  const JsonNode* n = doc.Find(object, key);
+  if (!n) ThrowInput("{}: member '{}' is missing", field, key);
+  if (n->kind != kind) ThrowInput("{}.{}: expected {}, found {}", field, key, JsonKindName(kind), JsonKindName(n->kind));
+  return *n;
+}
+
+double Confidence(double c, const std::string& field) {
+  if (!(c >= 0 && c <= 1)) ThrowInput("{}: confidence {} is outside [0, 1]", field, c);
+  return c;
+}
+
+// 21 landmark objects {x, y[, z][, score|visibility|presence]} in normalised coordinates.
+void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseContext& ctx, const std::string& field,
+                   HandIn* hand, int* per_landmark) {
+  if (array.kind != JsonNode::kArray) ThrowInput("{}: expected an array of landmarks", field);
+  if (array.count != kJointsPerHand) ThrowInput("{}: {} landmarks, expected {}", field, array.count, kJointsPerHand);
+  int j = 0;
+  for (uint32_t i = array.first; i; i = doc.node(i).next, ++j) {
+    const JsonNode& lm = doc.node(i);
+    const std::string f = fmt::format("{}[{}]", field, j);
+    if (lm.kind != JsonNode::kObject) ThrowInput("{}: expected a landmark object", f);
+    const JsonNode* x = doc.Find(lm, "x");
+    const JsonNode* y = doc.Find(lm, "y");
+    if (!x || !y) ThrowInput("{}: x or y is missing", f);
+    const double xn = NumberOf(doc, *x, f + ".x");
+    const double yn = NumberOf(doc, *y, f + ".y");
+    double c = std::numeric_limits<double>::quiet_NaN();
+    for (const char* key : {"score", "visibility", "presence"}) {
+      if (const JsonNode* s = doc.Find(lm, key)) {
+        c = Confidence(NumberOf(doc, *s, f + "." + key), f + "." + key);
+        ++*per_landmark;
+        break;
+      }
+    }
+    hand->xyc[j * 3] = static_cast<float>(xn * ctx.width - 0.5);
+    hand->xyc[j * 3 + 1] = static_cast<float>(yn * ctx.height - 0.5);
+    hand->xyc[j * 3 + 2] = static_cast<float>(c);  // NaN: the hand's score fills it in
+  }
+}
+
+// {index, score, label | category_name | categoryName | display_name | displayName}
+void ReadCategory(const JsonDocument& doc, const JsonNode& cat, const std::string& field, HandIn* hand) {
+  if (cat.kind != JsonNode::kObject) ThrowInput("{}: expected a classification object", field);
+  if (const JsonNode* s = doc.Find(cat, "score")) hand->score = Confidence(NumberOf(doc, *s, field + ".score"), field);
+  for (const char* key : {"label", "category_name", "categoryName", "display_name", "displayName"}) {
+    if (const JsonNode* l = doc.Find(cat, key)) {
+      if (l->kind != JsonNode::kString) ThrowInput("{}.{}: expected a string", field, key);
+      hand->label = LabelOf(doc.String(*l), field + "." + key);
+      return;
+    }
+  }
+  ThrowInput("{}: no label (label, category_name or categoryName)", field);
+}
+
+// Puts the hands into the two slots by label (after the convention), the higher score first.
+void Assign(std::vector<HandIn>& hands, const ParseContext& ctx, ParsedView* out) {
+  std::stable_sort(hands.begin(), hands.end(), [](const HandIn& a, const HandIn& b) { return a.score > b.score; });
+  std::array<bool, 2> used{};
+  for (HandIn& h : hands) {
+    int slot = ctx.handedness == Handedness::kMirrored ? 1 - h.label : h.label;
+    if (used[slot]) {
+      if (used[1 - slot]) {
+        ++out->dropped_hands;
+        continue;
+      }
+      slot = 1 - slot;
+      ++out->duplicate_labels;
+    }
+    used[slot] = true;
+    ++out->hands;
+    for (int j = 0; j < kJointsPerHand; ++j) {
+      float* p = &out->points[(slot * kJointsPerHand + j) * 3];
+      p[0] = h.xyc[j * 3];
+      p[1] = h.xyc[j * 3 + 1];
+      p[2] = std::isnan(h.xyc[j * 3 + 2]) ? static_cast<float>(h.score) : h.xyc[j * 3 + 2];
+      if (std::isnan(p[0]) || std::isnan(p[1])) p[0] = p[1] = p[2] = kNaN;
+    }
+  }
+}
+
+void ReadFrameFields(const JsonDocument& doc, const JsonNode& root, ParsedView* out) {
+  if (const JsonNode* f = doc.Find(root, "frame")) {
+    const double v = NumberOf(doc, *f, "frame");
+    if (v != std::floor(v) || v < 0) ThrowInput("frame: {} is not a frame index", doc.String(*f));
+    out->frame = static_cast<int64_t>(v);
+  }
+  if (const JsonNode* t = doc.Find(root, "timestamp_s")) out->timestamp_s = NumberOf(doc, *t, "timestamp_s");
+  if (const JsonNode* t = doc.Find(root, "timestamp_ms")) out->timestamp_s = NumberOf(doc, *t, "timestamp_ms") / 1000.0;
+}
+
+void ParseMediapipe(const JsonDocument& doc, const JsonNode& root, const ParseContext& ctx, ParsedView* out) {
+  std::vector<HandIn> hands;
+  const JsonNode* landmarks = doc.Find(root, "multi_hand_landmarks");
+  if (landmarks && landmarks->kind != JsonNode::kNull) {
+    if (landmarks->kind != JsonNode::kArray) ThrowInput("multi_hand_landmarks: expected an array");
+    const JsonNode* labels = doc.Find(root, "multi_handedness");
+    if (!labels || labels->kind != JsonNode::kArray)
+      ThrowInput("multi_handedness: missing; the hands cannot be told apart");
+    if (labels->count != landmarks->count)
+      ThrowInput("multi_handedness: {} entries for {} hands", labels->count, landmarks->count);
+    const auto lms = doc.Children(*landmarks);
+    const auto cls = doc.Children(*labels);
+    for (size_t h = 0; h < lms.size(); ++h) {
+      HandIn hand;
+      hand.field = fmt::format("multi_hand_landmarks[{}]", h);
+      if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", hand.field);
+      ReadLandmarks(doc, Member(doc, *lms[h], "landmark", hand.field, JsonNode::kArray), ctx, hand.field + ".landmark",
+                    &hand, &out->per_landmark_scores);
+      const std::string cf = fmt::format("multi_handedness[{}]", h);
+      if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", cf);
+      const JsonNode& classification = Member(doc, *cls[h], "classification", cf, JsonNode::kArray);
+      if (classification.count < 1) ThrowInput("{}.classification: empty", cf);
+      ReadCategory(doc, doc.node(classification.first), cf + ".classification[0]", &hand);
+      hands.push_back(hand);
+    }
+  }
+  Assign(hands, ctx, out);
+}
+
+void ParseTasks(const JsonDocument& doc, const JsonNode& root, const ParseContext& ctx, ParsedView* out) {
+  const char* lm_key = doc.Find(root, "hand_landmarks") ? "hand_landmarks" : "landmarks";
+  const JsonNode* landmarks = doc.Find(root, lm_key);
+  std::vector<HandIn> hands;
+  if (landmarks && landmarks->kind != JsonNode::kNull) {
+    if (landmarks->kind != JsonNode::kArray) ThrowInput("{}: expected an array", lm_key);
+    const char* hd_key = doc.Find(root, "handedness") ? "handedness" : "handednesses";
+    const JsonNode* labels = doc.Find(root, hd_key);
+    if (!labels || labels->kind != JsonNode::kArray) ThrowInput("handedness: missing; the hands cannot be told apart");
+    if (labels->count != landmarks->count)
+      ThrowInput("{}: {} entries for {} hands", hd_key, labels->count, landmarks->count);
+    const auto lms = doc.Children(*landmarks);
+    const auto cls = doc.Children(*labels);
+    for (size_t h = 0; h < lms.size(); ++h) {
+      HandIn hand;
+      hand.field = fmt::format("{}[{}]", lm_key, h);
+      ReadLandmarks(doc, *lms[h], ctx, hand.field, &hand, &out->per_landmark_scores);
+      const std::string cf = fmt::format("{}[{}]", hd_key, h);
+      if (cls[h]->kind != JsonNode::kArray || cls[h]->count < 1) ThrowInput("{}: expected a non-empty array", cf);
+      ReadCategory(doc, doc.node(cls[h]->first), cf + "[0]", &hand);
+      hands.push_back(hand);
+    }
+  }
+  Assign(hands, ctx, out);
+}
+
+void ParseOpenPose(const JsonDocument& doc, const JsonNode& root, const ParseContext& ctx, ParsedView* out) {
+  const JsonNode& people = Member(doc, root, "people", "(root)", JsonNode::kArray);
+  std::vector<std::vector<HandIn>> persons;
+  std::vector<double> totals;
+  int p = 0;
+  for (uint32_t i = people.first; i; i = doc.node(i).next, ++p) {
+    const JsonNode& person = doc.node(i);
+    const std::string pf = fmt::format("people[{}]", p);
+    if (person.kind != JsonNode::kObject) ThrowInput("{}: expected an object", pf);
+    std::vector<HandIn> hands;
+    double total = 0;
+    for (int label = 0; label < 2; ++label) {
+      const char* key = label == 0 ? "hand_left_keypoints_2d" : "hand_right_keypoints_2d";
+      const JsonNode* arr = doc.Find(person, key);
+      if (!arr || arr->kind == JsonNode::kNull || (arr->kind == JsonNode::kArray && arr->count == 0)) continue;
+      const std::string f = pf + "." + key;
+      if (arr->kind != JsonNode::kArray) ThrowInput("{}: expected an array", f);
+      if (arr->count != kJointsPerHand * 3) ThrowInput("{}: {} values, expected {}", f, arr->count, kJointsPerHand * 3);
+      HandIn hand;
+      hand.label = label;
+      hand.field = f;
+      int k = 0, present = 0;
+      double sum = 0;
+      for (uint32_t v = arr->first; v; v = doc.node(v).next, ++k)
+        hand.xyc[k] = static_cast<float>(NumberOf(doc, doc.node(v), fmt::format("{}[{}]", f, k)));
+      for (int j = 0; j < kJointsPerHand; ++j) {
+        float* q = &hand.xyc[j * 3];
+        if (q[0] == 0 && q[1] == 0 && q[2] == 0) {  // OpenPose writes zeros for a joint it did not find
+          q[0] = q[1] = q[2] = kNaN;
+          continue;
+        }
+        Confidence(q[2], fmt::format("{}[{}]", f, j * 3 + 2));
+        sum += q[2];
+        ++present;
+      }
+      if (present == 0) continue;
+      hand.score = sum / present;
+      total += sum;
+      ++out->per_landmark_scores;
+      hands.push_back(hand);
+    }
+    persons.push_back(std::move(hands));
+    totals.push_back(total);
+  }
+  if (persons.empty()) return;
+  // One subject per session: the most confident person; the others' hands are dropped (and counted).
+  const size_t best = std::max_element(totals.begin(), totals.end()) - totals.begin();
+  for (size_t i = 0; i < persons.size(); ++i)
+    if (i != best) out->dropped_hands += static_cast<int>(persons[i].size());
+  (void)ctx;
+  Assign(persons[best], ctx, out);
+}
+
+}  // namespace
+
+ParsedView ParseDetectionJson(const JsonDocument& doc, const ParseContext& ctx) {
+  ParsedView out;
+  out.points.fill(kNaN);
+  const JsonNode& root = doc.root();
+  if (root.kind != JsonNode::kObject) ThrowInput("(root): expected an object, found {}", JsonKindName(root.kind));
+  KeypointFormat format = ctx.format;
+  if (format == KeypointFormat::kAuto || format == KeypointFormat::kCsv) {
+    if (doc.Find(root, "people"))
+      format = KeypointFormat::kOpenPose;
+    else if (doc.Find(root, "hand_landmarks") || doc.Find(root, "landmarks"))
+      format = KeypointFormat::kTasks;
+    else
+      format = KeypointFormat::kMediapipe;  // also an empty result: {} is "no hands"
+  }
+  out.format = format;
+  ReadFrameFields(doc, root, &out);
+  switch (format) {
+    case KeypointFormat::kOpenPose: ParseOpenPose(doc, root, ctx, &out); break;
+    case KeypointFormat::kTasks: ParseTasks(doc, root, ctx, &out); break;
+    default: ParseMediapipe(doc, root, ctx, &out); break;
+  }
+  return out;
+}
+
+namespace {
+
+std::vector<std::string_view> SplitCsv(std::string_view line) {
+  std::vector<std::string_view> out;
+  size_t start = 0;
+  while (true) {
+    const size_t comma = line.find(',', start);
+    std::string_view cell = line.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start);
+    while (!cell.empty() && (cell.front() == ' ' || cell.front() == '\t')) cell.remove_prefix(1);
+    while (!cell.empty() && (cell.back() == ' ' || cell.back() == '\t' || cell.back() == '\r')) cell.remove_suffix(1);
+    out.push_back(cell);
+    if (comma == std::string_view::npos) break;
+    start = comma + 1;
+  }
+  return out;
+}
+
+double CsvNumber(std::string_view cell, int line, const char* column) {
+  double v = 0;
+  const auto [end, ec] = std::from_chars(cell.data(), cell.data() + cell.size(), v);
+  if (cell.empty() || ec != std::errc() || end != cell.data() + cell.size())
+    ThrowInput("line {}, column '{}': '{}' is not a number", line, column, cell);
+  if (!std::isfinite(v)) ThrowInput("line {}, column '{}': {} is not a finite number", line, column, cell);
+  return v;
+}
+
+int CsvJoint(std::string_view cell, int line) {
+  for (int j = 0; j < kJointsPerHand; ++j)
+    if (cell == JointName(static_cast<Joint>(j)) || cell == JointShortName(static_cast<Joint>(j))) return j;
+  const double v = CsvNumber(cell, line, "joint");
+  if (v != std::floor(v) || v < 0 || v >= kJointsPerHand)
+    ThrowInput("line {}, column 'joint': '{}' is not a joint (0..20 or a Mediapipe name)", line, cell);
+  return static_cast<int>(v);
+}
+
+}  // namespace
+
+std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContext& ctx) {
+  std::vector<CsvFrame> out;
+  int line_no = 0;
+  size_t pos = 0;
+  int col_frame = -1, col_time = -1, col_hand = -1, col_joint = -1, col_x = -1, col_y = -1, col_conf = -1;
+  size_t columns = 0;
+  std::map<std::pair<int64_t, double>, size_t> index;  // (frame, timestamp) -> position in out
+  while (pos < text.size()) {
+    size_t end = text.find('\n', pos);
+    const bool last_line = end == std::string_view::npos;
+    if (last_line) end = text.size();
+    std::string_view line = text.substr(pos, end - pos);
+    pos = end + 1;
+    ++line_no;
+    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+    if (line.empty() || line.front() == '#') continue;
+    const auto cells = SplitCsv(line);
+    if (columns == 0) {
+      columns = cells.size();
+      for (size_t c = 0; c < cells.size(); ++c) {
+        const std::string_view h = cells[c];
+        int* slot = h == "frame" ? &col_frame : h == "timestamp_s" ? &col_time : h == "hand" ? &col_hand
+                  : h == "joint" ? &col_joint : h == "x" ? &col_x : h == "y" ? &col_y
+                  : h == "confidence" ? &col_conf : nullptr;
+        if (!slot) ThrowInput("line 1: unknown column '{}' (the header is {})", h, kCsvHeader);
+        *slot = static_cast<int>(c);
+      }
+      if ((col_frame < 0 && col_time < 0) || col_hand < 0 || col_joint < 0 || col_x < 0 || col_y < 0)
+        ThrowInput("line 1: the header needs frame (or timestamp_s), hand, joint, x and y (got '{}')", line);
+      continue;
+    }
+    if (cells.size() != columns) {
+      ThrowInput("line {}: {} cells, the header has {}{}", line_no, cells.size(), columns,
+                 last_line ? " (truncated last line?)" : "");
+    }
+    int64_t frame = -1;
+    double time = std::numeric_limits<double>::quiet_NaN();
+    if (col_frame >= 0) {
+      const double f = CsvNumber(cells[col_frame], line_no, "frame");
+      if (f != std::floor(f) || f < 0) ThrowInput("line {}, column 'frame': '{}' is not a frame index", line_no, cells[col_frame]);
+      frame = static_cast<int64_t>(f);
+    }
+    if (col_time >= 0) time = CsvNumber(cells[col_time], line_no, "timestamp_s");
+    const std::string_view hand_cell = cells[col_hand];
+    int label;
+    if (hand_cell == "left" || hand_cell == "Left" || hand_cell == "L")
+      label = 0;
+    else if (hand_cell == "right" || hand_cell == "Right" || hand_cell == "R")
+      label = 1;
+    else
+      ThrowInput("line {}, column 'hand': '{}' is neither left nor right", line_no, hand_cell);
+    const int joint = CsvJoint(cells[col_joint], line_no);
+    const double x = CsvNumber(cells[col_x], line_no, "x");
+    const double y = CsvNumber(cells[col_y], line_no, "y");
+    double c = 1.0;
+    if (col_conf >= 0 && !cells[col_conf].empty()) {
+      c = CsvNumber(cells[col_conf], line_no, "confidence");
+      if (!(c >= 0 && c <= 1)) ThrowInput("line {}, column 'confidence': {} is outside [0, 1]", line_no, c);
+    }
+    const auto key = std::make_pair(frame, std::isnan(time) ? -1.0 : time);
+    auto it = index.find(key);
+    if (it == index.end()) {
+      CsvFrame f;
+      f.view.points.fill(kNaN);
+      f.view.format = KeypointFormat::kCsv;
+      if (frame >= 0) f.view.frame = frame;
+      if (!std::isnan(time)) f.view.timestamp_s = time;
+      f.line = line_no;
+      it = index.emplace(key, out.size()).first;
+      out.push_back(f);
+    }
+    ParsedView& v = out[it->second].view;
+    const int slot = ctx.handedness == Handedness::kMirrored ? 1 - label : label;
+    float* p = &v.points[(slot * kJointsPerHand + joint) * 3];
+    if (!std::isnan(p[0])) ThrowInput("line {}: {} {} {} appears twice in this frame", line_no, hand_cell, "joint", joint);
+    p[0] = static_cast<float>(x);
+    p[1] = static_cast<float>(y);
+    p[2] = static_cast<float>(c);
+    ++v.per_landmark_scores;
+  }
+  if (columns == 0) ThrowInput("line 1: the header is missing (expected {})", kCsvHeader);
+  for (CsvFrame& f : out) {
+    for (int h = 0; h < kHands; ++h) {
+      bool any = false;
+      for (int j = 0; j < kJointsPerHand; ++j) any |= !std::isnan(f.view.points[(h * kJointsPerHand + j) * 3]);
+      f.view.hands += any;
+    }
+  }
+  return out;
+}
+
+}  // namespace handrig

@@ -1,0 +1,376 @@
+#include "triangulation/triangulate_stage.h"
+
+#include <spdlog/spdlog.h>
+#include <tbb/global_control.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_pipeline.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <unordered_map>
+
+#include "core/catalog_keypoints.h"
+#include "core/cli.h"
+#include "core/error.h"
+#include "core/progress.h"
+
+namespace handrig {
+
+namespace {
+const char* MethodName(TriangulationMethod m) { return m == TriangulationMethod::kRobust ? "robust" : "dlt"; }
+}  // namespace
+
+void TriangulateOptions::Check() const {
+  if (session.empty()) ThrowInput("--session is required");
+  CheckName(session, "--session");
+  if (!sequence.empty()) CheckName(sequence, "--sequence");
+  if (calibration_version && *calibration_version < 1) ThrowInput("--calibration must be a version >= 1");
+  frame.Check();
+  temporal.Check(1e9);  // the cutoff is checked against each sequence's frame rate later
+  if (batch_frames < 1) ThrowInput("--batch-frames must be at least 1");
+  if (threads < 0) ThrowInput("--threads must not be negative");
+}
+
+nlohmann::json TriangulateOptions::ToJson() const {
+  const auto& r = frame.robust;
+  return {{"session", session},
+          {"sequence", sequence},
+          {"calibration_version", calibration_version ? nlohmann::json(*calibration_version) : nlohmann::json()},
+          {"method", MethodName(frame.method)},
+          {"min_confidence", frame.min_confidence},
+          {"threshold_px", r.threshold_px},
+          {"min_views", r.min_views},
+          {"max_hypotheses", r.max_hypotheses},
+          {"ransac_confidence", r.confidence},
+          {"min_angle_deg", r.min_angle_deg},
+          {"refine_rounds", r.refine_rounds},
+          {"max_iterations", r.max_iterations},
+          {"swap_test", frame.swap_test},
+          {"review_min_views", frame.review_min_views},
+          {"review_error_px", frame.review_error_px},
+          {"use_manual", frame.use_manual},
+          {"ranked_views", frame.ranked_views},
+          {"seed", frame.seed},
+          {"fill_gaps", temporal.max_gap_frames},
+          {"cutoff_hz", temporal.cutoff_hz},
+          {"batch_frames", batch_frames},
+          {"threads", threads}};
+}
+
+namespace {
+
+struct Batch {
+  std::vector<FrameInfo> frames;
+  std::vector<Keypoints2dRow> rows;
+  std::vector<std::vector<ViewKeypoints>> views;  // per frame
+  std::vector<FrameTriangulation> results;
+};
+
+struct Totals {
+  int64_t frames = 0, joints_measured = 0, joints_review = 0, frames_review = 0, swaps = 0, hypotheses = 0;
+  int64_t views_used = 0, rows_2d = 0, manual_rows = 0;
+  std::vector<int64_t> swaps_per_camera;
+  nlohmann::json swapped_views = nlohmann::json::array();  // [frame_index, camera], the first 1000
+  std::vector<float> errors;                               // a sample of joint errors for the quantiles
+};
+
+double Quantile(std::vector<float> v, double q) {
+  if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
+  const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1) + 0.5));
+  std::nth_element(v.begin(), v.begin() + k, v.end());
+  return v[k];
+}
+
+nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequence, const Rig& rig,
+                                   const std::vector<TriangulationCamera>& cameras,
+                                   const std::vector<camera_id_t>& camera_ids,
+                                   const std::unordered_map<int64_t, int>& camera_index,
+                                   const TriangulateOptions& options, Totals* totals) {
+  options.temporal.Check(sequence.fps);
+  const std::vector<FrameInfo> frames = catalog.Frames(sequence.id);
+  const auto start = std::chrono::steady_clock::now();
+  std::unique_ptr<Progress> progress;
+  if (options.progress && !frames.empty())
+    progress = std::make_unique<Progress>("triangulate " + sequence.name, frames.size(), "frames");
+
+  const bool temporal = options.temporal.enabled();
+  std::vector<Keypoints3dRow> kept_rows;  // the temporal stage needs the whole sequence
+  std::mutex catalog_mutex;               // the read and write stages share one connection
+  size_t next = 0;
+  const std::string method = std::string(MethodName(options.frame.method)) + (options.frame.swap_test ? "+swap" : "");
+  Totals seq;
+  seq.swaps_per_camera.assign(rig.size(), 0);
+
+  tbb::parallel_pipeline(
+      3,
+      tbb::make_filter<void, std::shared_ptr<Batch>>(
+          tbb::filter_mode::serial_in_order,
+          [&](tbb::flow_control& fc) -> std::shared_ptr<Batch> {
+            if (next >= frames.size()) {
+              fc.stop();
+              return nullptr;
+            }
+            auto batch = std::make_shared<Batch>();
+            const size_t end = std::min(frames.size(), next + options.batch_frames);
+            batch->frames.assign(frames.begin() + next, frames.begin() + end);
+            next = end;
+            {
+              std::lock_guard lock(catalog_mutex);
+              batch->rows = Keypoints2dOfFrameRange(catalog, sequence.id, batch->frames.front().index,
+                                                    batch->frames.back().index, std::nullopt);
+            }
+            std::unordered_map<int64_t, size_t> position;
+            for (size_t i = 0; i < batch->frames.size(); ++i) position[batch->frames[i].id.value] = i;
+            batch->views.resize(batch->frames.size());
+            for (const Keypoints2dRow& row : batch->rows) {
+              const auto f = position.find(row.frame.value);
+              const auto c = camera_index.find(row.camera.value);
+              HR_CHECK(f != position.end(), "keypoints2d row of frame {} outside the batch", row.frame.value);
+              HR_CHECK(c != camera_index.end(), "keypoints2d row of camera {} outside the session", row.camera.value);
+              auto& views = batch->views[f->second];
+              if (views.empty() || views.back().view != c->second) views.push_back({c->second, nullptr, nullptr});
+              if (row.source == KeypointSource::kDetector)
+                views.back().detector = &row.points;
+              else
+                views.back().manual = &row.points;
+            }
+            return batch;
+          }) &
+          tbb::make_filter<std::shared_ptr<Batch>, std::shared_ptr<Batch>>(
+              tbb::filter_mode::parallel,
+              [&](std::shared_ptr<Batch> batch) {
+                batch->results.resize(batch->frames.size());
+                tbb::parallel_for(size_t(0), batch->frames.size(), [&](size_t i) {
+                  batch->results[i] =
+                      TriangulateFrame(rig, cameras, batch->views[i], batch->frames[i].index, options.frame);
+                });
+                return batch;
+              }) &
+          tbb::make_filter<std::shared_ptr<Batch>, void>(
+              tbb::filter_mode::serial_in_order, [&](std::shared_ptr<Batch> batch) {
+                std::vector<Keypoints3dRow> rows;
+                std::vector<ViewScore> scores;
+                std::vector<frame_id_t> ids;
+                rows.reserve(batch->frames.size());
+                for (size_t i = 0; i < batch->frames.size(); ++i) {
+                  const FrameTriangulation& r = batch->results[i];
+                  Keypoints3dRow row;
+                  row.frame = batch->frames[i].id;
+                  row.joints = r.joints;
+                  row.flags = r.flags;
+                  row.inliers = r.inliers;
+                  row.method = method;
+                  rows.push_back(row);
+                  ids.push_back(row.frame);
+                  for (const ViewScoreResult& s : r.view_scores)
+                    scores.push_back(
+                        {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
+                  ++seq.frames;
+                  seq.joints_measured += r.joints_measured;
+                  seq.joints_review += r.joints_review;
+                  seq.frames_review += r.needs_review;
+                  seq.hypotheses += r.hypotheses;
+                  seq.swaps += r.swapped_views.size();
+                  for (int v : r.swapped_views) {
+                    ++seq.swaps_per_camera[v];
+                    if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
+                      seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
+                  }
+                  for (int j = 0; j < kFrameJoints; ++j) {
+                    if (!(r.flags[j] & kJointMeasured)) continue;
+                    seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
+                    seq.errors.push_back(r.joints[j * 5 + 3]);
+                  }
+                }
+                for (const auto& vk : batch->views)
+                  for (const auto& v : vk) {
+                    seq.rows_2d += v.detector != nullptr;
+                    seq.manual_rows += v.manual != nullptr;
+                  }
+                {
+                  std::lock_guard lock(catalog_mutex);
+                  auto tx = catalog.Begin();
+                  DeleteViewScoresOfFrames(catalog, ids);
+                  if (!temporal) catalog.PutKeypoints3d(rows);
+                  catalog.PutViewScores(scores);
+                  for (size_t i = 0; i < ids.size(); ++i) {
+                    if (batch->frames[i].needs_review != batch->results[i].needs_review)
+                      catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
+                  }
+                  tx.Commit();
+                }
+                if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
+                if (progress) progress->Add(batch->frames.size());
+              }));
+  if (progress) progress->Finish();
+
+  nlohmann::json temporal_json = nullptr;
+  if (temporal) {
+    std::vector<int64_t> index;
+    for (const FrameInfo& f : frames) index.push_back(f.index);
+    const TemporalSummary t = ApplyTemporal(index, sequence.fps, options.temporal, &kept_rows);
+    for (size_t b = 0; b < kept_rows.size(); b += options.batch_frames) {
+      const size_t n = std::min<size_t>(options.batch_frames, kept_rows.size() - b);
+      catalog.PutKeypoints3d(std::span(kept_rows).subspan(b, n));
+    }
+    temporal_json = {{"joints_filled", t.joints_filled},
+                     {"joints_smoothed", t.joints_smoothed},
+                     {"segments_too_short", t.segments_too_short}};
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  nlohmann::json swaps_per_camera = nlohmann::json::object();
+  for (int v = 0; v < rig.size(); ++v)
+    if (seq.swaps_per_camera[v]) swaps_per_camera[rig.cameras[v].name] = seq.swaps_per_camera[v];
+  const int64_t joints = seq.frames * kFrameJoints;
+  nlohmann::json out = {
+      {"sequence", sequence.name},
+      {"frames", seq.frames},
+      {"rows_2d", seq.rows_2d},
+      {"manual_rows", seq.manual_rows},
+      {"joints", joints},
+      {"joints_measured", seq.joints_measured},
+      {"joints_review", seq.joints_review},
+      {"frames_needs_review", seq.frames_review},
+      {"swapped_views", seq.swaps},
+      {"swaps_per_camera", swaps_per_camera},
+      {"mean_views_per_joint", seq.joints_measured ? double(seq.views_used) / seq.joints_measured : 0.0},
+      {"hypotheses_per_joint", seq.joints_measured ? double(seq.hypotheses) / seq.joints_measured : 0.0},
+      {"error_px", {{"median", Quantile(seq.errors, 0.5)}, {"p95", Quantile(seq.errors, 0.95)}}},
+      {"temporal", temporal_json},
+      {"seconds", seconds},
+      {"joints_per_second", seconds > 0 ? joints / seconds : 0.0}};
+  spdlog::info("{}: {} frames, {}/{} joints measured, {} need review ({} frames), {} swapped views fixed, "
+               "median error {:.2f} px, {:.0f} joints/s",
+               sequence.name, seq.frames, seq.joints_measured, joints, seq.joints_review, seq.frames_review,
+               seq.swaps, Quantile(seq.errors, 0.5), seconds > 0 ? joints / seconds : 0.0);
+  totals->frames += seq.frames;
+  totals->joints_measured += seq.joints_measured;
+  totals->joints_review += seq.joints_review;
+  totals->frames_review += seq.frames_review;
+  totals->swaps += seq.swaps;
+  for (auto& s : seq.swapped_views) totals->swapped_views.push_back(s);
+  return out;
+}
+
+}  // namespace
+
+nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& options) {
+  options.Check();
+  const auto session = catalog.FindSession(options.session);
+  if (!session) ThrowInput("{}: no session '{}'", catalog.path().string(), options.session);
+  std::optional<calibration_id_t> calibration;
+  if (options.calibration_version) {
+    for (const auto& c : catalog.Calibrations(session->id))
+      if (c.version == *options.calibration_version) calibration = c.id;
+    if (!calibration) ThrowInput("--calibration: session '{}' has no calibration version {}", session->name,
+                                 *options.calibration_version);
+  }
+  const Rig rig = catalog.LoadRig(session->id, calibration);
+  rig.Check();
+  if (rig.size() > 64) ThrowInput("session '{}' has {} cameras; inlier masks hold 64", session->name, rig.size());
+  const std::vector<CameraInfo> camera_infos = catalog.Cameras(session->id);
+  std::vector<camera_id_t> camera_ids;
+  std::unordered_map<int64_t, int> camera_index;
+  for (size_t i = 0; i < camera_infos.size(); ++i) {
+    camera_ids.push_back(camera_infos[i].id);
+    camera_index[camera_infos[i].id.value] = static_cast<int>(i);
+  }
+  HR_CHECK(static_cast<int>(camera_ids.size()) == rig.size(), "rig and cameras of session '{}' differ", session->name);
+  const std::vector<TriangulationCamera> cameras = MakeTriangulationCameras(rig);
+
+  std::vector<SequenceInfo> sequences;
+  for (const SequenceInfo& s : catalog.Sequences(session->id))
+    if (options.sequence.empty() || s.name == options.sequence) sequences.push_back(s);
+  if (sequences.empty()) {
+    if (options.sequence.empty()) ThrowInput("session '{}' has no sequences", session->name);
+    ThrowInput("--sequence: session '{}' has no sequence '{}'", session->name, options.sequence);
+  }
+
+  std::unique_ptr<tbb::global_control> threads;
+  if (options.threads > 0)
+    threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, options.threads);
+  const auto start = std::chrono::steady_clock::now();
+  Totals totals;
+  nlohmann::json per_sequence = nlohmann::json::array();
+  for (const SequenceInfo& s : sequences)
+    per_sequence.push_back(TriangulateSequence(catalog, s, rig, cameras, camera_ids, camera_index, options, &totals));
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  const int64_t joints = totals.frames * kFrameJoints;
+  return {{"session", session->name},
+          {"cameras", rig.size()},
+          {"frames", totals.frames},
+          {"joints", joints},
+          {"joints_measured", totals.joints_measured},
+          {"joints_review", totals.joints_review},
+          {"frames_needs_review", totals.frames_review},
+          {"swapped_views", totals.swaps},
+          {"swapped_views_list", totals.swapped_views},
+          {"seconds", seconds},
+          {"joints_per_second", seconds > 0 ? joints / seconds : 0.0},
+          {"sequences", per_sequence}};
+}
+
+int RunTriangulate(int argc, char** argv) {
+  CLI::App app{"Triangulates a session's 2D keypoints into 3D joints, with diagnostics, view scores and ranks"};
+  CommonOptions common;
+  AddCommonOptions(app, &common);
+  TriangulateOptions o;
+  std::string method = "robust";
+  int calibration = 0;
+  bool no_swap = false, ignore_manual = false, quiet = false;
+  app.add_option("--session", o.session, "Session name")->required();
+  app.add_option("--sequence", o.sequence, "Only this sequence (default: every sequence of the session)");
+  app.add_option("--calibration", calibration, "Calibration version (default: the newest)");
+  app.add_option("--method", method, "robust (view selection + refinement) or dlt (plain weighted DLT)")
+      ->check(CLI::IsMember({"robust", "dlt"}))
+      ->capture_default_str();
+  app.add_option("--min-confidence", o.frame.min_confidence, "Per-joint confidence filter")->capture_default_str();
+  app.add_option("--threshold-px", o.frame.robust.threshold_px, "Inlier threshold on each view's reprojection error")
+      ->capture_default_str();
+  app.add_option("--min-views", o.frame.robust.min_views, "Fewest inlier views of a triangulated joint")
+      ->capture_default_str();
+  app.add_option("--max-hypotheses", o.frame.robust.max_hypotheses, "View pairs sampled at most per joint")
+      ->capture_default_str();
+  app.add_flag("--no-swap-test", no_swap, "Do not test views for exchanged hands");
+  app.add_option("--review-min-views", o.frame.review_min_views, "A joint with fewer inlier views needs review")
+      ->capture_default_str();
+  app.add_option("--review-error-px", o.frame.review_error_px, "A joint with a larger RMS error needs review")
+      ->capture_default_str();
+  app.add_flag("--ignore-manual", ignore_manual, "Use the detector's points only, not the annotators'");
+  app.add_option("--ranked-views", o.frame.ranked_views, "Views ranked for the annotator")->capture_default_str();
+  app.add_option("--seed", o.frame.seed, "Seed of the view-pair sampling")->capture_default_str();
+  app.add_option("--fill-gaps", o.temporal.max_gap_frames, "Fill gaps of up to N frames (0: off)")
+      ->capture_default_str();
+  app.add_option("--cutoff-hz", o.temporal.cutoff_hz, "Zero-phase low-pass cutoff in Hz (0: off)")
+      ->capture_default_str();
+  app.add_option("--batch-frames", o.batch_frames, "Frames per batch and transaction")->capture_default_str();
+  app.add_option("--threads", o.threads, "Worker threads (0: every core)")->capture_default_str();
+  app.add_flag("--quiet", quiet, "No progress bar");
+  return RunStage(app, argc, argv, common, [&] {
+    o.frame.method = method == "dlt" ? TriangulationMethod::kWeightedDlt : TriangulationMethod::kRobust;
+    if (calibration != 0) o.calibration_version = calibration;
+    o.frame.swap_test = !no_swap;
+    o.frame.use_manual = !ignore_manual;
+    o.progress = !quiet;
+    o.Check();
+    Catalog catalog(common.catalog, OpenMode::kReadWrite);
+    const std::string started = NowUtc();
+    const nlohmann::json summary = TriangulateSession(catalog, o);
+    RunInfo run;
+    run.stage = "triangulate";
+    run.session = catalog.FindSession(o.session)->id;
+    run.started_at = started;
+    run.options_json = o.ToJson().dump();
+    nlohmann::json stored = summary;
+    run.summary_json = stored.dump();
+    catalog.AddRun(run);
+    WriteSummaryJson(common.summary_json, summary);
+    return 0;
+  });
+}
+
+}  // namespace handrig

@@ -1,0 +1,35 @@
+// handrig-triangulate: a session's 2D keypoints -> robust 3D joints with per-joint diagnostics, swap fixes,
+// view scores and ranks, review flags, and the optional temporal stage; written to the catalogue.
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+#include <optional>
+#include <string>
+
+#include "core/catalog.h"
+#include "triangulation/frame_triangulation.h"
+#include "triangulation/temporal.h"
+
+namespace handrig {
+
+struct TriangulateOptions {
+  std::string session;                     // required
+  std::string sequence;                    // empty: every sequence of the session
+  std::optional<int> calibration_version;  // default: the newest calibration
+  FrameTriangulationOptions frame;
+  TemporalOptions temporal;
+  int batch_frames = 512;                  // frames per read/compute/write batch (one transaction each)
+  int threads = 0;                         // 0: every core
+  bool progress = true;
+  void Check() const;
+  nlohmann::json ToJson() const;
+};
+
+// Triangulates the session's sequences and writes keypoints3d, view_scores and frames.needs_review.
+// Returns the summary (also stored with the run by RunTriangulate).
+nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& options);
+
+int RunTriangulate(int argc, char** argv);
+
+}  // namespace handrig
