@@ -1,6 +1,7 @@
 // Aravis backend: GigE Vision and USB3 Vision cameras, and Aravis' in-process fake camera.
 #include <arv.h>
 
+#include <algorithm>
 #include <cstring>
 #include <mutex>
 
@@ -185,11 +186,15 @@ class AravisSource : public FrameSource {
         check("AcquisitionFrameRate");
       }
     } else {
-      // Frame rate as high as the trigger needs: the trigger paces the camera.
+      // The trigger paces the camera: its own frame rate must not, or it ignores triggers that come early
+      // (the fake cameras default to 25 Hz and then answer only 25 of 30 triggers a second).
       if (arv_camera_is_frame_rate_available(camera_, nullptr)) {
         double lo = 0, hi = 0;
         arv_camera_get_frame_rate_bounds(camera_, &lo, &hi, nullptr);
         if (hi > 0 && hi < s.fps) ThrowInput("{}: fps {} exceeds the camera's maximum {}", where, s.fps, hi);
+        const double rate = hi > 0 ? std::min(hi, 2 * s.fps) : 2 * s.fps;
+        arv_camera_set_frame_rate(camera_, rate, &error);
+        g_clear_error(&error);  // cameras that fix the rate under a trigger refuse it; the trigger still rules
       }
       arv_camera_set_trigger(camera_, s.trigger == "software" ? "Software" : s.trigger_source.c_str(), &error);
       check("TriggerSource");

@@ -268,8 +268,8 @@ struct CameraChannel {
   std::atomic<int> stalls{0};
   std::atomic<bool> finished{false};  // replay: every recorded frame delivered
   int64_t written_at_last_status = 0;
-  int64_t group_offset = 0;  // software trigger: the trigger the first frame answered
-  bool anchored = false;
+  std::atomic<int64_t> late_frames{0};  // software trigger: frames more than two periods after their trigger
+  std::atomic<int64_t> max_lag_ns{0};
 };
 
 int64_t SteadyNs() {
@@ -304,7 +304,8 @@ nlohmann::json RecordResult::ToJson() const {
     cams.push_back({{"name", c.name}, {"delivered", c.delivered}, {"written", c.written},
                     {"queue_drops", c.queue_drops}, {"missing", c.missing}, {"sync_rejects", c.sync_rejects},
                     {"write_drops", c.write_drops}, {"failed", c.failed}, {"queue_peak", c.queue_peak},
-                    {"stalls", c.stalls}, {"stopped", c.stopped}, {"driver", c.driver}});
+                    {"stalls", c.stalls}, {"stopped", c.stopped}, {"late_frames", c.late_frames},
+                    {"max_trigger_lag_ms", c.max_trigger_lag_ms}, {"driver", c.driver}});
   return {{"stop_reason", stop_reason},
           {"error", error},
           {"elapsed_s", elapsed_s},
@@ -431,17 +432,25 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
             ++c->sync_rejects;  // a repeated frame id
             continue;
           }
-          if (rig.sync == "software" && !c->anchored) {
-            // The first frame answers the last trigger fired before it arrived (frames arrive within a period).
-            std::lock_guard lock(trigger_mutex);
-            int64_t k = 0;
-            for (size_t t = 0; t < trigger_times.size(); ++t)
-              if (trigger_times[t] <= f.host_timestamp_ns) k = static_cast<int64_t>(t);
-            c->group_offset = k;
-            c->anchored = true;
-            if (k > 0) spdlog::warn("camera '{}': first frame answered trigger {}; groups 0..{} are holes", c->settings.name, k, k - 1);
+          // Frame id from a common start: the cameras were armed before the first trigger, so the first
+          // frame answers trigger 0 and a gap in the ids is a hole. The lag behind the trigger of the group
+          // is watched: a camera that ignores triggers (its frame rate below the trigger rate) falls behind.
+          if (rig.sync == "software") {
+            int64_t trigger_ns = -1;
+            {
+              std::lock_guard lock(trigger_mutex);
+              if (*seq < static_cast<int64_t>(trigger_times.size())) trigger_ns = trigger_times[*seq];
+            }
+            const int64_t lag = trigger_ns >= 0 ? f.host_timestamp_ns - trigger_ns : INT64_MAX;
+            if (lag > 2 * period_ns) {
+              if (++c->late_frames == 1)
+                spdlog::warn("camera '{}': frame {} arrives {:.0f} ms after its trigger: the camera may be ignoring "
+                             "triggers (frame rate or exposure too long for the trigger rate)",
+                             c->settings.name, f.frame_id, lag == INT64_MAX ? -1.0 : lag * 1e-6);
+            }
+            if (lag != INT64_MAX) c->max_lag_ns = std::max<int64_t>(c->max_lag_ns, lag);
           }
-          group = *seq + c->group_offset;
+          group = *seq;
         }
         if (options.max_groups > 0 && group >= options.max_groups) continue;  // beyond --frames: not stored
         c->last_group = std::max<int64_t>(c->last_group, group);
@@ -532,6 +541,8 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
       cs.queue_peak = static_cast<int>(c->queue->peak());
       cs.stalls = c->stalls;
       cs.stopped = c->stalled;
+      cs.late_frames = c->late_frames;
+      cs.max_trigger_lag_ms = c->max_lag_ns * 1e-6;
       const SourceStats st = c->source->stats();
       cs.failed = st.failed;
       cs.driver = st.driver;

@@ -48,6 +48,8 @@ struct CameraStatus {
   int queue_peak = 0;
   int stalls = 0;            // times the camera went silent past stall_timeout_s
   bool stopped = false;      // silent at the end of the recording (disconnected)
+  int64_t late_frames = 0;   // software trigger: frames more than two periods after their trigger
+  double max_trigger_lag_ms = 0;
   double fps = 0;            // stored frames per second over the last status interval
   nlohmann::json driver;     // the source's own counters
 };
