@@ -240,7 +240,7 @@ void ParseOpenPose(const JsonDocument& doc, const JsonNode& root, const ParseCon
       if (present == 0) continue;
       hand.score = sum / present;
       total += sum;
-      ++out->per_landmark_scores;
+      out->per_landmark_scores += kJointsPerHand;
       hands.push_back(hand);
     }
     persons.push_back(std::move(hands));
@@ -362,6 +362,19 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
     }
     if (col_time >= 0) time = CsvNumber(cells[col_time], line_no, "timestamp_s");
     const std::string_view hand_cell = cells[col_hand];
+    const auto key = std::make_pair(frame, std::isnan(time) ? -1.0 : time);
+    auto it = index.find(key);
+    if (it == index.end()) {
+      CsvFrame f;
+      f.view.points.fill(kNaN);
+      f.view.format = KeypointFormat::kCsv;
+      if (frame >= 0) f.view.frame = frame;
+      if (!std::isnan(time)) f.view.timestamp_s = time;
+      f.line = line_no;
+      it = index.emplace(key, out.size()).first;
+      out.push_back(f);
+    }
+    if (hand_cell.empty()) continue;  // "frame,,,,," : the detector ran on this frame and found no hand
     int label;
     if (hand_cell == "left" || hand_cell == "Left" || hand_cell == "L")
       label = 0;
@@ -376,18 +389,6 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
     if (col_conf >= 0 && !cells[col_conf].empty()) {
       c = CsvNumber(cells[col_conf], line_no, "confidence");
       if (!(c >= 0 && c <= 1)) ThrowInput("line {}, column 'confidence': {} is outside [0, 1]", line_no, c);
-    }
-    const auto key = std::make_pair(frame, std::isnan(time) ? -1.0 : time);
-    auto it = index.find(key);
-    if (it == index.end()) {
-      CsvFrame f;
-      f.view.points.fill(kNaN);
-      f.view.format = KeypointFormat::kCsv;
-      if (frame >= 0) f.view.frame = frame;
-      if (!std::isnan(time)) f.view.timestamp_s = time;
-      f.line = line_no;
-      it = index.emplace(key, out.size()).first;
-      out.push_back(f);
     }
     ParsedView& v = out[it->second].view;
     const int slot = ctx.handedness == Handedness::kMirrored ? 1 - label : label;

@@ -1,0 +1,288 @@
+#include <catch2/catch.hpp>
+
+#include <nlohmann/json.hpp>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+
+#include "core/catalog.h"
+#include "core/catalog_keypoints.h"
+#include "tests/test_util.h"
+#include "tests/triangulation/detection_writers.h"
+#include "tests/triangulation/session_fixture.h"
+#include "triangulation/import_stage.h"
+
+namespace handrig {
+namespace {
+
+namespace fs = std::filesystem;
+using test::TempDir;
+
+int Import(const std::vector<std::string>& args) {
+  std::vector<std::string> all = {"handrig-import", "--quiet", "--log-level", "off"};
+  all.insert(all.end(), args.begin(), args.end());
+  std::vector<char*> argv;
+  for (auto& a : all) argv.push_back(a.data());
+  return RunImport(static_cast<int>(argv.size()), argv.data());
+}
+
+nlohmann::json ReadJson(const fs::path& p) { return nlohmann::json::parse(test::ReadFile(p)); }
+
+// Hands either complete or absent (Mediapipe always reports 21 landmarks); no outliers needed here.
+test::NoiseModel ImportNoise() {
+  test::NoiseModel m;
+  m.outlier_view_rate = 0;
+  m.swap_rate = 0;
+  m.miss_rate = 0.2;
+  return m;
+}
+
+struct Fixture {
+  TempDir dir;
+  fs::path db = dir / "c.db";
+  test::SyntheticSession s;
+  Fixture(int cameras = 6, int frames = 8) {
+    Catalog catalog(db, OpenMode::kCreate);
+    s = test::MakeSyntheticSession(catalog, "imp", cameras, frames, ImportNoise(), 3);
+    // Joints outside an image are absent in MakeView; keep only views whose hands are complete or absent.
+    for (auto& frame : s.views)
+      for (auto& v : frame)
+        for (int h = 0; h < kHands; ++h) {
+          bool complete = true;
+          for (int j = 0; j < kJointsPerHand; ++j) complete &= std::isfinite(v.points[(h * kJointsPerHand + j) * 3]);
+          if (!complete)
+            for (int j = 0; j < kJointsPerHand * 3; ++j) v.points[h * kJointsPerHand * 3 + j] = NAN;
+        }
+  }
+  const Camera& cam(int c) const { return s.rig.cameras[c]; }
+  template <typename F>
+  void WriteFrameFiles(const fs::path& root, F make) const {
+    for (size_t c = 0; c < s.cameras.size(); ++c) {
+      fs::create_directories(root / cam(c).name);
+      for (size_t f = 0; f < s.frames.size(); ++f)
+        test::WriteFile(root / cam(c).name / fmt::format("{:06d}.json", f), make(s.views[f][c].points, c, f));
+    }
+  }
+  std::vector<Keypoints2dRow> Rows(KeypointSource source = KeypointSource::kDetector) const {
+    Catalog catalog(db, OpenMode::kReadOnly);
+    return catalog.Keypoints2dOfSequence(s.sequence, source);
+  }
+  void CheckRowsMatch(const std::vector<Keypoints2dRow>& rows) const {
+    REQUIRE(rows.size() == s.frames.size() * s.cameras.size());
+    for (const auto& r : rows) {
+      const size_t f = r.frame.value - s.frames[0].value, c = r.camera.value - s.cameras[0].value;
+      REQUIRE(std::memcmp(r.points.data(), s.views[f][c].points.data(), sizeof(Keypoints2d)) == 0);
+    }
+  }
+};
+
+bool SameRows(const std::vector<Keypoints2dRow>& a, const std::vector<Keypoints2dRow>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t i = 0; i < a.size(); ++i)
+    if (a[i].frame != b[i].frame || a[i].camera != b[i].camera ||
+        std::memcmp(a[i].points.data(), b[i].points.data(), sizeof(Keypoints2d)) != 0)
+      return false;
+  return true;
+}
+
+TEST_CASE("import: Mediapipe legacy, Tasks, OpenPose, CSV and JSON Lines give identical rows", "[import]") {
+  Fixture fx;
+  const auto& s = fx.s;
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  fx.WriteFrameFiles(fx.dir / "mp", [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h); });
+  fx.WriteFrameFiles(fx.dir / "tasks", [&](const Keypoints2d& p, size_t, size_t) { return test::TasksJson(p, w, h); });
+  fx.WriteFrameFiles(fx.dir / "op", [&](const Keypoints2d& p, size_t, size_t) { return test::OpenPoseJson(p); });
+  fs::create_directories(fx.dir / "csv");
+  fs::create_directories(fx.dir / "jsonl");
+  for (size_t c = 0; c < s.cameras.size(); ++c) {
+    std::string csv = std::string(kCsvHeader) + "\n", jsonl;
+    for (size_t f = 0; f < s.frames.size(); ++f) {
+      csv += test::CsvRows(s.views[f][c].points, f);
+      std::string line = test::MediapipeJson(s.views[f][c].points, w, h, false, true, fmt::format("\"frame\": {}", f));
+      std::erase(line, '\n');
+      jsonl += line + "\n";
+    }
+    test::WriteFile(fx.dir / "csv" / (fx.cam(c).name + ".csv"), csv);
+    test::WriteFile(fx.dir / "jsonl" / (fx.cam(c).name + ".jsonl"), jsonl);
+  }
+  std::vector<Keypoints2dRow> first;
+  for (const char* folder : {"mp", "tasks", "op", "csv", "jsonl"}) {
+    INFO(folder);
+    const auto summary = fx.dir / (std::string(folder) + ".json");
+    REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / folder).string(), "--session", "imp",
+                    "--summary-json", summary.string()}) == 0);
+    const auto j = ReadJson(summary);
+    CHECK(j["malformed"] == 0);
+    CHECK(j["rows_stored"] == s.frames.size() * s.cameras.size());
+    CHECK(j["confidence_source"] == "per-landmark");
+    const auto rows = fx.Rows();
+    fx.CheckRowsMatch(rows);
+    if (first.empty()) first = rows;
+    CHECK(SameRows(rows, first));
+  }
+  Catalog catalog(fx.db, OpenMode::kReadOnly);
+  int imports = 0;
+  for (const auto& r : catalog.Runs()) imports += r.stage == "import";
+  CHECK(imports == 5);
+}
+
+TEST_CASE("import: mirrored handedness, hand-score fallback and the cross-view handedness check", "[import]") {
+  Fixture fx(8, 10);
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  // The whole rig written in the mirrored convention: --handedness mirrored gives the subject's hands.
+  fx.WriteFrameFiles(fx.dir / "mirrored",
+                     [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h, true); });
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "mirrored").string(), "--session", "imp",
+                  "--handedness", "mirrored"}) == 0);
+  fx.CheckRowsMatch(fx.Rows());
+
+  // One camera mirrored, the others not: the check across views names it.
+  fx.WriteFrameFiles(fx.dir / "one", [&](const Keypoints2d& p, size_t c, size_t) {
+    return test::MediapipeJson(p, w, h, c == 2);
+  });
+  const auto summary = fx.dir / "one.json";
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "one").string(), "--session", "imp",
+                  "--handedness-check-every", "1", "--summary-json", summary.string()}) == 0);
+  const auto j = ReadJson(summary);
+  INFO(j.dump(1));
+  CHECK(j["handedness_check"]["cameras_mostly_swapped"] == nlohmann::json::array({"cam02"}));
+  CHECK(j["handedness_check"]["inconsistent_views"].get<int>() >= 8);
+
+  // No per-landmark visibility: every landmark takes the hand's score.
+  fx.WriteFrameFiles(fx.dir / "score", [&](const Keypoints2d& p, size_t, size_t) {
+    return test::MediapipeJson(p, w, h, false, false);
+  });
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "score").string(), "--session", "imp",
+                  "--summary-json", summary.string()}) == 0);
+  CHECK(ReadJson(summary)["confidence_source"] == "hand score");
+  for (const auto& r : fx.Rows())
+    for (int j2 = 0; j2 < kFrameJoints; ++j2)
+      if (std::isfinite(r.points[j2 * 3])) REQUIRE(r.points[j2 * 3 + 2] == 0.97f);
+}
+
+TEST_CASE("import: re-import replaces the detector's rows and never touches manual ones", "[import]") {
+  Fixture fx;
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  fx.WriteFrameFiles(fx.dir / "mp", [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h); });
+  {
+    Catalog catalog(fx.db, OpenMode::kReadWrite);
+    Keypoints2d manual;
+    manual.fill(1.5f);
+    catalog.PutKeypoints2d(std::vector<Keypoints2dRow>{{fx.s.frames[1], fx.s.cameras[2], KeypointSource::kManual, manual}});
+    // A stale detector row from an earlier import that the new files no longer have.
+    std::vector<FrameInfo> extra = {{frame_id_t(), fx.s.sequence, 100, 100 / 30.0, false}};
+    const auto id = catalog.AddFrames(extra)[0];
+    catalog.PutKeypoints2d(std::vector<Keypoints2dRow>{{id, fx.s.cameras[0], KeypointSource::kDetector, manual}});
+  }
+  for (int round = 0; round < 2; ++round)
+    REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "mp").string(), "--session", "imp"}) == 0);
+  CHECK(fx.Rows().size() == fx.s.frames.size() * fx.s.cameras.size());
+  const auto manual = fx.Rows(KeypointSource::kManual);
+  REQUIRE(manual.size() == 1u);
+  CHECK(manual[0].points[0] == 1.5f);
+}
+
+TEST_CASE("import: a session folder as handrig-synth writes it, frames matched by timestamp", "[import]") {
+  Fixture fx(4, 6);
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  const fs::path session = fx.dir / "session";
+  fs::create_directories(session);
+  std::string toml = "[session]\nname = \"imp\"\nsource = \"synth\"\nfps = 30.0\nsequences = [\"imp_seq\"]\n";
+  for (int c = 0; c < 4; ++c)
+    toml += fmt::format("[[cameras]]\nname = \"{}\"\nwidth = {}\nheight = {}\n", fx.cam(c).name, w, h);
+  test::WriteFile(session / "session.toml", toml);
+  fx.WriteFrameFiles(session / "detections",
+                     [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h); });
+  REQUIRE(Import({"--catalog", fx.db.string(), "--input", session.string()}) == 0);
+  fx.CheckRowsMatch(fx.Rows());
+
+  // JSON Lines with Tasks-style timestamps in milliseconds, a little jitter, and no frame numbers.
+  fs::create_directories(fx.dir / "ts");
+  for (int c = 0; c < 4; ++c) {
+    std::string jsonl;
+    for (size_t f = 0; f < fx.s.frames.size(); ++f) {
+      std::string line = test::MediapipeJson(fx.s.views[f][c].points, w, h, false, true,
+                                             fmt::format("\"timestamp_ms\": {:.3f}", f * 1000.0 / 30 + 4.0));
+      std::erase(line, '\n');
+      jsonl += line + "\n";
+    }
+    test::WriteFile(fx.dir / "ts" / (fx.cam(c).name + ".jsonl"), jsonl);
+  }
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "ts").string(), "--session", "imp",
+                  "--match", "timestamp"}) == 0);
+  fx.CheckRowsMatch(fx.Rows());
+}
+
+TEST_CASE("import: truncated JSON, NaN, unknown camera, frames out of range: clear errors, nothing half-stored",
+          "[import]") {
+  Fixture fx(3, 4);
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  const fs::path good = fx.dir / "good";
+  fx.WriteFrameFiles(good, [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h); });
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", good.string(), "--session", "imp"}) == 0);
+  const auto before = fx.Rows();
+
+  auto copy = [&](const std::string& name) {
+    const fs::path d = fx.dir / name;
+    fs::copy(good, d, fs::copy_options::recursive);
+    return d;
+  };
+  std::string text;
+  // Truncated file.
+  const fs::path trunc = copy("trunc");
+  text = test::ReadFile(trunc / "cam01" / "000002.json");
+  test::WriteFile(trunc / "cam01" / "000002.json", text.substr(0, text.size() / 2));
+  // NaN coordinate, written the way Python's json module writes it.
+  const fs::path nan = copy("nan");
+  {
+    Keypoints2d p = fx.s.views[1][0].points;
+    for (int k = 0; k < kFrameJoints * 3; ++k) p[k] = k % 3 == 2 ? 0.99f : 100.0f + k;  // both hands present
+    std::string j = test::MediapipeJson(p, w, h);
+    const size_t at = j.find("\"x\": ", j.find("\"x\": ") + 1);
+    j.replace(at + 5, j.find(',', at) - at - 5, "NaN");
+    test::WriteFile(nan / "cam00" / "000001.json", j);
+  }
+  // A frame the sequence does not have.
+  const fs::path range = copy("range");
+  test::WriteFile(range / "cam02" / "000099.json", test::ReadFile(good / "cam02" / "000000.json"));
+  // A camera the session does not have.
+  const fs::path unknown = copy("unknown");
+  fs::create_directories(unknown / "cam77");
+  test::WriteFile(unknown / "cam77" / "000000.json", "{}");
+
+  for (const auto& [dir, expect] : std::vector<std::pair<fs::path, std::string>>{
+           {trunc, "000002.json: line 1, column"}, {nan, "multi_hand_landmarks[0].landmark[1].x: NaN is not a finite"},
+           {range, "frame 99 is not in sequence 'imp_seq' (frames 0..3)"}}) {
+    INFO(dir.string());
+    REQUIRE(Import({"--catalog", fx.db.string(), "--detections", good.string(), "--session", "imp"}) == 0);
+    // Strict: exit 1, the message names the file and the problem, and nothing changed.
+    std::string out;
+    const std::string cmd = (test::BinDir() / "handrig-import").string() + " --quiet --strict --catalog " +
+                            fx.db.string() + " --session imp --detections " + dir.string();
+    CHECK(test::Run(cmd, &out) == 1);
+    INFO(out);
+    CHECK(out.find(expect) != std::string::npos);
+    CHECK(out.find("nothing was stored") != std::string::npos);
+    CHECK(SameRows(fx.Rows(), before));
+    // Lenient: skipped and counted, everything else stored.
+    const auto summary = fx.dir / "s.json";
+    REQUIRE(Import({"--catalog", fx.db.string(), "--detections", dir.string(), "--session", "imp", "--summary-json",
+                    summary.string()}) == 0);
+    const auto j = ReadJson(summary);
+    CHECK(j["malformed"].get<int>() + j["out_of_range"].get<int>() == 1);
+    CHECK(j["skipped"][0].get<std::string>().find(expect) != std::string::npos);
+    CHECK(j["rows_stored"].get<size_t>() == before.size() - (dir == range ? 0 : 1));
+  }
+  std::string out;
+  CHECK(test::Run((test::BinDir() / "handrig-import").string() + " --quiet --catalog " + fx.db.string() +
+                      " --session imp --detections " + unknown.string(),
+                  &out) == 1);
+  CHECK(out.find("unknown camera 'cam77'") != std::string::npos);
+  CHECK(Import({"--catalog", fx.db.string(), "--detections", good.string(), "--session", "nope"}) == 1);
+  CHECK(Import({"--catalog", fx.db.string(), "--detections", good.string()}) == 1);  // no --session
+  CHECK(Import({"--catalog", fx.db.string(), "--input", good.string()}) == 1);       // no session.toml
+}
+
+}  // namespace
+}  // namespace handrig
