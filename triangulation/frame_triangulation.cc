@@ -43,6 +43,38 @@ struct ViewData {
   }
 };
 
+// Pixel -> undistorted normalised coordinates: Newton on the distortion, stopped at 1e-12 (about 1e-8 px),
+// a few iterations for the mild lenses of a capture rig.
+inline bool Undistort(const Camera& cam, double px, double py, double* nx, double* ny) {
+  const double xd = (px - cam.cx()) / cam.fx(), yd = (py - cam.cy()) / cam.fy();
+  const double* d = cam.distortion.data();
+  if (d[0] == 0 && d[1] == 0 && d[2] == 0 && d[3] == 0 && d[4] == 0) {
+    *nx = xd;
+    *ny = yd;
+    return true;
+  }
+  double x = xd, y = yd;
+  for (int iter = 0; iter < 20; ++iter) {
+    const double r2 = x * x + y * y;
+    const double radial = 1 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]));
+    const double dradial = d[0] + r2 * (2 * d[1] + 3 * r2 * d[4]);
+    const double fx = x * radial + 2 * d[2] * x * y + d[3] * (r2 + 2 * x * x) - xd;
+    const double fy = y * radial + d[2] * (r2 + 2 * y * y) + 2 * d[3] * x * y - yd;
+    if (fx * fx + fy * fy < 1e-24) break;
+    const double a = radial + 2 * x * x * dradial + 2 * d[2] * y + 6 * d[3] * x;
+    const double b = 2 * x * y * dradial + 2 * d[2] * x + 2 * d[3] * y;
+    const double c = 2 * x * y * dradial + 2 * d[2] * x + 2 * d[3] * y;
+    const double e = radial + 2 * y * y * dradial + 6 * d[2] * y + 2 * d[3] * x;
+    const double det = a * e - b * c;
+    if (std::abs(det) < 1e-12) return false;
+    x -= (e * fx - b * fy) / det;
+    y -= (a * fy - c * fx) / det;
+  }
+  *nx = x;
+  *ny = y;
+  return std::isfinite(x) && std::isfinite(y);
+}
+
 ViewData PrepareView(const Rig& rig, const ViewKeypoints& vk, bool use_manual) {
   ViewData d;
   d.view = vk.view;
@@ -65,12 +97,7 @@ ViewData PrepareView(const Rig& rig, const ViewKeypoints& vk, bool use_manual) {
     d.px[j] = x;
     d.py[j] = y;
     d.conf[j] = d.valid[j] && std::isfinite(c) ? c : 0.0f;
-    if (d.valid[j]) {
-      const Eigen::Vector2d n = cam.PixelToNormalized({x, y});
-      d.nx[j] = n.x();
-      d.ny[j] = n.y();
-      d.valid[j] = n.allFinite();
-    }
+    if (d.valid[j]) d.valid[j] = Undistort(cam, x, y, &d.nx[j], &d.ny[j]);
   }
   return d;
 }
@@ -82,9 +109,11 @@ struct JointResult {
   int detected_views = 0;   // views with any detection of the joint
 };
 
+// `previous`: the first pass's results; a joint it triangulated restarts from its point (no new sampling).
 void TriangulateJoints(const std::vector<TriangulationCamera>& cameras, const std::vector<ViewData>& views,
                        int64_t frame_index, const FrameTriangulationOptions& options,
-                       std::array<JointResult, kFrameJoints>* results) {
+                       std::array<JointResult, kFrameJoints>* results,
+                       const std::array<JointResult, kFrameJoints>* previous = nullptr) {
   std::vector<PointObservation> obs;
   obs.reserve(views.size());
   for (int j = 0; j < kFrameJoints; ++j) {
@@ -99,7 +128,9 @@ void TriangulateJoints(const std::vector<TriangulationCamera>& cameras, const st
       if (v.manual[j]) r.manual_views |= uint64_t(1) << v.view;
     }
     r.confident_views = static_cast<int>(obs.size());
-    if (options.method == TriangulationMethod::kRobust) {
+    if (options.method == TriangulationMethod::kRobust && previous && (*previous)[j].point.ok) {
+      r.point = RefineFromPoint(cameras, obs, options.robust, (*previous)[j].point.point_in_world);
+    } else if (options.method == TriangulationMethod::kRobust) {
       const uint64_t seed = MixSeed(options.seed ^ MixSeed(static_cast<uint64_t>(frame_index) * 64 + j));
       r.point = TriangulateRobust(cameras, obs, options.robust, seed);
     } else if (static_cast<int>(obs.size()) >= options.robust.min_views) {
@@ -182,27 +213,30 @@ FrameTriangulation TriangulateFrame(const Rig& rig, const std::vector<Triangulat
     const double t2 = options.robust.threshold_px * options.robust.threshold_px;
     for (ViewData& v : data) {
       if (v.any_manual) continue;  // a person placed these points: never second-guess them
-      int keep = 0, swap = 0;
+      int keep = 0, swap = 0, confident = 0;
       for (int j = 0; j < kFrameJoints; ++j) {
         if (!v.valid[j] || !(v.conf[j] >= options.min_confidence)) continue;
-        const PointObservation o{v.view, v.nx[j], v.ny[j], 1.0};
+        ++confident;
         const auto& own = results[j].point;
+        if (own.ok) keep += SquaredReprojectionErrorPx(cameras[v.view], {v.view, v.nx[j], v.ny[j], 1.0},
+                                                       own.point_in_world) < t2;
+      }
+      if (confident - keep < 3 || keep * 3 >= confident) continue;  // agrees with its own hands well enough
+      for (int j = 0; j < kFrameJoints; ++j) {
+        if (!v.valid[j] || !(v.conf[j] >= options.min_confidence)) continue;
         const auto& other = results[OtherHandJoint(j)].point;
-        if (own.ok) {
-          const double e = ReprojectionErrorPx(cameras[v.view], o, own.point_in_world);
-          keep += e * e < t2;
-        }
-        if (other.ok) {
-          const double e = ReprojectionErrorPx(cameras[v.view], o, other.point_in_world);
-          swap += e * e < t2;
-        }
+        if (other.ok) swap += SquaredReprojectionErrorPx(cameras[v.view], {v.view, v.nx[j], v.ny[j], 1.0},
+                                                         other.point_in_world) < t2;
       }
       if (swap >= 3 && swap > 2 * keep) {
         v.SwapHands();
         out.swapped_views.push_back(v.view);
       }
     }
-    if (!out.swapped_views.empty()) TriangulateJoints(cameras, data, frame_index, options, &results);
+    if (!out.swapped_views.empty()) {
+      const std::array<JointResult, kFrameJoints> first = results;
+      TriangulateJoints(cameras, data, frame_index, options, &results, &first);
+    }
   }
 
   // Joints, flags and review.
@@ -246,24 +280,23 @@ FrameTriangulation TriangulateFrame(const Rig& rig, const std::vector<Triangulat
       conf_sum += std::clamp(static_cast<double>(v.conf[j]), 0.0, 1.0);
       if (results[j].point.ok) {
         const PointObservation o{v.view, v.nx[j], v.ny[j], 1.0};
-        const double e = ReprojectionErrorPx(cameras[v.view], o, results[j].point.point_in_world);
-        if (std::isfinite(e)) errors.push_back(e);
+        const double e2 = SquaredReprojectionErrorPx(cameras[v.view], o, results[j].point.point_in_world);
+        if (std::isfinite(e2)) errors.push_back(e2);  // squared: the median's square root is taken once
       }
     }
     const Camera& cam = rig.cameras[v.view];
-    for (int j = 0; j < kFrameJoints; ++j) {
-      if (!results[j].point.ok) continue;
-      if (auto pixel = cam.ProjectIfInFront(results[j].point.point_in_world))
-        boxes[j / kJointsPerHand].Add(pixel->x(), pixel->y());
-    }
+    for (int j = 0; j < kFrameJoints; ++j)
+      if (v.valid[j]) boxes[j / kJointsPerHand].Add(v.px[j], v.py[j]);
     for (int h = 0; h < kHands; ++h) {
       if (boxes[h].n >= 3) continue;
-      boxes[h] = Box();  // too few 3D joints for this hand: the view's own detections outline it
+      boxes[h] = Box();  // the view barely sees this hand: where the 3D joints project outlines it
       for (int j = h * kJointsPerHand; j < (h + 1) * kJointsPerHand; ++j)
-        if (v.valid[j]) boxes[h].Add(v.px[j], v.py[j]);
+        if (results[j].point.ok)
+          if (auto pixel = cam.ProjectIfInFront(results[j].point.point_in_world)) boxes[h].Add(pixel->x(), pixel->y());
     }
     s.occlusion = 1.0 - conf_sum / kFrameJoints;
     s.agreement_px = Median(errors);
+    if (s.agreement_px) s.agreement_px = std::sqrt(*s.agreement_px);
     s.overlap = Overlap(boxes[0], boxes[1]);
     const double agree = s.agreement_px ? threshold / (threshold + *s.agreement_px) : 0.5;
     s.score = (1.0 - s.occlusion) * (1.0 - 0.5 * s.overlap.value_or(0.0)) * agree;

@@ -4,6 +4,7 @@
 #include <Eigen/Eigenvalues>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 
 #include "core/error.h"
@@ -29,6 +30,10 @@ std::vector<TriangulationCamera> MakeTriangulationCameras(const Rig& rig) {
     t.center_in_world = cam.Center();
     t.fx = cam.fx();
     t.fy = cam.fy();
+    for (int i = 0; i < 3; ++i) {
+      for (int k = 0; k < 3; ++k) t.r[i * 3 + k] = t.cam_from_world(i, k);
+      t.t[i] = t.cam_from_world(i, 3);
+    }
     out.push_back(t);
   }
   return out;
@@ -36,22 +41,18 @@ std::vector<TriangulationCamera> MakeTriangulationCameras(const Rig& rig) {
 
 namespace {
 
-// Squared pixel residual of one observation; +inf when the point is behind the camera.
 inline double SquaredErrorPx(const TriangulationCamera& cam, const PointObservation& o, const Eigen::Vector3d& X) {
-  const Eigen::Vector3d p = cam.cam_from_world.leftCols<3>() * X + cam.cam_from_world.col(3);
-  if (p.z() <= 1e-9) return std::numeric_limits<double>::infinity();
-  const double inv_z = 1.0 / p.z();
-  const double ex = cam.fx * (p.x() * inv_z - o.x);
-  const double ey = cam.fy * (p.y() * inv_z - o.y);
-  return ex * ex + ey * ey;
+  return SquaredReprojectionErrorPx(cam, o, X);
 }
 
-double WeightedCost(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> obs,
-                    const Eigen::Vector3d& X) {
-  double cost = 0;
-  for (const auto& o : obs) cost += o.weight * SquaredErrorPx(cameras[o.view], o, X);
-  return cost;
-}
+// Observations of one point: at most one per camera, and a session holds at most 64 cameras.
+struct ObservationBuffer {
+  std::array<PointObservation, 64> items;
+  int size = 0;
+  void clear() { size = 0; }
+  void push_back(const PointObservation& o) { items[size++] = o; }
+  std::span<const PointObservation> span() const { return {items.data(), static_cast<size_t>(size)}; }
+};
 
 // Midpoint of the closest approach of the two viewing rays; false for near-parallel rays or a point behind.
 bool TwoViewMidpoint(const TriangulationCamera& c1, const PointObservation& o1, const TriangulationCamera& c2,
@@ -102,42 +103,112 @@ bool WeightedDlt(std::span<const TriangulationCamera> cameras, std::span<const P
 double RefinePoint(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
                    int max_iterations, Eigen::Vector3d* point_in_world) {
   Eigen::Vector3d X = *point_in_world;
-  double cost = WeightedCost(cameras, observations, X);
   double total_weight = 0;
   for (const auto& o : observations) total_weight += o.weight;
-  for (int iter = 0; iter < max_iterations && std::isfinite(cost); ++iter) {
-    Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
-    Eigen::Vector3d g = Eigen::Vector3d::Zero();
+  double cost = std::numeric_limits<double>::infinity();
+  Eigen::Vector3d last_step = Eigen::Vector3d::Zero();
+  for (int iter = 0; iter <= max_iterations; ++iter) {
+    // Linearise at X; the cost at X comes out of the same pass.
+    double H[6] = {0, 0, 0, 0, 0, 0};  // upper triangle: 00 01 02 11 12 22
+    double g[3] = {0, 0, 0};
+    double new_cost = 0;
+    bool behind = false;
     for (const auto& o : observations) {
       const auto& cam = cameras[o.view];
-      const auto R = cam.cam_from_world.leftCols<3>();
-      const Eigen::Vector3d p = R * X + cam.cam_from_world.col(3);
-      const double inv_z = 1.0 / p.z();
-      const double u = p.x() * inv_z, v = p.y() * inv_z;
-      const Eigen::RowVector3d ju = cam.fx * inv_z * (R.row(0) - u * R.row(2));
-      const Eigen::RowVector3d jv = cam.fy * inv_z * (R.row(1) - v * R.row(2));
+      double p[3];
+      cam.ToCamera(X.data(), p);
+      if (p[2] <= 1e-9) {
+        behind = true;
+        break;
+      }
+      const double inv_z = 1.0 / p[2];
+      const double u = p[0] * inv_z, v = p[1] * inv_z;
+      const double* r = cam.r;
+      const double su = cam.fx * inv_z, sv = cam.fy * inv_z;
+      const double ju[3] = {su * (r[0] - u * r[6]), su * (r[1] - u * r[7]), su * (r[2] - u * r[8])};
+      const double jv[3] = {sv * (r[3] - v * r[6]), sv * (r[4] - v * r[7]), sv * (r[5] - v * r[8])};
       const double ru = cam.fx * (u - o.x), rv = cam.fy * (v - o.y);
-      H.noalias() += o.weight * (ju.transpose() * ju + jv.transpose() * jv);
-      g.noalias() += o.weight * (ju.transpose() * ru + jv.transpose() * rv);
+      const double w = o.weight;
+      new_cost += w * (ru * ru + rv * rv);
+      H[0] += w * (ju[0] * ju[0] + jv[0] * jv[0]);
+      H[1] += w * (ju[0] * ju[1] + jv[0] * jv[1]);
+      H[2] += w * (ju[0] * ju[2] + jv[0] * jv[2]);
+      H[3] += w * (ju[1] * ju[1] + jv[1] * jv[1]);
+      H[4] += w * (ju[1] * ju[2] + jv[1] * jv[2]);
+      H[5] += w * (ju[2] * ju[2] + jv[2] * jv[2]);
+      g[0] += w * (ju[0] * ru + jv[0] * rv);
+      g[1] += w * (ju[1] * ru + jv[1] * rv);
+      g[2] += w * (ju[2] * ru + jv[2] * rv);
     }
-    const Eigen::LDLT<Eigen::Matrix3d> ldlt(H);
-    if (ldlt.info() != Eigen::Success) break;
-    Eigen::Vector3d step = -ldlt.solve(g);
-    if (!step.allFinite()) break;
-    // Halve the step while the cost goes up (far from the minimum the GN step can overshoot).
-    double new_cost = WeightedCost(cameras, observations, X + step);
-    for (int halvings = 0; halvings < 6 && !(new_cost <= cost); ++halvings) {
-      step *= 0.5;
-      new_cost = WeightedCost(cameras, observations, X + step);
+    if (behind || !(new_cost <= cost)) {
+      // The last step went uphill (or behind a camera): go back half way and try again.
+      if (iter == 0 || last_step.norm() < 1e-12) break;
+      last_step *= 0.5;
+      X -= last_step;
+      continue;
     }
-    if (!(new_cost <= cost)) break;
-    X += step;
     const double decrease = cost - new_cost;
     cost = new_cost;
-    if (step.norm() < 1e-10 || decrease < 1e-12 * (cost + 1e-30)) break;
+    // A micrometre is far below any triangulation's noise.
+    if (iter == max_iterations || (iter > 0 && (last_step.norm() < 1e-6 || decrease < 1e-8 * cost))) break;
+    Eigen::Matrix3d Hm;
+    Hm << H[0], H[1], H[2], H[1], H[3], H[4], H[2], H[4], H[5];
+    const Eigen::LDLT<Eigen::Matrix3d> ldlt(Hm);
+    if (ldlt.info() != Eigen::Success) break;
+    const Eigen::Vector3d step = -ldlt.solve(Eigen::Vector3d(g[0], g[1], g[2]));
+    if (!step.allFinite()) break;
+    X += step;
+    last_step = step;
   }
   *point_in_world = X;
-  return total_weight > 0 ? std::sqrt(cost / total_weight) : std::numeric_limits<double>::quiet_NaN();
+  return total_weight > 0 && std::isfinite(cost) ? std::sqrt(cost / total_weight)
+                                                 : std::numeric_limits<double>::quiet_NaN();
+}
+
+TriangulatedPoint RefineFromPoint(std::span<const TriangulationCamera> cameras,
+                                  std::span<const PointObservation> observations,
+                                  const RobustTriangulationOptions& options, const Eigen::Vector3d& start) {
+  TriangulatedPoint result;
+  const int n = static_cast<int>(observations.size());
+  HR_CHECK(n <= 64, "{} observations of one point; a session holds at most 64 cameras", n);
+  const double t2 = options.threshold_px * options.threshold_px;
+  const int need = std::max(2, options.min_views);
+  Eigen::Vector3d X = start;
+  ObservationBuffer inliers;
+  uint64_t mask = 0;
+  for (int round = 0; round < options.refine_rounds; ++round) {
+    inliers.clear();
+    uint64_t new_mask = 0;
+    for (int k = 0; k < n; ++k) {
+      if (SquaredErrorPx(cameras[observations[k].view], observations[k], X) < t2) {
+        inliers.push_back(observations[k]);
+        new_mask |= uint64_t(1) << k;
+      }
+    }
+    if (inliers.size < need) return result;
+    if (round > 0 && new_mask == mask) break;
+    mask = new_mask;
+    RefinePoint(cameras, inliers.span(), options.max_iterations, &X);
+  }
+  // Final inlier set and error with the final point.
+  uint64_t views = 0;
+  double sum_e2 = 0;
+  int count = 0;
+  for (int k = 0; k < n; ++k) {
+    const double e2 = SquaredErrorPx(cameras[observations[k].view], observations[k], X);
+    if (e2 < t2) {
+      sum_e2 += e2;
+      ++count;
+      views |= uint64_t(1) << observations[k].view;
+    }
+  }
+  if (count < need || !X.allFinite()) return result;
+  result.ok = true;
+  result.point_in_world = X;
+  result.num_inliers = count;
+  result.inlier_views = views;
+  result.error_px = std::sqrt(sum_e2 / count);
+  return result;
 }
 
 TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras,
@@ -150,8 +221,9 @@ TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras
   const double t2 = options.threshold_px * options.threshold_px;
   const double min_cos_angle = std::cos(options.min_angle_deg * 3.14159265358979323846 / 180.0);
 
-  // MSAC score of a hypothesis: sum of per-view squared errors truncated at the threshold.
-  auto score = [&](const Eigen::Vector3d& X, int* inliers) {
+  // MSAC score of a hypothesis: sum of per-view squared errors truncated at the threshold. Scoring stops as
+  // soon as the sum passes the best so far (it only grows).
+  auto score = [&](const Eigen::Vector3d& X, double bound, int* inliers) {
     double cost = 0;
     int count = 0;
     for (const auto& o : observations) {
@@ -162,6 +234,7 @@ TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras
       } else {
         cost += t2;
       }
+      if (cost >= bound) return std::numeric_limits<double>::infinity();
     }
     *inliers = count;
     return cost;
@@ -177,7 +250,7 @@ TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras
                          observations[j], min_cos_angle, &X))
       return false;
     int inliers = 0;
-    const double cost = score(X, &inliers);
+    const double cost = score(X, best_cost, &inliers);
     if (cost < best_cost) {
       best_cost = cost;
       best_point = X;
@@ -212,43 +285,9 @@ TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras
   }
   if (!std::isfinite(best_cost) || best_inliers < 2) return result;
 
-  // Refine on the inliers, re-select the inliers with the refined point, repeat until stable.
-  Eigen::Vector3d X = best_point;
-  std::vector<PointObservation> inliers;
-  inliers.reserve(n);
-  uint64_t mask = 0;
-  for (int round = 0; round < options.refine_rounds; ++round) {
-    inliers.clear();
-    uint64_t new_mask = 0;
-    for (int k = 0; k < n; ++k) {
-      if (SquaredErrorPx(cameras[observations[k].view], observations[k], X) < t2) {
-        inliers.push_back(observations[k]);
-        new_mask |= uint64_t(1) << k;
-      }
-    }
-    if (static_cast<int>(inliers.size()) < std::max(2, options.min_views)) return result;
-    if (round > 0 && new_mask == mask) break;
-    mask = new_mask;
-    RefinePoint(cameras, inliers, options.max_iterations, &X);
-  }
-  // Final inlier set and error with the final point.
-  inliers.clear();
-  uint64_t views = 0;
-  double sum_e2 = 0;
-  for (int k = 0; k < n; ++k) {
-    const double e2 = SquaredErrorPx(cameras[observations[k].view], observations[k], X);
-    if (e2 < t2) {
-      inliers.push_back(observations[k]);
-      sum_e2 += e2;
-      views |= uint64_t(1) << observations[k].view;
-    }
-  }
-  if (static_cast<int>(inliers.size()) < std::max(2, options.min_views) || !X.allFinite()) return result;
-  result.ok = true;
-  result.point_in_world = X;
-  result.num_inliers = static_cast<int>(inliers.size());
-  result.inlier_views = views;
-  result.error_px = std::sqrt(sum_e2 / inliers.size());
+  const int hypotheses = result.hypotheses;
+  result = RefineFromPoint(cameras, observations, options, best_point);
+  result.hypotheses = hypotheses;
   return result;
 }
 

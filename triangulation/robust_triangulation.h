@@ -19,6 +19,14 @@ struct TriangulationCamera {
   Eigen::Matrix<double, 3, 4> cam_from_world;  // [R | t]
   Eigen::Vector3d center_in_world;
   double fx = 1, fy = 1;  // pixels per normalised unit: turns normalised residuals into pixels
+  double r[9] = {}, t[3] = {};  // R row-major and t, for the hand-written inner loops
+
+  // Point in camera coordinates.
+  void ToCamera(const double* X, double* p) const {
+    p[0] = r[0] * X[0] + r[1] * X[1] + r[2] * X[2] + t[0];
+    p[1] = r[3] * X[0] + r[4] * X[1] + r[5] * X[2] + t[1];
+    p[2] = r[6] * X[0] + r[7] * X[1] + r[8] * X[2] + t[2];
+  }
 };
 std::vector<TriangulationCamera> MakeTriangulationCameras(const Rig& rig);
 
@@ -59,9 +67,27 @@ bool WeightedDlt(std::span<const TriangulationCamera> cameras, std::span<const P
 double RefinePoint(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
                    int max_iterations, Eigen::Vector3d* point_in_world);
 
+// Squared reprojection error in pixels of one observation (infinity when the point is behind the camera).
+inline double SquaredReprojectionErrorPx(const TriangulationCamera& cam, const PointObservation& o,
+                                         const Eigen::Vector3d& X) {
+  double p[3];
+  cam.ToCamera(X.data(), p);
+  if (p[2] <= 1e-9) return std::numeric_limits<double>::infinity();
+  const double inv_z = 1.0 / p[2];
+  const double ex = cam.fx * (p[0] * inv_z - o.x);
+  const double ey = cam.fy * (p[1] * inv_z - o.y);
+  return ex * ex + ey * ey;
+}
+
 // Reprojection error in pixels of one observation (infinity when the point is behind the camera).
 double ReprojectionErrorPx(const TriangulationCamera& camera, const PointObservation& observation,
                            const Eigen::Vector3d& point_in_world);
+
+// The refinement half of TriangulateRobust: inliers of `start` by the threshold, Gauss-Newton on them,
+// re-selection until stable. Used directly when a good point is already known (after a swap fix).
+TriangulatedPoint RefineFromPoint(std::span<const TriangulationCamera> cameras,
+                                  std::span<const PointObservation> observations,
+                                  const RobustTriangulationOptions& options, const Eigen::Vector3d& start);
 
 // Robust triangulation. `seed` makes the sampling deterministic (callers derive it from frame and joint).
 TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras,
