@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <future>
 #include <map>
 #include <memory>
 #include <unordered_map>
@@ -293,8 +294,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     if (options.progress && store) progress = std::make_unique<Progress>("import " + sequence->name, total, "views");
     bool deleted = false;
 
-    auto process = [&](std::vector<Unit>& units, const std::vector<int>& source_of_unit) {
-      ParseUnits(ctx, sources, &units, source_of_unit);
+    // Batches are parsed in parallel while the previous batch is checked and stored on its own thread.
+    auto store_batch = [&](std::vector<Unit>& units, const std::vector<int>& source_of_unit) {
       std::vector<Keypoints2dRow> rows;
       rows.reserve(units.size());
       std::vector<size_t> row_frame;  // position in ctx.frames of each row
@@ -422,6 +423,23 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       if (progress) progress->Add(units.size());
     };
 
+    std::future<void> pending;
+    auto process = [&](std::vector<Unit>& units_in, const std::vector<int>& sources_in) {
+      auto units = std::make_shared<std::vector<Unit>>(std::move(units_in));
+      auto source_of_unit = std::make_shared<std::vector<int>>(sources_in);
+      ParseUnits(ctx, sources, units.get(), *source_of_unit);
+      if (pending.valid()) pending.get();  // rethrows what the store of the previous batch threw
+      pending = std::async(std::launch::async, [&store_batch, units, source_of_unit] {
+        store_batch(*units, *source_of_unit);
+      });
+    };
+    struct Drain {  // an exception on the way out still waits for the store thread
+      std::future<void>* f;
+      ~Drain() {
+        if (f->valid()) f->wait();
+      }
+    } drain{&pending};
+
     // Per-frame files: all cameras together, frame-major, in batches of frames.
     {
       std::vector<std::pair<int64_t, int>> keys;  // (frame index, source)
@@ -509,6 +527,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         process(units, source_of_unit);
       }
     }
+    if (pending.valid()) pending.get();
     if (store && !deleted) {
       auto tx = catalog.Begin();
       stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);

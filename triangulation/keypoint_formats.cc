@@ -55,6 +55,14 @@ double NumberOf(const JsonDocument& doc, const JsonNode& n, const std::string& f
   return n.number;
 }
 
+// The same, naming the field only when something is wrong (the hot path builds no strings).
+template <typename Name>
+inline double NumberAt(const JsonDocument& doc, const JsonNode& n, Name&& name) {
+  if (n.kind == JsonNode::kNumber && std::isfinite(n.number)) [[likely]]
+    return n.number;
+  return NumberOf(doc, n, name());
+}
+
 const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key,
                        const std::string& field, JsonNode::Kind kind) {
   const JsonNode* n = doc.Find(object, key);
@@ -76,20 +84,28 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
   int j = 0;
   for (uint32_t i = array.first; i; i = doc.node(i).next, ++j) {
     const JsonNode& lm = doc.node(i);
-    const std::string f = fmt::format("{}[{}]", field, j);
-    if (lm.kind != JsonNode::kObject) ThrowInput("{}: expected a landmark object", f);
-    const JsonNode* x = doc.Find(lm, "x");
-    const JsonNode* y = doc.Find(lm, "y");
-    if (!x || !y) ThrowInput("{}: x or y is missing", f);
-    const double xn = NumberOf(doc, *x, f + ".x");
-    const double yn = NumberOf(doc, *y, f + ".y");
+    auto name = [&](const char* member) { return fmt::format("{}[{}]{}", field, j, member); };
+    if (lm.kind != JsonNode::kObject) ThrowInput("{}: expected a landmark object", name(""));
+    const JsonNode *x = nullptr, *y = nullptr, *score = nullptr;
+    const char* score_key = nullptr;
+    int score_rank = 4;  // score > visibility > presence
+    for (uint32_t m = lm.first; m; m = doc.node(m).next) {
+      const JsonNode& member = doc.node(m);
+      const std::string_view key = doc.Key(member);
+      if (key == "x") x = &member;
+      else if (key == "y") y = &member;
+      else if (key == "score" && score_rank > 1) score = &member, score_rank = 1, score_key = ".score";
+      else if (key == "visibility" && score_rank > 2) score = &member, score_rank = 2, score_key = ".visibility";
+      else if (key == "presence" && score_rank > 3) score = &member, score_rank = 3, score_key = ".presence";
+    }
+    if (!x || !y) ThrowInput("{}: x or y is missing", name(""));
+    const double xn = NumberAt(doc, *x, [&] { return name(".x"); });
+    const double yn = NumberAt(doc, *y, [&] { return name(".y"); });
     double c = std::numeric_limits<double>::quiet_NaN();
-    for (const char* key : {"score", "visibility", "presence"}) {
-      if (const JsonNode* s = doc.Find(lm, key)) {
-        c = Confidence(NumberOf(doc, *s, f + "." + key), f + "." + key);
-        ++*per_landmark;
-        break;
-      }
+    if (score) {
+      c = NumberAt(doc, *score, [&] { return name(score_key); });
+      if (!(c >= 0 && c <= 1)) Confidence(c, name(score_key));
+      ++*per_landmark;
     }
     hand->xyc[j * 3] = static_cast<float>(xn * ctx.width - 0.5);
     hand->xyc[j * 3 + 1] = static_cast<float>(yn * ctx.height - 0.5);
@@ -226,14 +242,14 @@ void ParseOpenPose(const JsonDocument& doc, const JsonNode& root, const ParseCon
       int k = 0, present = 0;
       double sum = 0;
       for (uint32_t v = arr->first; v; v = doc.node(v).next, ++k)
-        hand.xyc[k] = static_cast<float>(NumberOf(doc, doc.node(v), fmt::format("{}[{}]", f, k)));
+        hand.xyc[k] = static_cast<float>(NumberAt(doc, doc.node(v), [&] { return fmt::format("{}[{}]", f, k); }));
       for (int j = 0; j < kJointsPerHand; ++j) {
         float* q = &hand.xyc[j * 3];
         if (q[0] == 0 && q[1] == 0 && q[2] == 0) {  // OpenPose writes zeros for a joint it did not find
           q[0] = q[1] = q[2] = kNaN;
           continue;
         }
-        Confidence(q[2], fmt::format("{}[{}]", f, j * 3 + 2));
+        if (!(q[2] >= 0 && q[2] <= 1)) Confidence(q[2], fmt::format("{}[{}]", f, j * 3 + 2));
         sum += q[2];
         ++present;
       }

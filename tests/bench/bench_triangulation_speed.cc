@@ -11,6 +11,8 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include <sys/resource.h>
+
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -32,6 +34,13 @@ using Clock = std::chrono::steady_clock;
 namespace {
 
 double Seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
+
+// CPU seconds of the whole process (every thread): on a shared machine the wall clock also counts the others.
+double CpuSeconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_utime.tv_sec + u.ru_stime.tv_sec + 1e-6 * (u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+}
 
 // A dome of cameras around (0, 0, 1) looking at it (the benchmark links the triangulation library only).
 Rig Dome(int n) {
@@ -165,11 +174,15 @@ int main(int argc, char** argv) {
   const Rig rig = Dome(cameras);
   const auto tri_cameras = MakeTriangulationCameras(rig);
   nlohmann::json out = {{"frames", frames}, {"cameras", cameras}, {"threads", threads}};
-  std::printf("%-48s %14s %12s %10s\n", "measurement", "rate", "unit", "seconds");
+  std::printf("%-50s %12s %10s %9s %9s %14s\n", "measurement", "rate", "unit", "wall s", "cpu s", "rate/cpu-s");
+  double cpu_mark = CpuSeconds();
   auto row = [&](const std::string& what, double rate, const char* unit, double s) {
-    std::printf("%-48s %14.0f %12s %10.2f\n", what.c_str(), rate, unit, s);
+    const double cpu = CpuSeconds() - cpu_mark;
+    std::printf("%-50s %12.0f %10s %9.2f %9.2f %14.0f\n", what.c_str(), rate, unit, s, cpu, rate * s / cpu);
     std::fflush(stdout);
+    return cpu;
   };
+  auto mark = [&] { cpu_mark = CpuSeconds(); };
 
   // 1. In memory, on up to 5,000 frames.
   {
@@ -181,6 +194,7 @@ int main(int argc, char** argv) {
       o.method = method;
       o.swap_test = method == TriangulationMethod::kRobust;
       std::vector<FrameTriangulation> results(n);
+      mark();
       const auto t0 = Clock::now();
       tbb::parallel_for(int64_t(0), n, [&](int64_t i) {
         std::vector<ViewKeypoints> views;
@@ -199,8 +213,9 @@ int main(int argc, char** argv) {
         }
       const std::string name = method == TriangulationMethod::kRobust ? "robust" : "dlt";
       const double rate = n * kFrameJoints / s;
-      row(fmt::format("in-memory {} (MPJPE {:.3f} mm)", name, sum / count), rate, "joints/s", s);
-      out["memory_" + name] = {{"joints_per_s", rate}, {"seconds", s}, {"mpjpe_mm", sum / count}, {"frames", n}};
+      const double cpu = row(fmt::format("in-memory {} (MPJPE {:.3f} mm)", name, sum / count), rate, "joints/s", s);
+      out["memory_" + name] = {{"joints_per_s", rate}, {"seconds", s}, {"cpu_seconds", cpu},
+                               {"joints_per_cpu_s", n * kFrameJoints / cpu}, {"mpjpe_mm", sum / count}, {"frames", n}};
     }
   }
 
@@ -256,17 +271,18 @@ int main(int argc, char** argv) {
       catalog.PutKeypoints2d(rows);
       store_s += Seconds(t0, Clock::now());
     }
-    row("catalogue: store 2D rows", frames * cameras / store_s, "rows/s", store_s);
+    std::printf("%-50s %12.0f %10s %9.2f\n", "catalogue: store 2D rows", frames * cameras / store_s, "rows/s", store_s);
     out["store_rows_per_s"] = frames * cameras / store_s;
     TriangulateOptions o;
     o.session = "bench";
     o.progress = false;
     o.threads = threads;
+    mark();
     const auto t0 = Clock::now();
     const nlohmann::json summary = TriangulateSession(catalog, o);
     const double s = Seconds(t0, Clock::now());
-    row("handrig-triangulate stage (robust, I/O incl.)", frames * kFrameJoints / s, "joints/s", s);
-    out["stage"] = {{"joints_per_s", frames * kFrameJoints / s}, {"seconds", s},
+    const double cpu = row("handrig-triangulate stage (robust, I/O incl.)", frames * kFrameJoints / s, "joints/s", s);
+    out["stage"] = {{"joints_per_s", frames * kFrameJoints / s}, {"seconds", s}, {"cpu_seconds", cpu},
                     {"joints_measured", summary["joints_measured"]}, {"swapped_views", summary["swapped_views"]},
                     {"median_error_px", summary["sequences"][0]["error_px"]["median"]}};
   }
@@ -306,14 +322,16 @@ int main(int argc, char** argv) {
         o.progress = false;
         o.threads = threads;
         o.handedness_check_every = check;
+        mark();
         const auto t0 = Clock::now();
         const nlohmann::json summary = ImportKeypoints(catalog, o);
         const double s = Seconds(t0, Clock::now());
         const double rate = summary["rows_stored"].get<double>() / s;
         const std::string label = fmt::format("import {}{}", name, check ? " (+handedness check)" : "");
-        row(label, rate, "views/s", s);
+        const double cpu = row(label, rate, "views/s", s);
         out["import_" + std::string(name == "json lines" ? "jsonl" : "files") + (check ? "_checked" : "")] = {
-            {"frame_views_per_s", rate}, {"seconds", s}, {"rows", summary["rows_stored"]}, {"mb", bytes / 1e6}};
+            {"frame_views_per_s", rate}, {"seconds", s}, {"cpu_seconds", cpu}, {"rows", summary["rows_stored"]},
+            {"mb", bytes / 1e6}};
       }
     }
   }
