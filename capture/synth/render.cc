@@ -25,7 +25,7 @@ constexpr double kBoardBack = 0.55;   // the board's unprinted back
 
 }  // namespace
 
-RayGrid::RayGrid(const Camera& camera, int step) : step_(step) {
+RayGrid::RayGrid(const Camera& camera, int step) : step_(step), width_(camera.width), height_(camera.height) {
   HR_CHECK(step >= 1, "grid step {}", step);
   cols_ = (camera.width + step - 1) / step + 2;
   rows_ = (camera.height + step - 1) / step + 2;
@@ -34,6 +34,13 @@ RayGrid::RayGrid(const Camera& camera, int step) : step_(step) {
     for (int c = 0; c < cols_; ++c)
       grid_[static_cast<size_t>(r) * cols_ + c] =
           camera.PixelToNormalized(Eigen::Vector2d((c - 1) * step, (r - 1) * step));
+  pixel_rays_.resize(static_cast<size_t>(width_) * height_);
+  for (int y = 0; y < height_; ++y)
+    for (int x = 0; x < width_; ++x) pixel_rays_[static_cast<size_t>(y) * width_ + x] = Ray(x, y).cast<float>();
+  corner_rays_.resize(static_cast<size_t>(width_ + 1) * (height_ + 1));
+  for (int y = 0; y <= height_; ++y)
+    for (int x = 0; x <= width_; ++x)
+      corner_rays_[static_cast<size_t>(y) * (width_ + 1) + x] = Ray(x - 0.5, y - 0.5).cast<float>();
 }
 
 Eigen::Vector3d RayGrid::Ray(double u, double v) const {
@@ -79,7 +86,7 @@ cv::Mat RenderHands(const Camera& camera, const RayGrid& rays, const std::vector
     const int y0 = std::max(0, static_cast<int>(std::floor(v0 - pad))), y1 = std::min(H - 1, static_cast<int>(std::ceil(v1 + pad)));
     for (int y = y0; y <= y1; ++y) {
       for (int x = x0; x <= x1; ++x) {
-        const Eigen::Vector3d dir = rays.Ray(x, y);
+        const Eigen::Vector3d dir = rays.PixelRay(x, y).cast<double>();
         const auto t = IntersectCapsule(origin, dir, c);
         if (!t) continue;
         const size_t k = static_cast<size_t>(y) * W + x;
@@ -102,7 +109,7 @@ cv::Mat RenderHands(const Camera& camera, const RayGrid& rays, const std::vector
       int hand = -1;
       if (owner[k] >= 0) {
         const Capsule& c = in_cam[owner[k]];
-        const Eigen::Vector3d dir = rays.Ray(x, y);
+        const Eigen::Vector3d dir = rays.PixelRay(x, y).cast<double>();
         const Eigen::Vector3d p = depth[k] * dir;
         const Eigen::Vector3d ba = c.b - c.a;
         const double h = std::clamp((p - c.a).dot(ba) / std::max(ba.squaredNorm(), 1e-12), 0.0, 1.0);
@@ -195,26 +202,33 @@ cv::Mat RenderBoard(const Camera& camera, const RayGrid& rays, const CharucoPatt
       y1 = std::min(H - 1, static_cast<int>(v1) + 3);
     }
   }
-  constexpr int kSub = 3;
+  auto sample = [&](const Eigen::Vector3d& ray) {
+    const Eigen::Vector3d d = R * ray;
+    if (std::abs(d.z()) < 1e-12) return kBackground;
+    const double t = -origin.z() / d.z();
+    if (t <= 0) return kBackground;
+    const double r = board.Reflectance(origin.x() + t * d.x(), origin.y() + t * d.y());
+    if (r < 0) return kBackground;
+    return sees_front ? 0.06 + 0.86 * r : kBoardBack;
+  };
+  // Reflectance at the pixel corners of the box, shared by neighbouring pixels.
+  const int bw = x1 - x0 + 2;
+  std::vector<double> corner((static_cast<size_t>(y1 - y0 + 2)) * bw);
+  for (int y = y0; y <= y1 + 1; ++y)
+    for (int x = x0; x <= x1 + 1; ++x) corner[static_cast<size_t>(y - y0) * bw + (x - x0)] = sample(rays.CornerRay(x, y).cast<double>());
+  constexpr int kSub = 4;
   for (int y = y0; y <= y1; ++y) {
     for (int x = x0; x <= x1; ++x) {
-      double sum = 0;
-      for (int sy = 0; sy < kSub; ++sy) {
-        for (int sx = 0; sx < kSub; ++sx) {
-          const double u = x + (sx + 0.5) / kSub - 0.5, v = y + (sy + 0.5) / kSub - 0.5;
-          const Eigen::Vector3d d = R * rays.Ray(u, v);
-          double value = kBackground;
-          if (std::abs(d.z()) > 1e-9) {
-            const double t = -origin.z() / d.z();
-            if (t > 0) {
-              const double r = board.Reflectance(origin.x() + t * d.x(), origin.y() + t * d.y());
-              if (r >= 0) value = sees_front ? 0.06 + 0.86 * r : kBoardBack;
-            }
-          }
-          sum += value;
-        }
+      const size_t k = static_cast<size_t>(y - y0) * bw + (x - x0);
+      const double c00 = corner[k], c01 = corner[k + 1], c10 = corner[k + bw], c11 = corner[k + bw + 1];
+      double value = c00;
+      if (c00 != c01 || c00 != c10 || c00 != c11) {
+        double sum = 0;
+        for (int sy = 0; sy < kSub; ++sy)
+          for (int sx = 0; sx < kSub; ++sx) sum += sample(rays.Ray(x + (sx + 0.5) / kSub - 0.5, y + (sy + 0.5) / kSub - 0.5));
+        value = sum / (kSub * kSub);
       }
-      const uint8_t level = static_cast<uint8_t>(std::clamp(std::lround(255 * sum / (kSub * kSub)), 0L, 255L));
+      const uint8_t level = static_cast<uint8_t>(std::clamp(std::lround(255 * value), 0L, 255L));
       if (options.color) image.at<cv::Vec3b>(y, x) = cv::Vec3b(level, level, level);
       else image.at<uint8_t>(y, x) = level;
     }

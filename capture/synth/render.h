@@ -20,10 +20,14 @@ class RayGrid {
   explicit RayGrid(const Camera& camera, int step = 4);
   // Ray direction (unit, camera frame) through pixel (u, v) (OpenCV centre convention, sub-pixel allowed).
   Eigen::Vector3d Ray(double u, double v) const;
+  // Cached rays through pixel centres (x, y) and through pixel corners (x - 0.5, y - 0.5), 0 <= x <= width.
+  const Eigen::Vector3f& PixelRay(int x, int y) const { return pixel_rays_[static_cast<size_t>(y) * width_ + x]; }
+  const Eigen::Vector3f& CornerRay(int x, int y) const { return corner_rays_[static_cast<size_t>(y) * (width_ + 1) + x]; }
 
  private:
-  int step_, cols_, rows_;
+  int step_, cols_, rows_, width_, height_;
   std::vector<Eigen::Vector2d> grid_;
+  std::vector<Eigen::Vector3f> pixel_rays_, corner_rays_;
 };
 
 struct RenderOptions {
@@ -49,7 +53,8 @@ struct CharucoPattern {
   static uint16_t MarkerBits(int id);
 };
 
-// Renders the board at `world_from_board` (its back is plain grey) with 3x3 supersampling per pixel.
+// Renders the board at `world_from_board` (its back is plain grey): a pixel whose four corners see the same
+// reflectance takes it, the others (edges) average 4x4 samples.
 cv::Mat RenderBoard(const Camera& camera, const RayGrid& rays, const CharucoPattern& board,
                     const Rigid3d& world_from_board, const RenderOptions& options);
 
