@@ -722,8 +722,12 @@ SequenceFit FitSequence(const HandEvaluator& model, const std::vector<HandObserv
         }
       }
     };
-    tbb::task_arena arena(options.threads > 0 ? options.threads : tbb::task_arena::automatic);
-    arena.execute([&] { tbb::parallel_for(tbb::blocked_range<int>(0, chunks, 1), body); });
+    if (options.threads > 0) {
+      tbb::task_arena arena(options.threads);
+      arena.execute([&] { tbb::parallel_for(tbb::blocked_range<int>(0, chunks, 1), body); });
+    } else {
+      tbb::parallel_for(tbb::blocked_range<int>(0, chunks, 1), body);
+    }
   };
   fit_all(out.shape.betas);
   if (options.shape == "refine") {

@@ -39,7 +39,7 @@ struct FitOptions {
   double error_scale_px = 5.0;
   int min_views = 2;
   int chunk_frames = 256;  // frames per parallel chunk; each chunk starts cold
-  int threads = 0;         // 0: all cores
+  int threads = 0;         // 0: all cores (the calling task arena)
 
   void Check() const;  // InputError naming the field
   nlohmann::json ToJson() const;
