@@ -39,7 +39,7 @@ struct PointObservation {
 
 struct RobustTriangulationOptions {
   double threshold_px = 10.0;   // a view is an inlier when its own reprojection error is below this
-  int min_views = 2;            // fewer inliers: the point is not triangulated
+  int min_views = 3;            // fewer inliers: the point is not triangulated (2 views cannot expose an outlier)
   int max_hypotheses = 40;      // view pairs sampled at most (all pairs when there are fewer)
   double confidence = 0.999;    // RANSAC stops when an all-inlier pair was drawn with this probability
   double min_angle_deg = 2.0;   // pairs whose rays meet at a smaller angle give no hypothesis

@@ -35,9 +35,18 @@ void TriangulateOptions::Check() const {
   if (threads < 0) ThrowInput("--threads must not be negative");
 }
 
+double AutoThresholdPx(const Rig& rig) {
+  std::vector<int> widths;
+  for (const Camera& c : rig.cameras) widths.push_back(c.width);
+  if (widths.empty()) return 10.0;
+  std::nth_element(widths.begin(), widths.begin() + widths.size() / 2, widths.end());
+  return std::max(4.0, 0.005 * widths[widths.size() / 2]);
+}
+
 nlohmann::json TriangulateOptions::ToJson() const {
   const auto& r = frame.robust;
   return {{"session", session},
+          {"auto_threshold", auto_threshold},
           {"sequence", sequence},
           {"calibration_version", calibration_version ? nlohmann::json(*calibration_version) : nlohmann::json()},
           {"method", MethodName(frame.method)},
@@ -258,8 +267,9 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
 
 }  // namespace
 
-nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& options) {
-  options.Check();
+nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& options_in) {
+  options_in.Check();
+  TriangulateOptions options = options_in;
   const auto session = catalog.FindSession(options.session);
   if (!session) ThrowInput("{}: no session '{}'", catalog.path().string(), options.session);
   std::optional<calibration_id_t> calibration;
@@ -271,6 +281,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   }
   const Rig rig = catalog.LoadRig(session->id, calibration);
   rig.Check();
+  if (options.auto_threshold) options.frame.robust.threshold_px = AutoThresholdPx(rig);
   if (rig.size() > 64) ThrowInput("session '{}' has {} cameras; inlier masks hold 64", session->name, rig.size());
   const std::vector<CameraInfo> camera_infos = catalog.Cameras(session->id);
   std::vector<camera_id_t> camera_ids;
@@ -302,6 +313,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   const int64_t joints = totals.frames * kFrameJoints;
   return {{"session", session->name},
           {"cameras", rig.size()},
+          {"threshold_px", options.frame.robust.threshold_px},
           {"frames", totals.frames},
           {"joints", joints},
           {"joints_measured", totals.joints_measured},
@@ -329,7 +341,9 @@ int RunTriangulate(int argc, char** argv) {
       ->check(CLI::IsMember({"robust", "dlt"}))
       ->capture_default_str();
   app.add_option("--min-confidence", o.frame.min_confidence, "Per-joint confidence filter")->capture_default_str();
-  app.add_option("--threshold-px", o.frame.robust.threshold_px, "Inlier threshold on each view's reprojection error")
+  double threshold_px = 0;
+  app.add_option("--threshold-px", threshold_px,
+                 "Inlier threshold on each view's reprojection error (0: 0.5 % of the image width, at least 4 px)")
       ->capture_default_str();
   app.add_option("--min-views", o.frame.robust.min_views, "Fewest inlier views of a triangulated joint")
       ->capture_default_str();
@@ -351,6 +365,8 @@ int RunTriangulate(int argc, char** argv) {
   app.add_option("--threads", o.threads, "Worker threads (0: every core)")->capture_default_str();
   app.add_flag("--quiet", quiet, "No progress bar");
   return RunStage(app, argc, argv, common, [&] {
+    o.auto_threshold = threshold_px == 0;
+    if (threshold_px != 0) o.frame.robust.threshold_px = threshold_px;
     o.frame.method = method == "dlt" ? TriangulationMethod::kWeightedDlt : TriangulationMethod::kRobust;
     if (calibration != 0) o.calibration_version = calibration;
     o.frame.swap_test = !no_swap;
@@ -364,7 +380,9 @@ int RunTriangulate(int argc, char** argv) {
     run.stage = "triangulate";
     run.session = catalog.FindSession(o.session)->id;
     run.started_at = started;
-    run.options_json = o.ToJson().dump();
+    nlohmann::json resolved = o.ToJson();
+    resolved["threshold_px"] = summary["threshold_px"];
+    run.options_json = resolved.dump();
     nlohmann::json stored = summary;
     run.summary_json = stored.dump();
     catalog.AddRun(run);

@@ -18,6 +18,7 @@ struct TriangulateOptions {
   std::string sequence;                    // empty: every sequence of the session
   std::optional<int> calibration_version;  // default: the newest calibration
   FrameTriangulationOptions frame;
+  bool auto_threshold = true;              // threshold_px from the images: 0.5 % of the median width, >= 4 px
   TemporalOptions temporal;
   int batch_frames = 512;                  // frames per read/compute/write batch (one transaction each)
   int threads = 0;                         // 0: every core
@@ -25,6 +26,9 @@ struct TriangulateOptions {
   void Check() const;
   nlohmann::json ToJson() const;
 };
+
+// The automatic inlier threshold of a rig: 0.5 % of the median image width, at least 4 px (10 px at 1920).
+double AutoThresholdPx(const Rig& rig);
 
 // Triangulates the session's sequences and writes keypoints3d, view_scores and frames.needs_review.
 // Returns the summary (also stored with the run by RunTriangulate).

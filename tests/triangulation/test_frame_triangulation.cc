@@ -170,7 +170,14 @@ TEST_CASE("joints seen by too few views are flagged for review and view scores r
   for (int c = 2; c < rig.size(); ++c) views[c].points[tip * 3 + 2] = 0.5f;  // confident in 2 views only
   for (int c = 0; c < rig.size(); ++c) views[c].points[pip * 3 + 2] = 0.2f;  // never confident
   for (int j = 0; j < kFrameJoints; ++j) views[7].points[j * 3 + 2] = 0.6f;  // a poorly seen view
-  const FrameTriangulation r = TriangulateFrame(rig, cams, Views(views), 0, FrameTriangulationOptions());
+  // By default two views are too few to expose an outlier: the joint is left out and needs review.
+  const FrameTriangulation d = TriangulateFrame(rig, cams, Views(views), 0, FrameTriangulationOptions());
+  CHECK_FALSE((d.flags[tip] & kJointMeasured));
+  CHECK((d.flags[tip] & kJointNeedsReview));
+  // Allowed two views, it is measured but still needs review.
+  FrameTriangulationOptions two;
+  two.robust.min_views = 2;
+  const FrameTriangulation r = TriangulateFrame(rig, cams, Views(views), 0, two);
   CHECK((r.flags[tip] & kJointMeasured));
   CHECK((r.flags[tip] & kJointNeedsReview));
   CHECK(r.joints[tip * 5 + 4] == Approx(2));
