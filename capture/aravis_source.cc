@@ -20,8 +20,13 @@ class AravisSource : public FrameSource {
     const std::string where = "camera '" + s.name + "' (aravis id '" + s.id + "')";
     GError* error = nullptr;
     if (s.id.rfind("fake:", 0) == 0) {
+      in_process_fake_ = true;
       ArvDevice* device = arv_fake_device_new(s.id.substr(5).c_str(), &error);
       if (!device) Fail(where, "cannot create the fake device", error);
+      // In trigger mode Aravis 0.8's in-process fake stream produces a frame every 1/trigger_frequency s
+      // (25 Hz by default) whether or not TriggerSoftware was executed. At the rig's rate it acts as a camera
+      // answering each trigger with a fixed latency, which the recorder's grouping measures and takes off.
+      arv_fake_camera_set_trigger_frequency(arv_fake_device_get_fake_camera(ARV_FAKE_DEVICE(device)), s.fps);
       camera_ = arv_camera_new_with_device(device, &error);
       if (!camera_) Fail(where, "cannot open the fake camera", error);
     } else if (s.id.rfind("gv:", 0) == 0) {
@@ -127,6 +132,7 @@ class AravisSource : public FrameSource {
   }
 
   int64_t frame_id_wrap() const override { return 65535; }
+  bool follows_trigger_schedule() const override { return in_process_fake_; }
 
   SourceStats stats() const override {
     SourceStats s;
@@ -192,12 +198,19 @@ class AravisSource : public FrameSource {
         double lo = 0, hi = 0;
         arv_camera_get_frame_rate_bounds(camera_, &lo, &hi, nullptr);
         if (hi > 0 && hi < s.fps) ThrowInput("{}: fps {} exceeds the camera's maximum {}", where, s.fps, hi);
-        const double rate = hi > 0 ? std::min(hi, 2 * s.fps) : 2 * s.fps;
-        arv_camera_set_frame_rate(camera_, rate, &error);
-        g_clear_error(&error);  // cameras that fix the rate under a trigger refuse it; the trigger still rules
       }
       arv_camera_set_trigger(camera_, s.trigger == "software" ? "Software" : s.trigger_source.c_str(), &error);
       check("TriggerSource");
+      if (arv_camera_is_feature_available(camera_, "AcquisitionFrameRate", nullptr)) {
+        double lo = 0, hi = 0;
+        arv_camera_get_float_bounds(camera_, "AcquisitionFrameRate", &lo, &hi, nullptr);
+        // Twice the trigger rate: a camera must never be the one that limits it (a higher rate could cap the
+        // exposure time of a real camera).
+        double rate = 2 * s.fps;
+        if (hi > 0) rate = std::min(rate, hi);
+        arv_camera_set_float(camera_, "AcquisitionFrameRate", rate, &error);
+        g_clear_error(&error);  // cameras that fix the rate under a trigger refuse it; the trigger still rules
+      }
     }
   }
 
@@ -205,6 +218,7 @@ class AravisSource : public FrameSource {
   ArvStream* stream_ = nullptr;
   guint payload_ = 0;
   bool gige_ = false;
+  bool in_process_fake_ = false;
   bool started_ = false;
   std::mutex control_;
   std::atomic<int64_t> delivered_{0};

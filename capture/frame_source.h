@@ -91,6 +91,10 @@ class FrameSource {
   // Fires one software trigger (TriggerSoftware). Only called in software-trigger mode.
   virtual void Trigger() = 0;
   virtual bool supports_software_trigger() const { return true; }
+  // True when the device produces its frames on the trigger schedule without waiting for each
+  // TriggerSoftware (Aravis 0.8's in-process fake camera): its frames are matched to the scheduled trigger
+  // times rather than to when each trigger was sent.
+  virtual bool follows_trigger_schedule() const { return false; }
   // The modulus of this backend's frame ids (65535 for GigE Vision's 16-bit ids, 0 when they never wrap).
   virtual int64_t frame_id_wrap() const { return 0; }
   // Replay: true once every recorded frame was delivered.

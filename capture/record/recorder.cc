@@ -14,6 +14,9 @@
 #include <mutex>
 #include <thread>
 
+#include <pthread.h>
+#include <sched.h>
+
 #include "capture/video_io.h"
 #include "core/catalog.h"
 #include "core/error.h"
@@ -268,7 +271,12 @@ struct CameraChannel {
   std::atomic<int> stalls{0};
   std::atomic<bool> finished{false};  // replay: every recorded frame delivered
   int64_t written_at_last_status = 0;
-  std::atomic<int64_t> late_frames{0};  // software trigger: frames more than two periods after their trigger
+  std::atomic<int64_t> skipped{0};      // groups this camera delivered nothing for (lost or ignored trigger)
+  int64_t latency_ns = 0;               // software trigger: arrival minus trigger time
+  bool anchored = false;
+  int64_t group_offset = 0;             // software trigger: re-anchoring after skipped triggers
+  int off_streak = 0;                   // consecutive frames late (> 0) or early (< 0) by half a period
+  std::atomic<int64_t> resyncs{0};
   std::atomic<int64_t> max_lag_ns{0};
 };
 
@@ -286,7 +294,7 @@ std::unique_ptr<FrameSink> MakeSegmentWriter(const fs::path& session_dir, const 
 std::string RecordStatus::Line() const {
   std::string drops;
   for (const auto& c : cameras) {
-    const int64_t d = c.queue_drops + c.missing + c.write_drops;
+    const int64_t d = c.queue_drops + c.skipped + c.write_drops;
     if (d > 0) drops += fmt::format(" {}:{}", c.name, d);
   }
   int stopped = 0;
@@ -304,7 +312,8 @@ nlohmann::json RecordResult::ToJson() const {
     cams.push_back({{"name", c.name}, {"delivered", c.delivered}, {"written", c.written},
                     {"queue_drops", c.queue_drops}, {"missing", c.missing}, {"sync_rejects", c.sync_rejects},
                     {"write_drops", c.write_drops}, {"failed", c.failed}, {"queue_peak", c.queue_peak},
-                    {"stalls", c.stalls}, {"stopped", c.stopped}, {"late_frames", c.late_frames},
+                    {"stalls", c.stalls}, {"stopped", c.stopped}, {"skipped", c.skipped},
+                    {"resyncs", c.resyncs},
                     {"max_trigger_lag_ms", c.max_trigger_lag_ms}, {"driver", c.driver}});
   return {{"stop_reason", stop_reason},
           {"error", error},
@@ -372,7 +381,8 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   const int64_t tolerance_ns = static_cast<int64_t>(rig.tolerance_s() * 1e9);
   std::atomic<int64_t> free_run_t0{-1};
   std::mutex trigger_mutex;
-  std::vector<int64_t> trigger_times;  // host time of each software trigger
+  std::vector<int64_t> trigger_times_sent;  // host time when each software trigger was sent
+  std::vector<int64_t> trigger_schedule;  // host time each trigger was due
   std::atomic<int64_t> triggers{0};
   std::atomic<bool> trigger_stop{false}, acquisition_stop{false}, triggers_done{false};
 
@@ -432,27 +442,60 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
             ++c->sync_rejects;  // a repeated frame id
             continue;
           }
-          // Frame id from a common start: the cameras were armed before the first trigger, so the first
-          // frame answers trigger 0 and a gap in the ids is a hole. The lag behind the trigger of the group
-          // is watched: a camera that ignores triggers (its frame rate below the trigger rate) falls behind.
-          if (rig.sync == "software") {
-            int64_t trigger_ns = -1;
-            {
-              std::lock_guard lock(trigger_mutex);
-              if (*seq < static_cast<int64_t>(trigger_times.size())) trigger_ns = trigger_times[*seq];
+          if (rig.sync == "hardware") {
+            // Frame id from a common start: the cameras were armed before the pulse train, so the first
+            // frame answers pulse 0 and a gap in the ids is a hole.
+            group = *seq;
+          } else {
+            // Software trigger: the frame id from a common start gives the group (the cameras were armed
+            // before trigger 0, so jitter in arrival times cannot move a frame). A camera that ignores a
+            // trigger still numbers its next frame consecutively, which ids alone would shift silently, so
+            // each frame's arrival is checked against the time of its trigger (less the camera's latency,
+            // measured on its first frame and tracked): three frames in a row more than half a period off
+            // mean the camera skipped (or repeated) triggers, and its groups are re-anchored and counted.
+            std::lock_guard lock(trigger_mutex);
+            const std::vector<int64_t>& ref = c->source->follows_trigger_schedule() ? trigger_schedule : trigger_times_sent;
+            if (!c->anchored && (ref.empty() || f.host_timestamp_ns < ref[0])) {
+              // Made before the first trigger (a camera that free-runs when armed): it answers no trigger, and
+              // the common start is the next frame.
+              ++c->sync_rejects;
+              c->ids = FrameIdTracker(c->source->frame_id_wrap());
+              continue;
             }
-            const int64_t lag = trigger_ns >= 0 ? f.host_timestamp_ns - trigger_ns : INT64_MAX;
-            if (lag > 2 * period_ns) {
-              if (++c->late_frames == 1)
-                spdlog::warn("camera '{}': frame {} arrives {:.0f} ms after its trigger: the camera may be ignoring "
-                             "triggers (frame rate or exposure too long for the trigger rate)",
-                             c->settings.name, f.frame_id, lag == INT64_MAX ? -1.0 : lag * 1e-6);
+            group = *seq + c->group_offset;
+            if (!ref.empty() && group < static_cast<int64_t>(ref.size())) {
+              if (!c->anchored) {
+                c->latency_ns = f.host_timestamp_ns - ref[group];
+                c->anchored = true;
+              }
+              const int64_t deviation = f.host_timestamp_ns - c->latency_ns - ref[group];
+              if (std::abs(deviation) > period_ns / 2) {
+                c->off_streak = (c->off_streak != 0 && (c->off_streak > 0) == (deviation > 0)) ? c->off_streak + (deviation > 0 ? 1 : -1) : (deviation > 0 ? 1 : -1);
+                if (std::abs(c->off_streak) >= 3) {
+                  const int64_t shift = std::llround(static_cast<double>(deviation) / period_ns);
+                  c->group_offset += shift;
+                  group += shift;
+                  ++c->resyncs;
+                  c->off_streak = 0;
+                  spdlog::warn("camera '{}': frame {} is {:.0f} ms off its trigger: the camera {} {} trigger(s); "
+                               "groups re-anchored", c->settings.name, f.frame_id, deviation * 1e-6,
+                               shift > 0 ? "skipped" : "answered extra", std::abs(shift));
+                }
+              } else {
+                c->off_streak = 0;
+                c->latency_ns += deviation / 16;  // follow slow drift of the camera's latency
+              }
+              const int64_t lag = f.host_timestamp_ns - ref[std::clamp<int64_t>(group, 0, ref.size() - 1)];
+              c->max_lag_ns = std::max<int64_t>(c->max_lag_ns, lag);
             }
-            if (lag != INT64_MAX) c->max_lag_ns = std::max<int64_t>(c->max_lag_ns, lag);
+            if (group <= c->last_group || group < 0) {
+              ++c->sync_rejects;  // a second frame for a group this camera already delivered
+              continue;
+            }
           }
-          group = *seq;
         }
         if (options.max_groups > 0 && group >= options.max_groups) continue;  // beyond --frames: not stored
+        if (group > c->last_group + 1) c->skipped += group - c->last_group - 1;  // groups without a frame
         c->last_group = std::max<int64_t>(c->last_group, group);
         SidecarRow row;
         row.group_index = group;
@@ -491,13 +534,21 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   std::thread trigger_thread;
   if (rig.sync == "software") {
     trigger_thread = std::thread([&] {
+      // Real-time priority where allowed (root or CAP_SYS_NICE): trigger jitter becomes group spread.
+      sched_param param{};
+      param.sched_priority = 10;
+      pthread_setschedparam(pthread_self(), SCHED_FIFO, &param);
       auto next = Clock::now();
+      const int64_t host_start = HostNowNs();
+      int64_t k = 0;
       while (!trigger_stop && (options.max_groups == 0 || triggers < options.max_groups)) {
         std::this_thread::sleep_until(next);
         if (trigger_stop) break;
         {
           std::lock_guard lock(trigger_mutex);
-          trigger_times.push_back(HostNowNs());
+          trigger_times_sent.push_back(HostNowNs());
+          trigger_schedule.push_back(host_start + k * period_ns);
+          ++k;
         }
         for (auto& c : cams) c->source->Trigger();
         ++triggers;
@@ -541,7 +592,8 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
       cs.queue_peak = static_cast<int>(c->queue->peak());
       cs.stalls = c->stalls;
       cs.stopped = c->stalled;
-      cs.late_frames = c->late_frames;
+      cs.skipped = c->skipped;
+      cs.resyncs = c->resyncs;
       cs.max_trigger_lag_ms = c->max_lag_ns * 1e-6;
       const SourceStats st = c->source->stats();
       cs.failed = st.failed;

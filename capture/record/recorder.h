@@ -48,7 +48,8 @@ struct CameraStatus {
   int queue_peak = 0;
   int stalls = 0;            // times the camera went silent past stall_timeout_s
   bool stopped = false;      // silent at the end of the recording (disconnected)
-  int64_t late_frames = 0;   // software trigger: frames more than two periods after their trigger
+  int64_t skipped = 0;       // groups the camera delivered nothing for (transport loss, ignored trigger)
+  int64_t resyncs = 0;       // software trigger: re-anchorings after the camera skipped or repeated triggers
   double max_trigger_lag_ms = 0;
   double fps = 0;            // stored frames per second over the last status interval
   nlohmann::json driver;     // the source's own counters

@@ -154,7 +154,6 @@ TEST_CASE("three GigE Vision fake cameras over loopback record in sync", "[recor
     posix_spawn_file_actions_destroy(&actions);
     cameras.push_back(std::make_unique<ChildGuard>(pid));
   }
-  std::this_thread::sleep_for(std::chrono::milliseconds(1000));
   test::TempDir dir;
   const RigConfig rig = ReadRigConfig(test::SourceDir() / "data-samples" / "rigs" / "gige3-loopback.toml");
   RecordOptions o;
@@ -162,7 +161,18 @@ TEST_CASE("three GigE Vision fake cameras over loopback record in sync", "[recor
   o.session_name = "gige";
   o.max_groups = 60;
   o.on_status = [](const RecordStatus&) {};
-  const RecordResult r = Record(rig, o);
+  // The fake cameras take a moment to listen on a loaded machine: retry opening for a few seconds.
+  RecordResult r;
+  for (int attempt = 0;; ++attempt) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1000));
+    try {
+      r = Record(rig, o);
+      break;
+    } catch (const InputError& e) {
+      if (attempt == 4) FAIL("the fake GigE cameras never answered: " << e.what());
+      WARN("retrying: " << e.what());
+    }
+  }
   INFO(r.ToJson().dump(1));
   for (auto& c : cameras) c->Kill(SIGTERM);
   CHECK(r.stop_reason == "frames");
