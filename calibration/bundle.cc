@@ -20,6 +20,7 @@ void BundleOptions::Check() const {
   if (outlier_rounds < 1 || outlier_rounds > 20) ThrowInput("--outlier-rounds: {} must be 1..20", outlier_rounds);
   if (!(outlier_factor > 1)) ThrowInput("bundle outlier_factor: {} must be above 1", outlier_factor);
   if (!(outlier_min_px > 0)) ThrowInput("--outlier-min-px: {} must be positive", outlier_min_px);
+  if (!(initial_outlier_px > 0)) ThrowInput("bundle initial_outlier_px: {} must be positive", initial_outlier_px);
   if (solver != "sparse_schur" && solver != "iterative_schur" && solver != "dense_schur")
     ThrowInput("--solver: '{}' is not sparse_schur, iterative_schur or dense_schur", solver);
   if (max_iterations < 1) ThrowInput("--max-iterations: {} must be at least 1", max_iterations);
@@ -29,7 +30,7 @@ void BundleOptions::Check() const {
 nlohmann::json BundleOptions::ToJson() const {
   return {{"refine_intrinsics", refine_intrinsics}, {"refine_distortion", refine_distortion}, {"loss", loss},
           {"loss_scale_px", loss_scale_px},         {"outlier_rounds", outlier_rounds},
-          {"outlier_factor", outlier_factor},       {"outlier_min_px", outlier_min_px},
+          {"outlier_factor", outlier_factor},       {"outlier_min_px", outlier_min_px}, {"initial_outlier_px", initial_outlier_px},
           {"solver", solver},                       {"max_iterations", max_iterations},
           {"threads", threads}};
 }
@@ -151,7 +152,25 @@ BundleReport RunBundleAdjustment(BundleProblem* bp, const BundleOptions& options
   };
 
   BundleReport report;
-  for (auto& o : bp->observations) o.inlier = true;
+  // Gross outliers before the first solve (wrong ids, a mis-detected board): errors above
+  // max(initial_outlier_px, 5 x the camera's median initial error). The per-camera median keeps a camera
+  // whose chained initial pose is off as a whole; outliers come back in later rounds if they fit.
+  {
+    std::vector<std::vector<double>> per_camera(num_cameras);
+    std::vector<double> errors(bp->observations.size());
+    for (size_t i = 0; i < bp->observations.size(); ++i) {
+      errors[i] = error_of(bp->observations[i]);
+      per_camera[bp->observations[i].camera].push_back(errors[i]);
+    }
+    std::vector<double> limit(num_cameras);
+    for (int c = 0; c < num_cameras; ++c)
+      limit[c] = std::max(options.initial_outlier_px, 5.0 * Quantile(per_camera[c], 0.5));
+    for (size_t i = 0; i < bp->observations.size(); ++i) {
+      auto& o = bp->observations[i];
+      o.error_px = errors[i];
+      o.inlier = errors[i] <= limit[o.camera];
+    }
+  }
   const int threads = options.threads > 0 ? options.threads : std::max(1u, std::thread::hardware_concurrency());
   for (int round = 0; round < options.outlier_rounds; ++round) {
     ceres::Problem problem;

@@ -22,6 +22,7 @@ struct BundleOptions {
   int outlier_rounds = 3;              // solve, drop outliers, solve again, at most this many times
   double outlier_factor = 5.0;         // outlier: error > factor x the 0.75-quantile error ...
   double outlier_min_px = 1.5;         // ... and > this
+  double initial_outlier_px = 20.0;    // before the first solve: errors above max(this, 5 x median) wait
   std::string solver = "sparse_schur";  // sparse_schur | iterative_schur | dense_schur
   int max_iterations = 100;
   int threads = 0;                     // 0: all cores

@@ -131,6 +131,21 @@ std::optional<BoardDetection> BoardDetector::DetectCharuco(const cv::Mat& gray) 
   std::vector<int> ids;
   cv::aruco::interpolateCornersCharuco(marker_corners, marker_ids, gray, charuco_, corners, ids);
   if (ids.empty()) return std::nullopt;
+  // OpenCV 4.6's interpolateCornersCharuco returns corners about half a pixel off (down and right) from
+  // where they lie in OpenCV's pixel convention (measured on rendered boards, tests/calibration): refine
+  // them again with cornerSubPix.
+  if (corners.size() >= 2) {
+    std::vector<double> nearest(corners.size(), 1e300);
+    for (size_t i = 0; i < corners.size(); ++i)
+      for (size_t j = 0; j < corners.size(); ++j)
+        if (i != j) nearest[i] = std::min(nearest[i], static_cast<double>(cv::norm(corners[i] - corners[j])));
+    std::nth_element(nearest.begin(), nearest.begin() + nearest.size() / 2, nearest.end());
+    // The window stays inside the white border between the corner and the nearest marker.
+    const double border = 0.5 * (1.0 - board_.marker_m / board_.square_m);
+    const int half = std::clamp(static_cast<int>(0.75 * border * nearest[nearest.size() / 2]), 2, 12);
+    cv::cornerSubPix(gray, corners, cv::Size(half, half), cv::Size(-1, -1),
+                     cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 50, 1e-4));
+  }
   std::vector<size_t> order(ids.size());
   std::iota(order.begin(), order.end(), 0);
   std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return ids[a] < ids[b]; });

@@ -17,11 +17,13 @@ void IntrinsicsOptions::Check() const {
   if (grid < 1 || grid > 64) ThrowInput("intrinsics grid: {} must be 1..64", grid);
   if (min_views < 3) ThrowInput("intrinsics min_views: {} must be at least 3", min_views);
   if (!(max_view_rms_px > 0)) ThrowInput("--max-view-rms: {} must be positive", max_view_rms_px);
+  if (!(max_rms_px > 0)) ThrowInput("intrinsics max_rms_px: {} must be positive", max_rms_px);
+  if (!(max_homography_rms_px > 0)) ThrowInput("intrinsics max_homography_rms_px: {} must be positive", max_homography_rms_px);
 }
 
 nlohmann::json IntrinsicsOptions::ToJson() const {
   return {{"model", LensModelName(model)}, {"max_views", max_views}, {"grid", grid}, {"min_views", min_views},
-          {"max_view_rms_px", max_view_rms_px}};
+          {"max_view_rms_px", max_view_rms_px}, {"max_rms_px", max_rms_px}, {"max_homography_rms_px", max_homography_rms_px}};
 }
 
 bool SpansTwoDimensions(const BoardSpec& board, const BoardDetection& d) {
@@ -107,8 +109,10 @@ struct SolveResult {
   std::vector<double> view_rms;
 };
 
+// `simple`: the principal point held at the image centre and the higher radial terms at zero, for views
+// that cannot separate them (a board far away, little tilt); the bundle adjustment frees them later.
 SolveResult Solve(const BoardSpec& board, const CameraDetections& cam, const std::vector<size_t>& views,
-                  LensModel model) {
+                  LensModel model, bool simple) {
   SolveResult r;
   r.camera.name = cam.camera;
   r.camera.width = cam.width;
@@ -123,6 +127,7 @@ SolveResult Solve(const BoardSpec& board, const CameraDetections& cam, const std
   const cv::Size size(cam.width, cam.height);
   cv::Mat K, dist;
   std::vector<cv::Mat> rvecs, tvecs;
+  cv::Mat std_in;
   try {
     if (model == LensModel::kFisheye4) {
       // cv::fisheye wants double-precision 1xN arrays.
@@ -134,12 +139,17 @@ SolveResult Solve(const BoardSpec& board, const CameraDetections& cam, const std
         obj_d.push_back(o.reshape(3, 1));
         img_d.push_back(i.reshape(2, 1));
       }
-      cv::fisheye::calibrate(obj_d, img_d, size, K, dist, rvecs, tvecs,
-                             cv::fisheye::CALIB_RECOMPUTE_EXTRINSIC | cv::fisheye::CALIB_FIX_SKEW,
+      int flags = cv::fisheye::CALIB_RECOMPUTE_EXTRINSIC | cv::fisheye::CALIB_FIX_SKEW;
+      if (simple) flags |= cv::fisheye::CALIB_FIX_PRINCIPAL_POINT | cv::fisheye::CALIB_FIX_K3 | cv::fisheye::CALIB_FIX_K4;
+      cv::fisheye::calibrate(obj_d, img_d, size, K, dist, rvecs, tvecs, flags,
                              cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 100, 1e-10));
     } else {
-      const int flags = model == LensModel::kRational8 ? cv::CALIB_RATIONAL_MODEL : 0;
-      cv::Mat std_in, std_ex, per_view;
+      int flags = model == LensModel::kRational8 ? cv::CALIB_RATIONAL_MODEL : 0;
+      if (simple) {
+        flags |= cv::CALIB_FIX_PRINCIPAL_POINT | cv::CALIB_FIX_K3;
+        if (model == LensModel::kRational8) flags |= cv::CALIB_FIX_K4 | cv::CALIB_FIX_K5 | cv::CALIB_FIX_K6;
+      }
+      cv::Mat std_ex, per_view;
       cv::calibrateCamera(obj, img, size, K, dist, rvecs, tvecs, std_in, std_ex, per_view, flags,
                           cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 100, 1e-12));
     }
@@ -169,10 +179,18 @@ SolveResult Solve(const BoardSpec& board, const CameraDetections& cam, const std
     r.failure = "the solve gave non-finite or non-positive intrinsics";
     return r;
   }
-  if (r.camera.intrinsics[2] < 0 || r.camera.intrinsics[2] > cam.width || r.camera.intrinsics[3] < 0 ||
-      r.camera.intrinsics[3] > cam.height) {
-    r.failure = fmt::format("principal point ({:.1f}, {:.1f}) lies outside the {}x{} image (degenerate views?)",
-                            r.camera.intrinsics[2], r.camera.intrinsics[3], cam.width, cam.height);
+  const double fx = r.camera.intrinsics[0];
+  const double sigma_f = std_in.empty() ? 0.0 : std_in.at<double>(0);
+  if (!std::isfinite(sigma_f) || sigma_f > 0.05 * fx) {
+    r.failure = fmt::format("the focal length is undetermined (f = {:.1f} +- {:.1f} px): the views lack tilt and "
+                            "distance variety",
+                            fx, sigma_f);
+    return r;
+  }
+  const double cx = r.camera.intrinsics[2], cy = r.camera.intrinsics[3];
+  if (std::abs(cx - 0.5 * cam.width) > 0.25 * cam.width || std::abs(cy - 0.5 * cam.height) > 0.25 * cam.height) {
+    r.failure = fmt::format("principal point ({:.1f}, {:.1f}) lies far from the centre of the {}x{} image", cx, cy,
+                            cam.width, cam.height);
     return r;
   }
   r.ok = true;
@@ -198,21 +216,94 @@ IntrinsicsResult CalibrateIntrinsics(const BoardSpec& board, const CameraDetecti
   std::vector<size_t> usable;
   for (size_t i = 0; i < cam.detections.size(); ++i)
     if (SpansTwoDimensions(board, cam.detections[i])) usable.push_back(i);
+  // Near-duplicates (a board held still, consecutive video frames) add no information: keep the first.
+  {
+    std::vector<size_t> distinct;
+    for (size_t i : usable) {
+      const auto& d = cam.detections[i];
+      bool duplicate = false;
+      for (auto it = distinct.rbegin(); it != distinct.rend() && !duplicate; ++it) {
+        const auto& e = cam.detections[*it];
+        double sum = 0;
+        int common = 0;
+        for (size_t a = 0, b = 0; a < d.ids.size() && b < e.ids.size();) {
+          if (d.ids[a] < e.ids[b]) ++a;
+          else if (d.ids[a] > e.ids[b]) ++b;
+          else sum += (d.pixels[a++] - e.pixels[b++]).norm(), ++common;
+        }
+        duplicate = 2 * common >= static_cast<int>(d.ids.size()) && sum < 1.0 * common;
+      }
+      if (!duplicate) distinct.push_back(i);
+    }
+    usable = distinct;
+  }
+  // Views whose corners do not fit a plane (wrong corner ids, a mis-detection) are rejected before they
+  // can pull the solve: a homography fits every correct view to within the lens distortion.
+  {
+    std::vector<double> hrms(usable.size(), 1e300);
+    for (size_t k = 0; k < usable.size(); ++k) {
+      const auto& d = cam.detections[usable[k]];
+      std::vector<cv::Point2d> plane, image;
+      for (size_t i = 0; i < d.ids.size(); ++i) {
+        const Eigen::Vector3d p = board.CornerInBoard(d.ids[i]);
+        plane.emplace_back(p.x(), p.y());
+        image.emplace_back(d.pixels[i].x(), d.pixels[i].y());
+      }
+      const cv::Mat H = cv::findHomography(plane, image, 0);
+      if (H.empty()) continue;
+      double sum = 0;
+      for (size_t i = 0; i < plane.size(); ++i) {
+        const cv::Mat p = H * (cv::Mat_<double>(3, 1) << plane[i].x, plane[i].y, 1.0);
+        sum += std::pow(p.at<double>(0) / p.at<double>(2) - image[i].x, 2) +
+               std::pow(p.at<double>(1) / p.at<double>(2) - image[i].y, 2);
+      }
+      hrms[k] = std::sqrt(sum / plane.size());
+    }
+    std::vector<double> finite;
+    for (double h : hrms)
+      if (h < 1e300) finite.push_back(h);
+    const double limit = std::max(options.max_homography_rms_px, 5.0 * Median(finite));
+    std::vector<size_t> keep;
+    for (size_t k = 0; k < usable.size(); ++k) {
+      if (hrms[k] <= limit) {
+        keep.push_back(usable[k]);
+        continue;
+      }
+      const auto& d = cam.detections[usable[k]];
+      ViewError e{d.frame, static_cast<int>(d.ids.size()), hrms[k] < 1e300 ? hrms[k] : 0.0, false,
+                  hrms[k] < 1e300 ? fmt::format("corners do not fit a plane (homography RMS {:.1f} px > {:.1f} px): "
+                                                "wrong corner ids?",
+                                                hrms[k], limit)
+                                  : std::string("no homography fits the corners")};
+      spdlog::info("camera '{}': frame {} rejected: {}", cam.camera, e.frame, e.rejected);
+      result.views.push_back(e);
+    }
+    usable = keep;
+  }
   result.usable_views = static_cast<int>(usable.size());
   if (static_cast<int>(usable.size()) < options.min_views) {
-    result.failure = fmt::format("only {} usable views of the board (need {})", usable.size(), options.min_views);
+    result.failure = fmt::format("only {} distinct usable views of the board (need {})", usable.size(), options.min_views);
+    result.weak_views = true;
     return result;
   }
   std::vector<size_t> views = ChooseViews(usable, cam, options.grid, options.max_views);
-  std::vector<ViewError> rejected;
+  std::vector<ViewError> rejected = result.views;
+  result.views.clear();
   SolveResult solve;
+  bool simple = false;
   for (int round = 0; round < 4; ++round) {
-    solve = Solve(board, cam, views, options.model);
+    solve = Solve(board, cam, views, options.model, simple);
+    if (!solve.ok && !simple) {
+      spdlog::info("camera '{}': {}; solving again with the principal point at the image centre", cam.camera,
+                   solve.failure);
+      simple = true;
+      solve = Solve(board, cam, views, options.model, simple);
+    }
     if (!solve.ok) break;
     const double threshold = std::max(options.max_view_rms_px, 3.0 * Median(solve.view_rms));
     std::vector<size_t> keep;
     for (size_t v = 0; v < views.size(); ++v) {
-      if (solve.view_rms[v] > threshold) {
+      if (solve.view_rms[v] > threshold && solve.view_rms[v] > 0) {
         ViewError e{cam.detections[views[v]].frame, static_cast<int>(cam.detections[views[v]].ids.size()),
                     solve.view_rms[v], false,
                     fmt::format("view RMS {:.2f} px > {:.2f} px (max(--max-view-rms, 3 x median))", solve.view_rms[v],
@@ -232,12 +323,20 @@ IntrinsicsResult CalibrateIntrinsics(const BoardSpec& board, const CameraDetecti
     }
     views = keep;
   }
+  if (solve.ok && solve.rms > options.max_rms_px) {
+    solve.ok = false;
+    solve.failure = fmt::format("RMS {:.2f} px over the chosen views exceeds {:.2f} px: the detections do not fit a "
+                                "camera (wrong board specification?)",
+                                solve.rms, options.max_rms_px);
+  }
   if (!solve.ok) {
+    result.weak_views = solve.failure.find("exceeds") == std::string::npos;
     result.failure = solve.failure;
     result.views = rejected;
     return result;
   }
   result.ok = true;
+  result.simplified = simple;
   result.camera = solve.camera;
   result.rms_px = solve.rms;
   for (size_t v = 0; v < views.size(); ++v) {

@@ -20,6 +20,8 @@ struct IntrinsicsOptions {
   int grid = 8;                   // coverage grid cells per image side for the choice
   int min_views = 4;              // fewer usable views: the camera cannot be calibrated
   double max_view_rms_px = 1.0;   // a view whose RMS exceeds max(this, 3 x median) is rejected
+  double max_rms_px = 3.0;        // a camera whose RMS over the kept views exceeds this fails
+  double max_homography_rms_px = 5.0;  // views off a plane by more than max(this, 5 x median) are rejected
   void Check() const;             // InputError naming the field
   nlohmann::json ToJson() const;
 };
@@ -38,6 +40,9 @@ struct IntrinsicsResult {
   CalibratedCamera camera;  // intrinsics and distortion; cam_from_world unset
   double rms_px = 0;
   int usable_views = 0;     // detections with enough spread corners
+  bool simplified = false;  // principal point held at the centre (views too weak to separate it)
+  bool weak_views = false;  // failed for lack of views or variety (not because the corners do not fit)
+  bool from_rig = false;    // initialised from the other cameras of the same size (set by CalibrateRig)
   std::vector<ViewError> views;  // the views chosen for the solve
 };
 

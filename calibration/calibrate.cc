@@ -1,0 +1,430 @@
+#include "calibration/calibrate.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <iostream>
+#include <map>
+
+#include "core/cli.h"
+#include "core/error.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+void CalibrateRunOptions::Check() const {
+  if (session.empty() && out.empty())
+    ThrowInput("--session (with --catalog) or --out is needed: there is nowhere to put the calibration");
+  if (!session.empty()) CheckName(session, "--session");
+  if (images.empty() && session.empty()) ThrowInput("--images NAME=DIR per camera, or --session with footage");
+  for (const auto& spec : images) {
+    const auto eq = spec.find('=');
+    if (eq == std::string::npos || eq == 0 || eq + 1 == spec.size())
+      ThrowInput("--images '{}': expected NAME=DIR", spec);
+    CheckName(spec.substr(0, eq), "--images camera name");
+  }
+  if (!images.empty() && board.empty()) ThrowInput("--board is required with --images");
+  ParseLensModel(model, "--model");
+  detect.Check();
+  rig.Check();
+  if (!out.empty()) ParseCalibrationFormat(format);
+  FormatOptions{anipose_unit_m}.Check();
+}
+
+nlohmann::json CalibrateRunOptions::ToJson() const {
+  return {{"session", session}, {"images", images},       {"board", board},
+          {"model", model},     {"detect", detect.ToJson()}, {"rig", rig.ToJson()},
+          {"out", out},         {"format", format},       {"anipose_unit_m", anipose_unit_m}};
+}
+
+void CalibrationExportOptions::Check() const {
+  CheckName(session, "--session");
+  if (version < 0) ThrowInput("--version: {} must be >= 1 (0: the newest)", version);
+  ParseCalibrationFormat(format);
+  if (out.empty()) ThrowInput("--out: the file to write is required");
+  FormatOptions{anipose_unit_m}.Check();
+}
+
+void CalibrationImportOptions::Check() const {
+  CheckName(session, "--session");
+  ParseCalibrationFormat(format);
+  if (file.empty()) ThrowInput("--file: the calibration file to read is required");
+  FormatOptions{anipose_unit_m}.Check();
+  if (!camera_name.empty()) CheckName(camera_name, "--camera");
+}
+
+nlohmann::json CalibrationImportOptions::ToJson() const {
+  return {{"session", session}, {"format", format}, {"file", file}, {"anipose_unit_m", anipose_unit_m},
+          {"camera_name", camera_name}};
+}
+
+namespace {
+
+CameraParameters ToParameters(const CalibratedCamera& c, camera_id_t id) {
+  CameraParameters p;
+  p.camera = id;
+  p.model = LensModelName(c.model);
+  p.intrinsics = c.intrinsics;
+  p.distortion = c.distortion;
+  p.cam_from_world = c.cam_from_world;
+  p.rms_px = c.rms_px;
+  return p;
+}
+
+// Sources of a session's calibration footage, in camera order; cameras without footage get none.
+std::vector<CameraSource> SessionSources(const Catalog& catalog, const SessionInfo& session,
+                                         std::vector<std::string>* without_footage) {
+  if (session.root_dir.empty())
+    ThrowInput("{}: session '{}' has no footage folder (root_dir); use --images", catalog.path().string(), session.name);
+  const fs::path root(session.root_dir);
+  const auto cameras = catalog.Cameras(session.id);
+  if (cameras.empty()) ThrowInput("{}: session '{}' has no cameras", catalog.path().string(), session.name);
+  std::map<int64_t, std::vector<RecordingInfo>> by_camera;
+  for (const auto& r : catalog.Recordings(session.id))
+    if (r.kind == "calibration") by_camera[r.camera.value].push_back(r);
+  std::vector<CameraSource> sources;
+  for (const auto& cam : cameras) {
+    auto& recs = by_camera[cam.id.value];
+    if (recs.empty()) {
+      without_footage->push_back(cam.name);
+      continue;
+    }
+    std::sort(recs.begin(), recs.end(), [](const RecordingInfo& a, const RecordingInfo& b) { return a.segment < b.segment; });
+    CameraSource s;
+    s.camera = cam.name;
+    s.width = cam.width;
+    s.height = cam.height;
+    for (const auto& r : recs) {
+      s.videos.push_back(root / r.path);
+      s.sidecars.push_back(r.sidecar_path.empty() ? fs::path() : root / r.sidecar_path);
+    }
+    sources.push_back(s);
+  }
+  if (sources.empty())
+    ThrowInput("{}: session '{}' has no calibration recordings (kind 'calibration')", catalog.path().string(),
+               session.name);
+  return sources;
+}
+
+}  // namespace
+
+nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& options) {
+  options.Check();
+  if (!options.session.empty() && !catalog) ThrowInput("--session needs --catalog");
+  std::optional<SessionInfo> session;
+  if (catalog && !options.session.empty()) session = catalog->FindSession(options.session);
+  if (options.images.empty() && !session)
+    ThrowInput("{}: no session '{}'", catalog ? catalog->path().string() : std::string("--catalog"), options.session);
+
+  std::vector<CameraSource> sources;
+  std::vector<std::string> without_footage;
+  BoardSpec board;
+  if (!options.images.empty()) {
+    for (const auto& spec : options.images) {
+      const auto eq = spec.find('=');
+      CameraSource s;
+      s.camera = spec.substr(0, eq);
+      s.image_dir = spec.substr(eq + 1);
+      if (std::any_of(sources.begin(), sources.end(), [&](const CameraSource& x) { return x.camera == s.camera; }))
+        ThrowInput("--images: camera '{}' is given twice", s.camera);
+      sources.push_back(s);
+    }
+    if (session) {
+      const auto cams = catalog->Cameras(session->id);
+      for (const auto& s : sources)
+        if (std::none_of(cams.begin(), cams.end(), [&](const CameraInfo& c) { return c.name == s.camera; }))
+          ThrowInput("{}: session '{}' has no camera '{}'", catalog->path().string(), session->name, s.camera);
+    }
+    board = ParseBoardSpec(options.board);
+  } else {
+    sources = SessionSources(*catalog, *session, &without_footage);
+    board = options.board.empty() ? ReadBoardToml(fs::path(session->root_dir) / "calibration" / "board.toml")
+                                  : ParseBoardSpec(options.board);
+  }
+  if (board.type == BoardType::kCharuco && board.squares_y % 2 == 0)
+    spdlog::warn("board {}: an even number of rows; OpenCV 4.6 lays such ChArUco boards out differently from other "
+                 "versions (docs/calibration.md): a board printed elsewhere may not be detected",
+                 board.ToString());
+  spdlog::info("calibrating {} cameras with board {}", sources.size(), board.ToString());
+
+  std::vector<CameraDetections> detections = DetectAll(sources, board, options.detect);
+  for (const auto& name : without_footage) {
+    CameraDetections d;
+    d.camera = name;
+    d.unreadable.push_back("no calibration recording in the catalogue");
+    detections.push_back(d);
+  }
+  RigCalibrationOptions rig_options = options.rig;
+  rig_options.intrinsics.model = ParseLensModel(options.model, "--model");
+  const RigCalibration rig = CalibrateRig(board, detections, rig_options);
+  std::cout << FormatReport(rig);
+
+  nlohmann::json summary = rig.report;
+  summary["stage"] = "calibrate";
+  if (!options.out.empty()) {
+    CalibrationFile file{rig.cameras, rig.rms_px};
+    WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m});
+    summary["file"] = options.out;
+    spdlog::info("wrote {} ({})", options.out, options.format);
+  }
+  if (catalog && !options.session.empty()) {
+    auto tx = catalog->Begin();
+    session_id_t sid;
+    if (session) {
+      sid = session->id;
+    } else {
+      SessionInfo s;
+      s.name = options.session;
+      s.source = "images";
+      s.options_json = options.ToJson().dump();
+      sid = catalog->AddSession(s);
+    }
+    auto cams = catalog->Cameras(sid);
+    std::vector<CameraParameters> params;
+    for (const auto& c : rig.cameras) {
+      auto it = std::find_if(cams.begin(), cams.end(), [&](const CameraInfo& x) { return x.name == c.name; });
+      camera_id_t id;
+      if (it == cams.end()) {
+        CameraInfo info;
+        info.session = sid;
+        info.name = c.name;
+        info.width = c.width;
+        info.height = c.height;
+        info.backend = "images";
+        id = catalog->AddCamera(info);
+      } else {
+        if (it->width != c.width || it->height != c.height)
+          ThrowInput("{}: camera '{}' is {}x{} in the catalogue, its images are {}x{}", catalog->path().string(),
+                     c.name, it->width, it->height, c.width, c.height);
+        id = it->id;
+      }
+      params.push_back(ToParameters(c, id));
+    }
+    CalibrationInfo info;
+    info.session = sid;
+    info.method = "handrig-calibrate";
+    info.rms_px = rig.rms_px;
+    info.options_json = options.ToJson().dump();
+    const calibration_id_t cid = catalog->AddCalibration(info, params);
+    int version = 0;
+    for (const auto& c : catalog->Calibrations(sid))
+      if (c.id == cid) version = c.version;
+    summary["calibration_id"] = cid.value;
+    summary["calibration_version"] = version;
+    summary["session"] = options.session;
+    RunInfo run;
+    run.stage = "calibrate";
+    run.session = sid;
+    run.options_json = options.ToJson().dump();
+    run.summary_json = summary.dump();
+    catalog->AddRun(run);
+    tx.Commit();
+    spdlog::info("stored calibration version {} of session '{}' ({} cameras, RMS {:.3f} px)", version, options.session,
+                 params.size(), rig.rms_px);
+  }
+  return summary;
+}
+
+CalibrationFile LoadCalibration(const Catalog& catalog, session_id_t session, calibration_id_t calibration) {
+  const auto cams = catalog.Cameras(session);
+  CalibrationFile file;
+  for (const auto& c : catalog.Calibrations(session))
+    if (c.id == calibration) file.error_px = c.rms_px;
+  for (const auto& p : catalog.CalibrationCameras(calibration)) {
+    const auto it = std::find_if(cams.begin(), cams.end(), [&](const CameraInfo& c) { return c.id == p.camera; });
+    HR_CHECK(it != cams.end(), "calibration {} names camera {} outside its session", calibration.value, p.camera.value);
+    CalibratedCamera c;
+    c.name = it->name;
+    c.width = it->width;
+    c.height = it->height;
+    c.model = ParseLensModel(p.model, catalog.path().string() + ": camera '" + it->name + "'");
+    c.intrinsics = p.intrinsics;
+    c.distortion = p.distortion;
+    c.cam_from_world = p.cam_from_world;
+    c.rms_px = p.rms_px;
+    file.cameras.push_back(c);
+  }
+  return file;
+}
+
+nlohmann::json ExportCalibration(const Catalog& catalog, const CalibrationExportOptions& options) {
+  options.Check();
+  const auto session = catalog.FindSession(options.session);
+  if (!session) ThrowInput("{}: no session '{}'", catalog.path().string(), options.session);
+  std::optional<CalibrationInfo> chosen;
+  for (const auto& c : catalog.Calibrations(session->id))
+    if (options.version == 0 ? (!chosen || c.version > chosen->version) : c.version == options.version) chosen = c;
+  if (!chosen)
+    ThrowInput("{}: session '{}' has no calibration{}", catalog.path().string(), options.session,
+               options.version ? fmt::format(" version {}", options.version) : std::string());
+  const CalibrationFile file = LoadCalibration(catalog, session->id, chosen->id);
+  WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m});
+  spdlog::info("wrote calibration version {} of session '{}' ({} cameras) to {} ({})", chosen->version,
+               options.session, file.cameras.size(), options.out, options.format);
+  return {{"stage", "calibrate export"}, {"session", options.session}, {"version", chosen->version},
+          {"cameras", file.cameras.size()}, {"file", options.out}, {"format", options.format}};
+}
+
+nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOptions& options) {
+  options.Check();
+  FormatOptions fo{options.anipose_unit_m, options.camera_name};
+  const CalibrationFile file = ReadCalibrationFile(options.file, ParseCalibrationFormat(options.format), fo);
+  auto tx = catalog.Begin();
+  auto session = catalog.FindSession(options.session);
+  session_id_t sid;
+  if (session) {
+    sid = session->id;
+  } else {
+    SessionInfo s;
+    s.name = options.session;
+    s.source = "import";
+    s.options_json = options.ToJson().dump();
+    sid = catalog.AddSession(s);
+  }
+  auto cams = catalog.Cameras(sid);
+  std::vector<CameraParameters> params;
+  for (const auto& c : file.cameras) {
+    auto it = std::find_if(cams.begin(), cams.end(), [&](const CameraInfo& x) { return x.name == c.name; });
+    camera_id_t id;
+    if (it == cams.end()) {
+      if (session)
+        ThrowInput("{}: camera '{}' is not a camera of session '{}'", options.file, c.name, options.session);
+      CheckName(c.name, options.file + ": camera name");
+      CameraInfo info;
+      info.session = sid;
+      info.name = c.name;
+      info.width = c.width;
+      info.height = c.height;
+      id = catalog.AddCamera(info);
+    } else {
+      if (it->width != c.width || it->height != c.height)
+        ThrowInput("{}: camera '{}' is {}x{} in the file, {}x{} in session '{}'", options.file, c.name, c.width,
+                   c.height, it->width, it->height, options.session);
+      id = it->id;
+    }
+    params.push_back(ToParameters(c, id));
+  }
+  if (session) {
+    for (const auto& c : cams)
+      if (std::none_of(file.cameras.begin(), file.cameras.end(), [&](const CalibratedCamera& x) { return x.name == c.name; }))
+        spdlog::warn("{}: session camera '{}' is not in the file; stages that load the rig will refuse it",
+                     options.file, c.name);
+  }
+  CalibrationInfo info;
+  info.session = sid;
+  info.method = "import:" + options.format;
+  info.rms_px = file.error_px;
+  info.options_json = options.ToJson().dump();
+  const calibration_id_t cid = catalog.AddCalibration(info, params);
+  int version = 0;
+  for (const auto& c : catalog.Calibrations(sid))
+    if (c.id == cid) version = c.version;
+  nlohmann::json summary = {{"stage", "calibrate import"}, {"session", options.session}, {"file", options.file},
+                            {"format", options.format}, {"cameras", params.size()},
+                            {"calibration_id", cid.value}, {"calibration_version", version}};
+  RunInfo run;
+  run.stage = "calibrate import";
+  run.session = sid;
+  run.options_json = options.ToJson().dump();
+  run.summary_json = summary.dump();
+  catalog.AddRun(run);
+  tx.Commit();
+  spdlog::info("imported {} cameras from {} as calibration version {} of session '{}'", params.size(), options.file,
+               version, options.session);
+  return summary;
+}
+
+int RunCalibrate(int argc, char** argv) {
+  CLI::App app{"handrig-calibrate: intrinsics and extrinsics of the rig from board footage or images; calibration "
+               "files in and out (docs/calibration.md)"};
+  CommonOptions common;
+  AddCommonOptions(app, &common, /*catalog_required=*/false);
+  app.require_subcommand(1, 1);
+
+  CalibrateRunOptions ro;
+  auto* run = app.add_subcommand("run", "Calibrate from a session's calibration footage or from image folders");
+  run->add_option("--session", ro.session, "Session in the catalogue (created for --images when missing)");
+  run->add_option("--images", ro.images, "NAME=DIR: a camera's folder of board images (repeat per camera)");
+  run->add_option("--board", ro.board,
+                  "checkerboard:COLSxROWS:SQUARE_M or charuco:COLSxROWS:SQUARE_M:MARKER_M[:DICT] (squares; "
+                  "default: the session's calibration/board.toml)");
+  run->add_option("--model", ro.model, "Lens model: opencv5 (pinhole + k1 k2 p1 p2 k3), opencv8 (rational), fisheye4")
+      ->capture_default_str();
+  run->add_option("--world", ro.rig.world, "World frame: camera:NAME or board:FRAME (floor = board plane, z up)");
+  run->add_option("--reference-camera", ro.rig.extrinsics.reference_camera, "Camera held fixed in the solve");
+  run->add_flag("--strict", ro.rig.strict, "A camera that has to be excluded is an error");
+  run->add_option("--min-detections", ro.rig.min_detections, "Fewer board detections exclude a camera")
+      ->capture_default_str();
+  run->add_option("--min-shared-frames", ro.rig.extrinsics.min_shared_frames,
+                  "Frames two cameras must share to be linked")
+      ->capture_default_str();
+  run->add_option("--max-rms", ro.rig.max_rms_px, "A final RMS above this (px) fails the run")->capture_default_str();
+  run->add_option("--max-view-rms", ro.rig.intrinsics.max_view_rms_px,
+                  "Views above max(this, 3 x median) RMS are rejected")
+      ->capture_default_str();
+  run->add_option("--max-views", ro.rig.intrinsics.max_views, "Views per camera for the intrinsics")
+      ->capture_default_str();
+  run->add_option("--min-corners", ro.detect.min_corners, "Detections with fewer corners are dropped")
+      ->capture_default_str();
+  run->add_option("--min-sharpness", ro.detect.min_sharpness, "Detections blurrier than this are dropped (0: keep)")
+      ->capture_default_str();
+  run->add_option("--frame-step", ro.detect.frame_step, "Use every n-th video frame")->capture_default_str();
+  run->add_option("--max-frames", ro.detect.max_frames, "Frames per camera (0: all)")->capture_default_str();
+  bool fix_intrinsics = false, fix_distortion = false;
+  run->add_flag("--fix-intrinsics", fix_intrinsics, "Bundle adjustment keeps the per-camera intrinsics");
+  run->add_flag("--fix-distortion", fix_distortion, "Bundle adjustment keeps the distortion");
+  run->add_option("--loss", ro.rig.bundle.loss, "huber, soft_l1, cauchy or none")->capture_default_str();
+  run->add_option("--loss-scale", ro.rig.bundle.loss_scale_px, "Robust loss scale (px)")->capture_default_str();
+  run->add_option("--outlier-rounds", ro.rig.bundle.outlier_rounds, "Solve / drop outliers rounds")
+      ->capture_default_str();
+  run->add_option("--solver", ro.rig.bundle.solver, "sparse_schur, iterative_schur or dense_schur")
+      ->capture_default_str();
+  run->add_option("--max-iterations", ro.rig.bundle.max_iterations, "Ceres iterations per round")
+      ->capture_default_str();
+  run->add_option("--threads", ro.rig.bundle.threads, "Ceres threads (0: all cores)")->capture_default_str();
+  run->add_option("--out", ro.out, "Also write the calibration to this file");
+  run->add_option("--format", ro.format, "Format of --out: anipose, pose2sim or opencv")->capture_default_str();
+  run->add_option("--anipose-unit-m", ro.anipose_unit_m, "anipose translation unit in metres (0.001 = mm)")
+      ->capture_default_str();
+
+  CalibrationExportOptions eo;
+  auto* exp = app.add_subcommand("export", "Write a stored calibration as an anipose, Pose2Sim or OpenCV file");
+  exp->add_option("--session", eo.session, "Session")->required();
+  exp->add_option("--version", eo.version, "Calibration version (default: the newest)");
+  exp->add_option("--format", eo.format, "anipose, pose2sim or opencv")->capture_default_str();
+  exp->add_option("--out", eo.out, "File to write")->required();
+  exp->add_option("--anipose-unit-m", eo.anipose_unit_m, "anipose translation unit in metres")->capture_default_str();
+
+  CalibrationImportOptions io;
+  auto* imp = app.add_subcommand("import", "Store an anipose, Pose2Sim or OpenCV calibration file for a session");
+  imp->add_option("--session", io.session, "Session (created with the file's cameras when missing)")->required();
+  imp->add_option("--format", io.format, "anipose, pose2sim or opencv")->capture_default_str();
+  imp->add_option("--file", io.file, "File to read")->required();
+  imp->add_option("--anipose-unit-m", io.anipose_unit_m, "anipose translation unit in metres")->capture_default_str();
+  imp->add_option("--camera", io.camera_name, "Single-camera OpenCV file: the camera's name");
+
+  return RunStage(app, argc, argv, common, [&]() -> int {
+    nlohmann::json summary;
+    if (*run) {
+      ro.rig.bundle.refine_intrinsics = !fix_intrinsics;
+      ro.rig.bundle.refine_distortion = !fix_distortion;
+      std::unique_ptr<Catalog> catalog;
+      if (!common.catalog.empty()) catalog = std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);
+      else if (!ro.session.empty()) ThrowInput("--session needs --catalog");
+      summary = CalibrateAndStore(catalog.get(), ro);
+    } else if (*exp) {
+      if (common.catalog.empty()) ThrowInput("--catalog is required");
+      const Catalog catalog(common.catalog, OpenMode::kReadOnly);
+      summary = ExportCalibration(catalog, eo);
+    } else {
+      if (common.catalog.empty()) ThrowInput("--catalog is required");
+      Catalog catalog(common.catalog, OpenMode::kCreate);
+      summary = ImportCalibration(catalog, io);
+    }
+    WriteSummaryJson(common.summary_json, summary);
+    return 0;
+  });
+}
+
+}  // namespace handrig

@@ -1,0 +1,379 @@
+#include "calibration/formats.h"
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
+#include <spdlog/spdlog.h>
+#include <toml++/toml.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <set>
+#include <sstream>
+
+#include "core/error.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+CalibrationFormat ParseCalibrationFormat(const std::string& name) {
+  if (name == "anipose") return CalibrationFormat::kAnipose;
+  if (name == "pose2sim") return CalibrationFormat::kPose2Sim;
+  if (name == "opencv" || name == "yaml") return CalibrationFormat::kOpenCV;
+  ThrowInput("--format: '{}' is not anipose, pose2sim or opencv", name);
+}
+
+std::string CalibrationFormatName(CalibrationFormat format) {
+  switch (format) {
+    case CalibrationFormat::kAnipose: return "anipose";
+    case CalibrationFormat::kPose2Sim: return "pose2sim";
+    case CalibrationFormat::kOpenCV: return "opencv";
+  }
+  return "";
+}
+
+void FormatOptions::Check() const {
+  if (!(anipose_unit_m > 0) || !std::isfinite(anipose_unit_m))
+    ThrowInput("--unit: the anipose translation unit {} m must be positive", anipose_unit_m);
+}
+
+namespace {
+
+// Shortest text that reads back to the same double, always with a decimal point or exponent (a TOML float).
+std::string Num(double v) {
+  HR_CHECK(std::isfinite(v), "non-finite value in a calibration file");
+  std::string s = fmt::format("{}", v);
+  if (s.find_first_of(".eE") == std::string::npos) s += ".0";
+  return s;
+}
+
+std::string NumList(const std::vector<double>& values) {
+  std::string s = "[ ";
+  for (size_t i = 0; i < values.size(); ++i) s += (i ? ", " : "") + Num(values[i]);
+  return s + " ]";
+}
+
+std::string Quote(const std::string& s) {
+  std::string out = "\"";
+  for (char c : s) {
+    if (c == '"' || c == '\\') out += '\\';
+    out += c;
+  }
+  return out + "\"";
+}
+
+void WriteAtomically(const fs::path& path, const std::string& text) {
+  const fs::path tmp = path.string() + ".partial";
+  {
+    std::ofstream out(tmp, std::ios::binary);
+    if (!out) ThrowInput("{}: cannot write", path.string());
+    out << text;
+    if (!out) ThrowInput("{}: cannot write (disk full?)", path.string());
+  }
+  fs::rename(tmp, path);
+}
+
+void CheckAll(const CalibrationFile& file, const fs::path& path) {
+  if (file.cameras.empty()) ThrowInput("{}: no cameras", path.string());
+  std::set<std::string> names;
+  for (const auto& c : file.cameras) {
+    c.Check(path.string());
+    if (!names.insert(c.name).second) ThrowInput("{}: camera '{}' appears twice", path.string(), c.name);
+  }
+}
+
+std::string WriteToml(const CalibrationFile& file, CalibrationFormat format, const FormatOptions& options) {
+  const bool anipose = format == CalibrationFormat::kAnipose;
+  const double unit = anipose ? options.anipose_unit_m : 1.0;
+  std::ostringstream out;
+  out << (anipose ? "# anipose calibration.toml (translation in units of " + Num(unit) + " m), written by handrig\n"
+                  : "# Pose2Sim Calib.toml (translation in metres), written by handrig\n");
+  for (size_t i = 0; i < file.cameras.size(); ++i) {
+    const CalibratedCamera& c = file.cameras[i];
+    std::vector<double> dist = c.distortion;
+    if (format == CalibrationFormat::kPose2Sim && c.model == LensModel::kOpenCV5 && dist[4] == 0.0) dist.resize(4);
+    const Eigen::Vector3d r = c.cam_from_world.RotationVector();
+    const Eigen::Vector3d t = c.cam_from_world.translation / unit;
+    const auto& k = c.intrinsics;
+    out << "\n[" << (anipose ? fmt::format("cam_{}", i) : fmt::format("cam_{:02d}", i + 1)) << "]\n";
+    out << "name = " << Quote(c.name) << "\n";
+    out << "size = [ " << c.width << ", " << c.height << " ]\n";
+    out << "matrix = [ " << NumList({k[0], 0.0, k[2]}) << ", " << NumList({0.0, k[1], k[3]}) << ", "
+        << NumList({0.0, 0.0, 1.0}) << " ]\n";
+    out << "distortions = " << NumList(dist) << "\n";
+    out << "rotation = " << NumList({r.x(), r.y(), r.z()}) << "\n";
+    out << "translation = " << NumList({t.x(), t.y(), t.z()}) << "\n";
+    out << "fisheye = " << (c.model == LensModel::kFisheye4 ? "true" : "false") << "\n";
+  }
+  out << "\n[metadata]\nadjusted = " << (file.error_px ? "true" : "false") << "\nerror = " << Num(file.error_px.value_or(0.0))
+      << "\n";
+  return out.str();
+}
+
+std::vector<double> NumberArray(const toml::node* node, const std::string& where) {
+  const auto* arr = node ? node->as_array() : nullptr;
+  if (!arr) ThrowInput("{}: is missing or not an array", where);
+  std::vector<double> v;
+  for (const auto& e : *arr) {
+    if (e.is_floating_point()) v.push_back(*e.value<double>());
+    else if (e.is_integer()) v.push_back(static_cast<double>(*e.value<int64_t>()));
+    else ThrowInput("{}: holds a value that is not a number", where);
+    if (!std::isfinite(v.back())) ThrowInput("{}: holds a value that is not finite", where);
+  }
+  return v;
+}
+
+Eigen::Quaterniond RotationFromMatrix(const Eigen::Matrix3d& m, const std::string& where) {
+  if ((m * m.transpose() - Eigen::Matrix3d::Identity()).norm() > 1e-6 || m.determinant() < 0)
+    ThrowInput("{}: is not a rotation matrix", where);
+  return Eigen::Quaterniond(m).normalized();
+}
+
+CalibrationFile ReadToml(const fs::path& path, CalibrationFormat format, const FormatOptions& options) {
+  toml::table root;
+  try {
+    root = toml::parse_file(path.string());
+  } catch (const toml::parse_error& e) {
+    ThrowInput("{}:{}: {}", path.string(), e.source().begin.line, e.description());
+  }
+  const double unit = format == CalibrationFormat::kAnipose ? options.anipose_unit_m : 1.0;
+  std::vector<std::pair<int, std::string>> keys;  // file order
+  for (const auto& [key, node] : root)
+    if (node.is_table() && key.str() != "metadata")
+      keys.push_back({static_cast<int>(node.source().begin.line), std::string(key.str())});
+  std::sort(keys.begin(), keys.end());
+  CalibrationFile file;
+  for (const auto& [line, key] : keys) {
+    const toml::table& t = *root[key].as_table();
+    const std::string where = fmt::format("{}: [{}]", path.string(), key);
+    CalibratedCamera c;
+    c.name = t["name"].value<std::string>().value_or(key);
+    const auto size = NumberArray(t.get("size"), where + ".size");
+    if (size.size() != 2 || size[0] < 1 || size[1] < 1 || size[0] != std::floor(size[0]) ||
+        size[1] != std::floor(size[1]))
+      ThrowInput("{}.size: must be [width, height] in pixels", where);
+    c.width = static_cast<int>(size[0]);
+    c.height = static_cast<int>(size[1]);
+    const auto* matrix = t.get("matrix") ? t.get("matrix")->as_array() : nullptr;
+    if (!matrix || matrix->size() != 3) ThrowInput("{}.matrix: must be a 3x3 array", where);
+    Eigen::Matrix3d k;
+    for (int r = 0; r < 3; ++r) {
+      const auto row = NumberArray(matrix->get(r), where + ".matrix");
+      if (row.size() != 3) ThrowInput("{}.matrix: must be a 3x3 array", where);
+      for (int col = 0; col < 3; ++col) k(r, col) = row[col];
+    }
+    if (std::abs(k(0, 1)) > 1e-9 || k(1, 0) != 0 || k(2, 0) != 0 || k(2, 1) != 0 || std::abs(k(2, 2) - 1) > 1e-12)
+      ThrowInput("{}.matrix: must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew)", where);
+    c.intrinsics = {k(0, 0), k(1, 1), k(0, 2), k(1, 2)};
+    const bool fisheye = t["fisheye"].value<bool>().value_or(false);
+    c.distortion = NumberArray(t.get("distortions"), where + ".distortions");
+    if (fisheye) {
+      if (c.distortion.size() != 4) ThrowInput("{}.distortions: a fisheye camera has 4 values", where);
+      c.model = LensModel::kFisheye4;
+    } else if (c.distortion.size() == 4 || c.distortion.size() == 5) {
+      c.model = LensModel::kOpenCV5;
+      c.distortion.resize(5, 0.0);
+    } else if (c.distortion.size() == 8) {
+      c.model = LensModel::kRational8;
+    } else {
+      ThrowInput("{}.distortions: {} values (expected 4, 5 or 8)", where, c.distortion.size());
+    }
+    const auto* rot = t.get("rotation") ? t.get("rotation")->as_array() : nullptr;
+    if (rot && rot->size() == 3 && rot->get(0)->is_array()) {
+      Eigen::Matrix3d m;
+      for (int r = 0; r < 3; ++r) {
+        const auto row = NumberArray(rot->get(r), where + ".rotation");
+        if (row.size() != 3) ThrowInput("{}.rotation: must be 3 values or a 3x3 matrix", where);
+        for (int col = 0; col < 3; ++col) m(r, col) = row[col];
+      }
+      c.cam_from_world.rotation = RotationFromMatrix(m, where + ".rotation");
+    } else {
+      const auto r = NumberArray(t.get("rotation"), where + ".rotation");
+      if (r.size() != 3) ThrowInput("{}.rotation: must be a Rodrigues vector of 3 values", where);
+      c.cam_from_world.rotation = Rigid3d::FromRotationVector({r[0], r[1], r[2]}, Eigen::Vector3d::Zero()).rotation;
+    }
+    const auto tr = NumberArray(t.get("translation"), where + ".translation");
+    if (tr.size() != 3) ThrowInput("{}.translation: must be 3 values", where);
+    c.cam_from_world.translation = Eigen::Vector3d(tr[0], tr[1], tr[2]) * unit;
+    file.cameras.push_back(std::move(c));
+  }
+  if (const auto* meta = root["metadata"].as_table()) {
+    const auto error = (*meta)["error"].value<double>();
+    const bool adjusted = (*meta)["adjusted"].value<bool>().value_or(false);
+    if (error && adjusted && std::isfinite(*error)) file.error_px = *error;
+  }
+  return file;
+}
+
+bool ValidKey(const std::string& s) {
+  if (s.empty() || !(std::isalpha(static_cast<unsigned char>(s[0])) || s[0] == '_')) return false;
+  return std::all_of(s.begin(), s.end(),
+                     [](char c) { return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-'; });
+}
+
+void WriteYaml(const fs::path& path, const CalibrationFile& file) {
+  for (const auto& c : file.cameras)
+    if (!ValidKey("K_" + c.name))
+      ThrowInput("{}: camera name '{}' cannot be an OpenCV YAML key (letters, digits, _ and - only)", path.string(),
+                 c.name);
+  const fs::path tmp = path.parent_path() / (path.stem().string() + ".partial.yml");
+  {
+    cv::FileStorage fsw(tmp.string(), cv::FileStorage::WRITE | cv::FileStorage::FORMAT_YAML);
+    if (!fsw.isOpened()) ThrowInput("{}: cannot write", path.string());
+    fsw << "names" << "[";
+    for (const auto& c : file.cameras) fsw << c.name;
+    fsw << "]";
+    for (const auto& c : file.cameras) {
+      const auto& k = c.intrinsics;
+      const cv::Matx33d K(k[0], 0, k[2], 0, k[1], k[3], 0, 0, 1);
+      const Eigen::Matrix3d rot = c.cam_from_world.rotation.toRotationMatrix();
+      const Eigen::Vector3d r = c.cam_from_world.RotationVector();
+      const Eigen::Vector3d& t = c.cam_from_world.translation;
+      cv::Matx33d R;
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) R(i, j) = rot(i, j);
+      fsw << "K_" + c.name << cv::Mat(K);
+      fsw << "dist_" + c.name << cv::Mat(c.distortion, true).reshape(1, 1);
+      fsw << "R_" + c.name << cv::Mat(cv::Vec3d(r.x(), r.y(), r.z()));
+      fsw << "Rot_" + c.name << cv::Mat(R);
+      fsw << "T_" + c.name << cv::Mat(cv::Vec3d(t.x(), t.y(), t.z()));
+      fsw << "size_" + c.name << "[" << c.width << c.height << "]";
+      fsw << "model_" + c.name << LensModelName(c.model);
+      if (c.rms_px) fsw << "rms_" + c.name << *c.rms_px;
+    }
+    if (file.error_px) fsw << "avg_reprojection_error" << *file.error_px;
+    fsw.release();
+  }
+  fs::rename(tmp, path);
+}
+
+cv::Mat ReadMat(const cv::FileNode& node, const std::string& where) {
+  cv::Mat m;
+  if (node.empty()) ThrowInput("{}: is missing", where);
+  try {
+    node >> m;
+  } catch (const cv::Exception&) {
+    ThrowInput("{}: is not a matrix", where);
+  }
+  if (m.empty()) ThrowInput("{}: is not a matrix", where);
+  m.convertTo(m, CV_64F);
+  for (int i = 0; i < static_cast<int>(m.total()); ++i)
+    if (!std::isfinite(m.at<double>(i))) ThrowInput("{}: holds a value that is not finite", where);
+  return m;
+}
+
+CalibratedCamera CameraFromYaml(const cv::Mat& K, const cv::Mat& dist, const std::string& model_name,
+                                const std::string& where) {
+  CalibratedCamera c;
+  if (K.rows != 3 || K.cols != 3) ThrowInput("{}: the camera matrix is {}x{}, not 3x3", where, K.rows, K.cols);
+  c.intrinsics = {K.at<double>(0, 0), K.at<double>(1, 1), K.at<double>(0, 2), K.at<double>(1, 2)};
+  c.distortion.assign(dist.begin<double>(), dist.end<double>());
+  if (!model_name.empty()) {
+    c.model = ParseLensModel(model_name, where);
+  } else if (c.distortion.size() == 8) {
+    c.model = LensModel::kRational8;
+  } else {
+    c.model = LensModel::kOpenCV5;
+  }
+  if (c.model == LensModel::kOpenCV5 && c.distortion.size() == 4) c.distortion.resize(5, 0.0);
+  if (static_cast<int>(c.distortion.size()) != NumDistortion(c.model))
+    ThrowInput("{}: {} distortion values for model {}", where, c.distortion.size(), LensModelName(c.model));
+  return c;
+}
+
+CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
+  cv::FileStorage fsr;
+  try {
+    fsr.open(path.string(), cv::FileStorage::READ | cv::FileStorage::FORMAT_YAML);
+  } catch (const cv::Exception& e) {
+    ThrowInput("{}: not a readable OpenCV YAML file ({})", path.string(), e.err);
+  }
+  if (!fsr.isOpened()) ThrowInput("{}: not a readable OpenCV YAML file", path.string());
+  CalibrationFile file;
+  const cv::FileNode names = fsr["names"];
+  if (names.empty() || !names.isSeq()) {
+    // A single-camera OpenCV calibration (camera_matrix, distortion_coefficients, image_width, image_height).
+    const std::string where = path.string();
+    CalibratedCamera c = CameraFromYaml(ReadMat(fsr["camera_matrix"], where + ": camera_matrix"),
+                                        ReadMat(fsr["distortion_coefficients"], where + ": distortion_coefficients"),
+                                        "", where);
+    c.name = options.single_camera_name.empty() ? path.stem().string() : options.single_camera_name;
+    c.width = static_cast<int>(fsr["image_width"].empty() ? 0 : static_cast<double>(fsr["image_width"]));
+    c.height = static_cast<int>(fsr["image_height"].empty() ? 0 : static_cast<double>(fsr["image_height"]));
+    if (!fsr["avg_reprojection_error"].empty()) c.rms_px = static_cast<double>(fsr["avg_reprojection_error"]);
+    file.cameras.push_back(c);
+  } else {
+    for (const auto& n : names) {
+      const std::string name = static_cast<std::string>(n);
+      const std::string where = fmt::format("{}: camera '{}'", path.string(), name);
+      const cv::FileNode model = fsr["model_" + name];
+      CalibratedCamera c = CameraFromYaml(ReadMat(fsr["K_" + name], where + " K_" + name),
+                                          ReadMat(fsr["dist_" + name], where + " dist_" + name),
+                                          model.empty() ? "" : static_cast<std::string>(model), where);
+      c.name = name;
+      if (!fsr["Rot_" + name].empty()) {
+        const cv::Mat R = ReadMat(fsr["Rot_" + name], where + " Rot_" + name);
+        if (R.rows != 3 || R.cols != 3) ThrowInput("{} Rot_{}: is not 3x3", where, name);
+        Eigen::Matrix3d m;
+        for (int i = 0; i < 3; ++i)
+          for (int j = 0; j < 3; ++j) m(i, j) = R.at<double>(i, j);
+        c.cam_from_world.rotation = RotationFromMatrix(m, where + " Rot_" + name);
+      } else {
+        const cv::Mat r = ReadMat(fsr["R_" + name], where + " R_" + name);
+        if (r.total() != 3) ThrowInput("{} R_{}: is not a Rodrigues vector", where, name);
+        c.cam_from_world.rotation =
+            Rigid3d::FromRotationVector({r.at<double>(0), r.at<double>(1), r.at<double>(2)}, Eigen::Vector3d::Zero())
+                .rotation;
+      }
+      const cv::Mat t = ReadMat(fsr["T_" + name], where + " T_" + name);
+      if (t.total() != 3) ThrowInput("{} T_{}: is not 3 values", where, name);
+      c.cam_from_world.translation = {t.at<double>(0), t.at<double>(1), t.at<double>(2)};
+      const cv::FileNode size = fsr["size_" + name];
+      if (size.isSeq() && size.size() == 2) {
+        c.width = static_cast<int>(size[0]);
+        c.height = static_cast<int>(size[1]);
+      }
+      const cv::FileNode rms = fsr["rms_" + name];
+      if (!rms.empty()) c.rms_px = static_cast<double>(rms);
+      file.cameras.push_back(c);
+    }
+  }
+  if (!fsr["avg_reprojection_error"].empty()) file.error_px = static_cast<double>(fsr["avg_reprojection_error"]);
+  return file;
+}
+
+}  // namespace
+
+void WriteCalibrationFile(const fs::path& path, CalibrationFormat format, const CalibrationFile& file,
+                          const FormatOptions& options) {
+  options.Check();
+  CheckAll(file, path);
+  if (format == CalibrationFormat::kOpenCV) {
+    WriteYaml(path, file);
+    return;
+  }
+  if (format == CalibrationFormat::kPose2Sim) {
+    for (const auto& c : file.cameras)
+      if (c.model == LensModel::kOpenCV5 && c.distortion[4] != 0.0)
+        spdlog::info("{}: camera '{}' has k3 = {:.3g}: written as a fifth distortion value (Pose2Sim files usually "
+                     "carry four; OpenCV, which reads them, accepts five)",
+                     path.string(), c.name, c.distortion[4]);
+  }
+  WriteAtomically(path, WriteToml(file, format, options));
+}
+
+CalibrationFile ReadCalibrationFile(const fs::path& path, CalibrationFormat format, const FormatOptions& options) {
+  options.Check();
+  if (!fs::exists(path)) ThrowInput("{}: no such calibration file", path.string());
+  CalibrationFile file = format == CalibrationFormat::kOpenCV ? ReadYaml(path, options) : ReadToml(path, format, options);
+  for (auto& c : file.cameras) {
+    if (c.width <= 0 || c.height <= 0)
+      ThrowInput("{}: camera '{}' has no image size (image_width/image_height or size_<camera>)", path.string(),
+                 c.name);
+  }
+  CheckAll(file, path);
+  return file;
+}
+
+}  // namespace handrig

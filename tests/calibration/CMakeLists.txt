@@ -1,0 +1,3 @@
+handrig_add_test(test_calibration
+  SOURCES test_rig.cc test_formats.cc test_detect.cc test_cli.cc
+  DEPS handrig_calibration handrig_synth)
