@@ -178,7 +178,10 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   if (!session)
     ThrowInput("{}: no session '{}' (register it first: handrig-synth or handrig-record replay)",
                catalog.path().string(), session_name);
-  std::vector<SequenceInfo> sequences = catalog.Sequences(session->id);
+  // Without --sequence: the session's only motion take (calibration takes have no hand detections).
+  std::vector<SequenceInfo> sequences;
+  for (const auto& s : catalog.Sequences(session->id))
+    if (!options.sequence.empty() || s.category != "calibration") sequences.push_back(s);
   std::optional<SequenceInfo> sequence;
   for (const auto& s : sequences)
     if (options.sequence.empty() ? sequences.size() == 1 : s.name == options.sequence) sequence = s;

@@ -294,8 +294,9 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   const std::vector<TriangulationCamera> cameras = MakeTriangulationCameras(rig);
 
   std::vector<SequenceInfo> sequences;
+  // Without --sequence: every motion take (calibration takes hold boards, not hands).
   for (const SequenceInfo& s : catalog.Sequences(session->id))
-    if (options.sequence.empty() || s.name == options.sequence) sequences.push_back(s);
+    if (options.sequence.empty() ? s.category != "calibration" : s.name == options.sequence) sequences.push_back(s);
   if (sequences.empty()) {
     if (options.sequence.empty()) ThrowInput("session '{}' has no sequences", session->name);
     ThrowInput("--sequence: session '{}' has no sequence '{}'", session->name, options.sequence);

@@ -27,7 +27,7 @@ TEST_CASE("synth -> import -> triangulate -> evaluate: below 2 mm and 5x below w
   std::string out;
   INFO(out);
   REQUIRE(test::Run(Bin("handrig-synth") + " --log-level warn --out " + session + " --catalog " + db +
-                        " --session e2e --cameras 30 --frames 8 --resolution 960x540 --calibration-frames 0 --codec raw --gray"
+                        " --session e2e --cameras 30 --frames 8 --resolution 960x540 --calibration-frames 4 --codec raw --gray"
                         " --outlier-rate 0.1 --swap-rate 0.05 --seed 3",
                     &out) == 0);
   REQUIRE(test::Run(Bin("handrig-import") + " --quiet --strict --catalog " + db + " --input " + session +

@@ -220,3 +220,41 @@ TEST_CASE("temporal stage: gaps up to N frames filled and flagged, zero-phase lo
 
 }  // namespace
 }  // namespace handrig
+
+namespace handrig {
+namespace {
+
+TEST_CASE("handrig-triangulate --fill-gaps --cutoff-hz: filled joints flagged as filled, never as measured",
+          "[triangulate][temporal]") {
+  TempDir dir;
+  const auto db = dir / "c.db";
+  test::NoiseModel clean;
+  clean.outlier_view_rate = clean.swap_rate = clean.miss_rate = clean.low_conf_joint_rate = 0;
+  test::SyntheticSession s;
+  const int wrist = FrameIndex(Hand::kRight, Joint::kWrist);
+  {
+    Catalog catalog(db, OpenMode::kCreate);
+    s = test::MakeSyntheticSession(catalog, "tmp", 8, 30, clean, 6);
+    for (int f : {12, 13})  // the right wrist unseen in two frames
+      for (auto& v : s.views[f]) v.points[wrist * 3 + 2] = 0.1f;
+    test::StoreDetections(catalog, s);
+  }
+  REQUIRE(Triangulate({"--catalog", db.string(), "--session", "tmp", "--fill-gaps", "3", "--cutoff-hz", "5",
+                       "--summary-json", (dir / "t.json").string()}) == 0);
+  const auto summary = ReadJson(dir / "t.json");
+  CHECK(summary["sequences"][0]["temporal"]["joints_filled"] == 2);
+  Catalog catalog(db, OpenMode::kReadOnly);
+  const auto rows = catalog.Keypoints3dOfSequence(s.sequence);
+  REQUIRE(rows.size() == 30u);
+  for (int f : {12, 13}) {
+    CHECK((rows[f].flags[wrist] & kJointFilled));
+    CHECK_FALSE((rows[f].flags[wrist] & kJointMeasured));
+    CHECK(rows[f].joints[wrist * 5 + 4] == 0);
+    CHECK(std::isfinite(rows[f].joints[wrist * 5]));
+  }
+  CHECK((rows[5].flags[wrist] & kJointSmoothed));
+  CHECK((rows[5].flags[wrist] & kJointMeasured));
+}
+
+}  // namespace
+}  // namespace handrig
