@@ -367,7 +367,7 @@ HandPoseMapper::HandPoseMapper(const HandModel& model) {
     // Positive abduction spreads: the bone's child moves away from the middle finger (thumb: from the index).
     const Eigen::Vector3d joint = Row(model, j);
     const int child_mp = kMediapipeChildOfMano[j];
-    const Eigen::Vector3d child = Row(model, kMano21FromMediapipe[child_mp]);
+    const Eigen::Vector3d child = Row(model, kMediapipeFromMano21[child_mp]);
     const Eigen::Vector3d reference = (j >= 13) ? Row(model, 1) : Row(model, 4);  // index1 or middle1
     const Eigen::Vector3d moved = Eigen::AngleAxisd(0.1, abduction) * (child - joint) + joint;
     const Eigen::Vector3d away = (joint - reference) - (joint - reference).dot(twist) * twist;

@@ -115,6 +115,38 @@ TEST_CASE("motion: the pose mapper inverts itself and the category names parse",
     CHECK(back[j].abduction == Approx(a[j].abduction).margin(1e-12));
     CHECK(back[j].twist == Approx(a[j].twist).margin(1e-12));
   }
+  // Positive flexion curls towards the palm, positive abduction spreads, for both hands.
+  for (Hand hand : {Hand::kLeft, Hand::kRight}) {
+    const auto m = MakeStandinModel(hand);
+    const HandPoseMapper map(m);
+    std::vector<double> betas(m.num_betas, 0.0);
+    auto joints = [&](const HandAngles& angles) {
+      const auto p = map.ToHandPose(angles);
+      std::array<double, 63> j;
+      const double zero[3] = {0, 0, 0};
+      ForwardKinematics(m, betas.data(), zero, p.data(), zero, j.data());
+      return j;
+    };
+    auto dist = [](const std::array<double, 63>& j, Joint a, Joint b) {
+      return (Eigen::Vector3d(&j[Index(a) * 3]) - Eigen::Vector3d(&j[Index(b) * 3])).norm();
+    };
+    const auto rest = joints(HandAngles{});
+    HandAngles spread{};
+    spread[1 - 1].abduction = 0.3;   // index MCP
+    spread[7 - 1].abduction = 0.3;   // pinky MCP
+    spread[13 - 1].abduction = 0.3;  // thumb CMC
+    const auto s = joints(spread);
+    INFO("hand " << static_cast<int>(hand));
+    CHECK(dist(s, Joint::kIndexTip, Joint::kMiddleTip) > dist(rest, Joint::kIndexTip, Joint::kMiddleTip) + 0.01);
+    CHECK(dist(s, Joint::kPinkyTip, Joint::kRingTip) > dist(rest, Joint::kPinkyTip, Joint::kRingTip) + 0.01);
+    CHECK(dist(s, Joint::kThumbTip, Joint::kIndexMcp) > dist(rest, Joint::kThumbTip, Joint::kIndexMcp) + 0.005);
+    HandAngles fist{};
+    for (int j : {1, 2, 3, 4, 5, 6}) fist[j - 1].flexion = 1.2;
+    const auto f = joints(fist);
+    // Curling brings the fingertips back towards the wrist.
+    CHECK(dist(f, Joint::kIndexTip, Joint::kWrist) < dist(rest, Joint::kIndexTip, Joint::kWrist) - 0.05);
+    CHECK(dist(f, Joint::kMiddleTip, Joint::kWrist) < dist(rest, Joint::kMiddleTip, Joint::kWrist) - 0.05);
+  }
   CHECK(ParseCategory("tutting") == MotionCategory::kFingerTutting);
   CHECK(ParseCategory("sign_language") == MotionCategory::kSignLanguage);
   CHECK_THROWS_WITH(ParseCategory("dance"), Catch::Contains("--category"));
