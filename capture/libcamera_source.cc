@@ -1,21 +1,13 @@
-// libcamera backend. Built against libcamera when pkg-config finds it (HANDRIG_HAVE_LIBCAMERA, see
-// capture/CMakeLists.txt); otherwise opening a libcamera camera is refused with a message saying so.
+// libcamera backend. This build carries no libcamera code (docs/recording.md, "libcamera"): opening a libcamera
+// camera is refused with a message that says so, before the first frame, like any other camera at fault.
 #include "capture/frame_source.h"
 #include "core/error.h"
-
-#ifdef HANDRIG_HAVE_LIBCAMERA
-#include "capture/libcamera_impl.h"
-#endif
 
 namespace handrig {
 
 std::unique_ptr<FrameSource> OpenLibcameraSource(const CameraSettings& settings) {
-#ifdef HANDRIG_HAVE_LIBCAMERA
-  return OpenLibcameraImpl(settings);
-#else
-  ThrowInput("camera '{}': this build of handrig has no libcamera support (libcamera-dev was not found when it was "
-             "configured)", settings.name);
-#endif
+  ThrowInput("camera '{}': the libcamera backend is unavailable in this build of handrig (see docs/recording.md); "
+             "use v4l2 for UVC cameras", settings.name);
 }
 
 }  // namespace handrig

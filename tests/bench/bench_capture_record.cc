@@ -1,0 +1,200 @@
+// Benchmark of the recorder: 50 cameras (in-process fake Aravis and synthetic), Mono8, 30 fps.
+//  1. 320x240 in raw and FFV1: sustained fps, drops, CPU.
+//  2. Raw frames of growing size until drops appear: the highest drop-free write rate, as a ratio of dd's
+//     rate to the same disk measured in the same run.
+// Usage: bench_capture_record [--seconds S] [--out DIR] [--cameras N] [--json PATH]
+#include <sys/resource.h>
+
+#include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <string>
+
+#include "capture/record/recorder.h"
+#include "capture/record/rig_config.h"
+
+using namespace handrig;
+namespace fs = std::filesystem;
+
+namespace {
+
+double CpuSeconds() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_utime.tv_sec + u.ru_utime.tv_usec * 1e-6 + u.ru_stime.tv_sec + u.ru_stime.tv_usec * 1e-6;
+}
+
+RigConfig Rig(const std::string& backend, int cameras, int width, int height, const std::string& codec) {
+  RigConfig rig;
+  rig.name = "bench";
+  rig.sync = "software";
+  rig.fps = 30;
+  rig.codec = codec;
+  rig.queue_frames = 60;
+  rig.segment_s = 60;
+  rig.stall_timeout_s = 3;
+  rig.disk.min_free_mb = 2048;
+  rig.disk.max_used_percent = 97;
+  for (int i = 0; i < cameras; ++i) {
+    CameraSettings c;
+    char name[16];
+    std::snprintf(name, sizeof(name), "cam%02d", i);
+    c.name = name;
+    c.backend = backend;
+    c.id = backend == "aravis" ? std::string("fake:BENCH") + name : name;
+    c.width = width;
+    c.height = height;
+    c.fps = 30;
+    c.buffers = 8;
+    rig.cameras.push_back(c);
+  }
+  return rig;
+}
+
+struct Row {
+  std::string backend, codec;
+  int width = 0, height = 0, cameras = 0;
+  double seconds = 0, fps_total = 0, fps_per_camera = 0, cpu_percent = 0, write_mb_s = 0, spread_median_ms = 0;
+  int64_t groups = 0, complete = 0, holes = 0, drops = 0;
+};
+
+Row RunOne(const std::string& backend, const std::string& codec, int width, int height, int cameras, double seconds,
+           const fs::path& out) {
+  fs::remove_all(out);
+  const RigConfig rig = Rig(backend, cameras, width, height, codec);
+  RecordOptions o;
+  o.out_dir = out;
+  o.session_name = "bench";
+  o.duration_s = seconds;
+  o.on_status = [](const RecordStatus&) {};
+  const double cpu0 = CpuSeconds();
+  const RecordResult r = Record(rig, o);
+  const double cpu = CpuSeconds() - cpu0;
+  Row row;
+  row.backend = backend;
+  row.codec = codec;
+  row.width = width;
+  row.height = height;
+  row.cameras = cameras;
+  row.seconds = r.elapsed_s;
+  int64_t written = 0;
+  for (const auto& c : r.final_status.cameras) {
+    written += c.written;
+    row.drops += c.queue_drops + c.write_drops;  // frames the recorder lost (the camera's own skips are holes)
+  }
+  // Sustained rate over the recording time (groups / fps), not counting the orderly stop's drain.
+  const double recording_s = r.spread.groups > 0 ? r.spread.groups / 30.0 : r.elapsed_s;
+  row.fps_total = written / recording_s;
+  row.fps_per_camera = row.fps_total / cameras;
+  row.cpu_percent = 100 * cpu / r.elapsed_s;
+  row.write_mb_s = r.bytes / recording_s / 1e6;
+  row.groups = r.spread.groups;
+  row.complete = r.spread.complete;
+  row.holes = r.spread.holes;
+  row.spread_median_ms = r.spread.median_us / 1000;
+  fs::remove_all(out);
+  return row;
+}
+
+// dd's sequential write rate to `dir` (MB/s); with `sync`, the data flushed to the disk (conv=fdatasync).
+double DdRate(const fs::path& dir, int megabytes, bool sync) {
+  const fs::path file = dir / "dd.bin";
+  const std::string cmd = "dd if=/dev/zero of=" + file.string() + " bs=1M count=" + std::to_string(megabytes) +
+                          (sync ? " conv=fdatasync" : "") + " 2>&1";
+  const auto t0 = std::chrono::steady_clock::now();
+  FILE* p = popen(cmd.c_str(), "r");
+  char buf[512];
+  while (p && fgets(buf, sizeof(buf), p)) {
+  }
+  if (p) pclose(p);
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  fs::remove(file);
+  return megabytes * 1.048576 / s;
+}
+
+nlohmann::json ToJson(const Row& r) {
+  return {{"backend", r.backend}, {"codec", r.codec}, {"width", r.width}, {"height", r.height},
+          {"cameras", r.cameras}, {"seconds", r.seconds}, {"fps_total", r.fps_total},
+          {"fps_per_camera", r.fps_per_camera}, {"cpu_percent", r.cpu_percent}, {"write_mb_s", r.write_mb_s},
+          {"groups", r.groups}, {"complete_groups", r.complete}, {"holes", r.holes}, {"drops", r.drops},
+          {"spread_median_ms", r.spread_median_ms}};
+}
+
+void Print(const Row& r) {
+  std::printf("%-9s %-5s %5dx%-5d %3d cams %5.1fs | %7.1f fps (%5.1f/cam) | cpu %5.0f%% | %7.1f MB/s | groups %5ld "
+              "complete %5ld holes %5ld | drops %ld\n",
+              r.backend.c_str(), r.codec.c_str(), r.width, r.height, r.cameras, r.seconds, r.fps_total,
+              r.fps_per_camera, r.cpu_percent, r.write_mb_s, r.groups, r.complete, r.holes, r.drops);
+  std::fflush(stdout);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  double seconds = 5;
+  int cameras = 50;
+  fs::path out = fs::temp_directory_path() / "handrig_bench_record";
+  std::string json_path;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--seconds" && i + 1 < argc) seconds = std::stod(argv[++i]);
+    else if (a == "--cameras" && i + 1 < argc) cameras = std::stoi(argv[++i]);
+    else if (a == "--out" && i + 1 < argc) out = argv[++i];
+    else if (a == "--json" && i + 1 < argc) json_path = argv[++i];
+    else {
+      std::cerr << "usage: bench_capture_record [--seconds S] [--cameras N] [--out DIR] [--json PATH]\n";
+      return 1;
+    }
+  }
+  spdlog::set_level(spdlog::level::err);
+  fs::create_directories(out.parent_path());
+  nlohmann::json json = {{"cameras", cameras}, {"seconds", seconds}, {"fps", 30}};
+  std::printf("recorder benchmark: %d cameras, Mono8, 30 fps, %.0f s per run, folder %s\n", cameras, seconds,
+              out.string().c_str());
+  nlohmann::json base = nlohmann::json::array();
+  for (const char* backend : {"synthetic", "aravis"})
+    for (const char* codec : {"raw", "ffv1"}) {
+      const Row r = RunOne(backend, codec, 320, 240, cameras, seconds, out);
+      Print(r);
+      base.push_back(ToJson(r));
+    }
+  json["at_320x240"] = base;
+
+  // Growing raw frames (synthetic cameras: the source costs least) until the recorder drops.
+  const double dd = DdRate(out.parent_path(), 1024, true);
+  const double dd_cached = DdRate(out.parent_path(), 1024, false);
+  std::printf("dd to %s: %.1f MB/s (1 GiB, conv=fdatasync), %.1f MB/s without fdatasync (the recorder does not "
+              "fsync)\n", out.parent_path().string().c_str(), dd, dd_cached);
+  nlohmann::json sweep = nlohmann::json::array();
+  double best_rate = 0;
+  int best_w = 0, best_h = 0;
+  for (const auto& [w, h] : std::vector<std::pair<int, int>>{{320, 240}, {480, 360}, {640, 480}, {800, 600},
+                                                              {1024, 768}, {1280, 960}, {1600, 1200}, {1920, 1440}}) {
+    const Row r = RunOne("synthetic", "raw", w, h, cameras, seconds, out);
+    Print(r);
+    sweep.push_back(ToJson(r));
+    if (r.drops > 0 || r.holes > r.groups * cameras / 100) break;  // drops, or holes from a late camera
+    best_rate = r.write_mb_s;
+    best_w = w;
+    best_h = h;
+  }
+  const double dd_after = DdRate(out.parent_path(), 1024, true);
+  std::printf("dd again: %.1f MB/s\n", dd_after);
+  const double dd_mean = (dd + dd_after) / 2;
+  std::printf("highest drop-free raw write rate: %.1f MB/s at %dx%d = %.2f x dd (%.1f MB/s, fdatasync), %.2f x dd "
+              "without fdatasync\n", best_rate, best_w, best_h, dd_mean > 0 ? best_rate / dd_mean : 0.0, dd_mean,
+              dd_cached > 0 ? best_rate / dd_cached : 0.0);
+  json["raw_sweep"] = sweep;
+  json["dd_mb_s"] = {dd, dd_after};
+  json["dd_no_fdatasync_mb_s"] = dd_cached;
+  json["best_drop_free"] = {{"width", best_w}, {"height", best_h}, {"write_mb_s", best_rate},
+                            {"ratio_to_dd", dd_mean > 0 ? best_rate / dd_mean : 0.0}};
+  json["best_drop_free"]["ratio_to_dd_no_fdatasync"] = dd_cached > 0 ? best_rate / dd_cached : 0.0;
+  if (!json_path.empty()) std::ofstream(json_path) << json.dump(2) << "\n";
+  return 0;
+}
