@@ -2,6 +2,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <cstdlib>
 #include <fstream>
 #include <thread>
 
@@ -79,7 +80,7 @@ std::vector<SidecarRow> Rows(const fs::path& dir, const std::string& cam) {
 
 }  // namespace
 
-TEST_CASE("8 in-process fake Aravis cameras, software trigger, 3 s at 30 fps: every group complete", "[recorder][aravis]") {
+TEST_CASE("8 in-process fake Aravis cameras, software trigger, 3 s at 30 fps: groups complete or explicit holes, files decode", "[recorder][aravis]") {
   test::TempDir dir;
   const RigConfig rig = ReadRigConfig(test::SourceDir() / "data-samples/rigs/fake8.toml");
   REQUIRE(rig.cameras.size() == 8);
@@ -93,31 +94,35 @@ TEST_CASE("8 in-process fake Aravis cameras, software trigger, 3 s at 30 fps: ev
   CHECK(r.error.empty());
   CHECK(r.spread.groups == 90);
   CHECK(r.elapsed_s == Approx(3.0).margin(1.0));
-  // Aravis' in-process fake free-runs on its own timer in trigger mode; on a loaded machine that timer can
-  // overshoot a slot. The recorder must then leave an explicit, counted hole, never shift the camera.
-  int64_t skipped = 0;
+  // Aravis' in-process fake free-runs on its own timer in trigger mode; on a loaded machine that timer
+  // overshoots slots and the fake makes fewer frames. The recorder must then leave explicit, counted holes and
+  // never shift a camera: every image missing from a group is a hole, ids stay consecutive within a camera.
+  int64_t missing_images = 0;
+  for (const auto& cam : rig.cameras) {
+    const auto rows = Rows(dir / "s", cam.name);
+    missing_images += 90 - static_cast<int64_t>(rows.size());
+    REQUIRE(rows.size() >= 45);
+    for (size_t i = 0; i < rows.size(); ++i) {
+      CHECK(rows[i].position == static_cast<int64_t>(i));
+      CHECK(rows[i].group_index < 90);
+      if (i > 0) CHECK(rows[i].group_index > rows[i - 1].group_index);
+      // Consecutive 16-bit GigE-style ids (the fake camera starts near 65400 and wraps to 1).
+      if (i > 0) CHECK((rows[i].camera_frame_id - rows[i - 1].camera_frame_id + 65535) % 65535 == 1);
+    }
+    CHECK(CountVideoFrames(dir / "s" / VideoPath(cam.name, "motion", 0, "ffv1")) == static_cast<int64_t>(rows.size()));
+  }
+  CHECK(r.spread.holes == missing_images);
   for (const auto& c : r.final_status.cameras) {
     CHECK(c.queue_drops == 0);
     CHECK(c.missing == 0);
-    CHECK(c.driver.at("n_completed_buffers").get<int64_t>() >= 85);
-    skipped += c.skipped + (89 - std::min<int64_t>(89, c.written + c.skipped - 1));
   }
-  CHECK(r.spread.holes <= skipped);
-  if (r.spread.complete < 90) WARN(r.spread.complete << " of 90 groups complete; holes " << r.spread.holes);
-  CHECK(r.spread.complete >= 75);
-  for (const auto& cam : rig.cameras) {
-    const auto rows = Rows(dir / "s", cam.name);
-    REQUIRE(rows.size() >= 80);
-    for (size_t i = 0; i < rows.size(); ++i) {
-      CHECK(rows[i].position == static_cast<int64_t>(i));
-      if (i > 0) {
-        CHECK(rows[i].group_index > rows[i - 1].group_index);
-        // Consecutive 16-bit GigE-style ids (the fake camera starts near 65400 and wraps to 1).
-        CHECK((rows[i].camera_frame_id - rows[i - 1].camera_frame_id + 65535) % 65535 == 1);
-      }
-      CHECK(rows[i].group_index < 90);
-    }
-    CHECK(CountVideoFrames(dir / "s" / VideoPath(cam.name, "motion", 0, "ffv1")) == static_cast<int64_t>(rows.size()));
+  double load = 0;
+  getloadavg(&load, 1);
+  if (load < std::thread::hardware_concurrency()) {
+    CHECK(r.spread.complete >= 88);  // a machine that keeps up: (nearly) every group complete
+  } else if (r.spread.complete < 90) {
+    WARN("load average " << load << ": " << r.spread.complete << " of 90 groups complete, " << r.spread.holes
+                         << " explicit holes");
   }
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
   const RegisterResult reg = RegisterSessionFolder(catalog, dir / "s", {});
