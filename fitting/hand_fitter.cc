@@ -1,6 +1,7 @@
 #include "fitting/hand_fitter.h"
 
 #include <ceres/ceres.h>
+#include <ceres/tiny_solver.h>
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
@@ -191,15 +192,158 @@ PoseLayout MakeLayout(const HandEvaluator& model, const HandModel* pca_model, co
   return layout;
 }
 
+// The robust loss ρ(s) of a squared joint residual s (mm²) as a scale g(s) = sqrt(ρ(s)/s) of the residual
+// and its derivative dg/ds, so that |g·e|² = ρ(|e|²): the same objective as Ceres' loss functions.
+void RobustScale(const FitOptions& options, double s, double* g, double* dg) {
+  const double c = options.loss_scale_mm, c2 = c * c;
+  if (options.loss == "none" || (options.loss == "huber" && s <= c2)) {
+    *g = 1.0;
+    *dg = 0.0;
+    return;
+  }
+  if (options.loss == "cauchy" && s < 1e-8 * c2) {
+    *g = 1.0 - s / (4.0 * c2);
+    *dg = -1.0 / (4.0 * c2);
+    return;
+  }
+  double rho, drho;
+  if (options.loss == "cauchy") {
+    rho = c2 * std::log1p(s / c2);
+    drho = 1.0 / (1.0 + s / c2);
+  } else {
+    rho = 2.0 * c * std::sqrt(s) - c2;
+    drho = c / std::sqrt(s);
+  }
+  *g = std::sqrt(rho / s);
+  *dg = (drho * s - rho) / (2.0 * s * s * *g);
+}
+
+// The frame's whole objective as one residual vector for ceres::TinySolver: 21 robustified joint
+// residuals (3 each, mm) and the pose prior (45).
+class TinyFrameCost {
+ public:
+  using Scalar = double;
+  enum { NUM_RESIDUALS = Eigen::Dynamic, NUM_PARAMETERS = Eigen::Dynamic };
+  TinyFrameCost(const PoseLayout& layout, const std::vector<double>& betas, const HandObservation& obs,
+                const FitOptions& options, double prior_weight, const double* prior_target)
+      : layout_(layout), betas_(betas), obs_(obs), options_(options), prior_scale_(std::sqrt(prior_weight)),
+        prior_target_(prior_target) {}
+  int NumResiduals() const { return kModelCoords + kHandPoseDims; }
+  int NumParameters() const { return layout_.size(); }
+
+  bool operator()(const double* x, double* residuals, double* jacobian) const {
+    const int P = layout_.size(), R = NumResiduals(), L = layout_.local;
+    double pose[kPoseParams];
+    layout_.Expand(x, pose);
+    double joints[kModelCoords];
+    layout_.model->Evaluate(betas_.data(), pose, joints, jacobian ? d_pose_.data() : nullptr, nullptr);
+    if (jacobian) std::fill(jacobian, jacobian + static_cast<size_t>(R) * P, 0.0);
+    auto J = [&](int row, int col) -> double& { return jacobian[row + static_cast<size_t>(col) * R]; };
+    for (int j = 0; j < kJointsPerHand; ++j) {
+      const double w = obs_.weights[j];
+      if (w <= 0) {
+        for (int a = 0; a < 3; ++a) residuals[j * 3 + a] = 0.0;
+        continue;
+      }
+      const double scale = std::sqrt(w) * kMm;
+      double e[3], s = 0;
+      for (int a = 0; a < 3; ++a) {
+        e[a] = scale * (joints[j * 3 + a] - obs_.joints[j * 3 + a]);
+        s += e[a] * e[a];
+      }
+      double g, dg;
+      RobustScale(options_, s, &g, &dg);
+      for (int a = 0; a < 3; ++a) residuals[j * 3 + a] = g * e[a];
+      if (!jacobian) continue;
+      // de/dx (3 x P) in the solver's parameters, then dr = g·de + e·(dg/ds)·2·eᵀde.
+      double de[3][kPoseParams];
+      for (int a = 0; a < 3; ++a) {
+        const double* src = d_pose_.data() + static_cast<size_t>(j * 3 + a) * kPoseParams;
+        for (int c = 0; c < 3; ++c) de[a][c] = scale * src[c];
+        for (int c = 0; c < 3; ++c) de[a][3 + L + c] = scale * src[3 + kHandPoseDims + c];
+        for (int c = 0; c < L; ++c) {
+          if (layout_.components == nullptr) {
+            de[a][3 + c] = scale * src[3 + c];
+          } else {
+            double v = 0;
+            for (int d = 0; d < kHandPoseDims; ++d) v += src[3 + d] * layout_.LocalDerivative(d, c);
+            de[a][3 + c] = scale * v;
+          }
+        }
+      }
+      for (int c = 0; c < P; ++c) {
+        const double ede = e[0] * de[0][c] + e[1] * de[1][c] + e[2] * de[2][c];
+        for (int a = 0; a < 3; ++a) J(j * 3 + a, c) = g * de[a][c] + e[a] * dg * 2.0 * ede;
+      }
+    }
+    double hp[kHandPoseDims];
+    layout_.HandPose(x + 3, hp);
+    for (int d = 0; d < kHandPoseDims; ++d) {
+      residuals[kModelCoords + d] = prior_scale_ * (hp[d] - prior_target_[d]);
+      if (jacobian) {
+        for (int c = 0; c < L; ++c) J(kModelCoords + d, 3 + c) = prior_scale_ * layout_.LocalDerivative(d, c);
+      }
+    }
+    return true;
+  }
+
+ private:
+  const PoseLayout& layout_;
+  const std::vector<double>& betas_;
+  const HandObservation& obs_;
+  const FitOptions& options_;
+  double prior_scale_;
+  const double* prior_target_;
+  mutable std::array<double, kModelCoords * kPoseParams> d_pose_{};
+};
+
+const char* TinyStatusName(int status) {
+  switch (status) {
+    case 0: return "gradient too small";
+    case 1: return "relative step too small";
+    case 2: return "cost too small";
+    case 3: return "hit max iterations";
+    case 4: return "cost change too small";
+    default: return "unknown";
+  }
+}
+
 struct SolveResult {
   std::vector<double> x;
-  ceres::Solver::Summary summary;
+  std::array<double, kHandPoseDims> prior_target{};
+  bool converged = false;
+  int iterations = 0;
+  double initial_cost = 0, final_cost = 0;
+  std::string termination;
 };
 
 SolveResult Solve(const PoseLayout& layout, const std::vector<double>& betas, const HandObservation& obs,
                   std::vector<double> x0, const double* temporal_target, const FitOptions& options) {
   SolveResult result;
   result.x = std::move(x0);
+  // λ|θl|² + w|θl − θp|² = (λ + w)|θl − w·θp/(λ + w)|² + const: one block of 45 rows instead of two.
+  const double w = temporal_target != nullptr ? options.temporal : 0.0;
+  for (int d = 0; d < kHandPoseDims; ++d) {
+    result.prior_target[d] = w > 0 ? w * temporal_target[d] / (options.pose_prior + w) : 0.0;
+  }
+  if (options.solver == "tiny") {
+    using Solver = ceres::TinySolver<TinyFrameCost>;
+    const TinyFrameCost cost(layout, betas, obs, options, options.pose_prior + w, result.prior_target.data());
+    Solver solver;
+    solver.options.max_num_iterations = options.max_iterations;
+    solver.options.function_tolerance = options.function_tolerance;
+    solver.options.parameter_tolerance = options.parameter_tolerance;
+    solver.options.gradient_tolerance = options.gradient_tolerance;
+    Eigen::VectorXd x = Eigen::Map<Eigen::VectorXd>(result.x.data(), result.x.size());
+    solver.Solve(cost, &x);
+    std::copy(x.data(), x.data() + x.size(), result.x.begin());
+    result.iterations = solver.summary.iterations;
+    result.initial_cost = solver.summary.initial_cost;
+    result.final_cost = solver.summary.final_cost;
+    result.converged = solver.summary.status != Solver::HIT_MAX_ITERATIONS && std::isfinite(result.final_cost);
+    result.termination = TinyStatusName(solver.summary.status);
+    return result;
+  }
   FrameCache cache(layout, betas, result.x.data());
   ceres::Problem::Options problem_options;
   problem_options.evaluation_callback = &cache;
@@ -212,12 +356,12 @@ SolveResult Solve(const PoseLayout& layout, const std::vector<double>& betas, co
     problem.AddResidualBlock(new JointResidual(&cache, j, &obs.joints[j * 3], obs.weights[j]), loss.get(),
                              result.x.data());
   }
-  if (options.pose_prior > 0) problem.AddResidualBlock(new PoseResidual(layout, options.pose_prior, nullptr), nullptr, result.x.data());
-  if (options.temporal > 0 && temporal_target != nullptr) {
-    problem.AddResidualBlock(new PoseResidual(layout, options.temporal, temporal_target), nullptr, result.x.data());
+  if (options.pose_prior + w > 0) {
+    problem.AddResidualBlock(new PoseResidual(layout, options.pose_prior + w, result.prior_target.data()), nullptr,
+                             result.x.data());
   }
   ceres::Solver::Options so;
-  so.linear_solver_type = ceres::DENSE_QR;
+  so.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
   so.max_num_iterations = options.max_iterations;
   so.function_tolerance = options.function_tolerance;
   so.parameter_tolerance = options.parameter_tolerance;
@@ -225,7 +369,20 @@ SolveResult Solve(const PoseLayout& layout, const std::vector<double>& betas, co
   so.num_threads = 1;
   so.logging_type = ceres::SILENT;
   so.minimizer_progress_to_stdout = false;
-  ceres::Solve(so, &problem, &result.summary);
+  ceres::Solver::Summary summary;
+  ceres::Solve(so, &problem, &summary);
+  // A run stopped by the iteration limit while its cost no longer moves (relative change < 1e-5 in the
+  // last step) has converged in all but name: a slow crawl along the poorly observed twist directions.
+  bool crawling = false;
+  if (summary.termination_type == ceres::NO_CONVERGENCE && !summary.iterations.empty()) {
+    const auto& last = summary.iterations.back();
+    crawling = last.cost > 0 && std::abs(last.cost_change) / last.cost < 1e-5;
+  }
+  result.converged = summary.termination_type == ceres::CONVERGENCE || crawling;
+  result.iterations = summary.num_successful_steps + summary.num_unsuccessful_steps;
+  result.initial_cost = summary.initial_cost;
+  result.final_cost = summary.final_cost;
+  result.termination = ceres::TerminationTypeToString(summary.termination_type);
   return result;
 }
 
@@ -251,20 +408,13 @@ HandFrameFit Finish(const PoseLayout& layout, const std::vector<double>& betas, 
     ++n;
   }
   fit.residual_mm = n > 0 ? sum / n * kMm : kNaN;
-  fit.iterations = r.summary.num_successful_steps + r.summary.num_unsuccessful_steps;
-  fit.initial_cost = r.summary.initial_cost;
-  fit.final_cost = r.summary.final_cost;
-  // A run stopped by the iteration limit while its cost no longer moves (relative change < 1e-5 in the
-  // last step) has converged in all but name: a slow crawl along the poorly observed twist directions.
-  bool crawling = false;
-  if (r.summary.termination_type == ceres::NO_CONVERGENCE && !r.summary.iterations.empty()) {
-    const auto& last = r.summary.iterations.back();
-    crawling = last.cost > 0 && std::abs(last.cost_change) / last.cost < 1e-5;
-  }
-  const bool solver_ok = r.summary.termination_type == ceres::CONVERGENCE || crawling;
+  fit.iterations = r.iterations;
+  fit.initial_cost = r.initial_cost;
+  fit.final_cost = r.final_cost;
+  const bool solver_ok = r.converged;
   fit.converged = solver_ok && std::isfinite(fit.residual_mm) && fit.residual_mm <= options.max_residual_mm;
   fit.summary = fmt::format("{} start, {}, {} iterations, cost {:.4g} -> {:.4g}, mean residual {:.2f} mm{}",
-                            warm ? "warm" : "palm", ceres::TerminationTypeToString(r.summary.termination_type),
+                            warm ? "warm" : "palm", r.termination,
                             fit.iterations, fit.initial_cost, fit.final_cost, fit.residual_mm,
                             solver_ok && !fit.converged ? " (above max_residual_mm)" : "");
   return fit;
@@ -278,6 +428,7 @@ void FitOptions::Check() const {
   if (loss != "cauchy" && loss != "huber" && loss != "none") ThrowInput("--loss: '{}' is not cauchy, huber or none", loss);
   if (!(loss_scale_mm > 0)) ThrowInput("--loss-scale-mm: must be > 0, got {}", loss_scale_mm);
   if (shape != "bones" && shape != "refine" && shape != "zero") ThrowInput("--shape: '{}' is not bones, refine or zero", shape);
+  if (solver != "tiny" && solver != "ceres") ThrowInput("--solver: '{}' is not tiny or ceres", solver);
   if (!(shape_prior > 0)) ThrowInput("--shape-prior: must be > 0, got {}", shape_prior);
   if (min_shape_frames < 1) ThrowInput("--min-shape-frames: must be >= 1, got {}", min_shape_frames);
   if (pca < 0 || pca > kHandPoseDims) ThrowInput("--pca: must be 0..45, got {}", pca);
@@ -304,6 +455,7 @@ nlohmann::json FitOptions::ToJson() const {
           {"shape_prior", shape_prior},
           {"min_shape_frames", min_shape_frames},
           {"pca", pca},
+          {"solver", solver},
           {"max_iterations", max_iterations},
           {"function_tolerance", function_tolerance},
           {"parameter_tolerance", parameter_tolerance},

@@ -277,3 +277,29 @@ TEST_CASE("pose PCA fits with the model's components", "[fitting][pca]") {
   options.pca = 20;
   CHECK_THROWS_AS(FitFrame(eval, betas, test::Observe(truth, 0.0005, 0.0, rng), nullptr, options), InputError);
 }
+
+TEST_CASE("ceres::Solve and ceres::TinySolver minimise the same robust objective", "[fitting][solver]") {
+  const HandModel model = MakeStandinModel(Hand::kRight);
+  const CompressedEvaluator eval(model);
+  const auto betas = TrueBetas();
+  std::mt19937 rng(13);
+  auto truth = test::MakeTruth(model, betas, 0.9, 0.1);
+  HandObservation obs = test::Observe(truth, 0.002, 0.1, rng);
+  obs.joints[Index(Joint::kPinkyTip) * 3] += 0.02;  // in the robust loss's tail
+  for (const std::string loss : {"cauchy", "huber", "none"}) {
+    FitOptions options;
+    options.loss = loss;
+    options.function_tolerance = 1e-15;
+    options.parameter_tolerance = 1e-15;
+    options.gradient_tolerance = 1e-14;
+    options.max_iterations = 300;
+    const HandFrameFit a = FitFrame(eval, betas, obs, nullptr, options);
+    options.solver = "tiny";
+    const HandFrameFit b = FitFrame(eval, betas, obs, nullptr, options);
+    double worst = 0;
+    for (int i = 0; i < 63; ++i) worst = std::max(worst, std::abs(a.joints[i] - b.joints[i]));
+    INFO(loss << ": " << a.summary << " | " << b.summary << " | worst " << worst);
+    CHECK(a.final_cost == Approx(b.final_cost).epsilon(1e-6));
+    CHECK(worst < 1e-6);
+  }
+}

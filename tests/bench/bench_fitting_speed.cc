@@ -1,0 +1,118 @@
+// Fitting speed: per hand-frame fit time, warm-started from the previous frame, one core, compressed
+// model vs the full-mesh reference, and their ratio. Usage: bench_fitting_speed [--frames N] [--json PATH]
+#include <chrono>
+#include <ctime>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <random>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "core/hand_model_standin.h"
+#include "fitting/hand_evaluator.h"
+#include "fitting/hand_fitter.h"
+#include "tests/fitting/synthetic_hands.h"
+
+using namespace handrig;
+
+namespace {
+
+double ThreadCpuSeconds() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+struct Timing {
+  double ms_per_frame = 0;      // wall clock
+  double cpu_ms_per_frame = 0;  // this thread's CPU time: less disturbed by a loaded machine
+  double iterations = 0;
+  double mpjpe_mm = 0;
+  int converged = 0;
+  int frames = 0;
+};
+
+Timing Run(const HandEvaluator& eval, const HandModel& model, const std::vector<double>& betas, int frames,
+           bool warm, const std::string& solver = "ceres") {
+  std::mt19937 rng(42);
+  std::vector<test::TruthFrame> truth;
+  std::vector<HandObservation> obs;
+  for (int f = 0; f < frames; ++f) {
+    truth.push_back(test::MakeTruth(model, betas, f / 30.0 * 2.0, 0.4));
+    obs.push_back(test::Observe(truth.back(), 0.002, 0.0, rng));
+  }
+  FitOptions options;
+  options.threads = 1;
+  options.solver = solver;
+  // Prime the first frame (cold) outside the timing so the warm runs all start from a previous fit.
+  HandFrameFit previous = FitFrame(eval, betas, obs[0], nullptr, options);
+  Timing t;
+  t.frames = frames;
+  const auto start = std::chrono::steady_clock::now();
+  const double cpu_start = ThreadCpuSeconds();
+  for (int f = 0; f < frames; ++f) {
+    HandFrameFit fit = FitFrame(eval, betas, obs[f], warm ? &previous : nullptr, options);
+    t.iterations += fit.iterations;
+    t.converged += fit.converged;
+    t.mpjpe_mm += test::Mpjpe(fit.joints, truth[f].joints) * 1000.0;
+    if (fit.converged) previous = std::move(fit);
+  }
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  t.ms_per_frame = s * 1000.0 / frames;
+  t.cpu_ms_per_frame = (ThreadCpuSeconds() - cpu_start) * 1000.0 / frames;
+  t.iterations /= frames;
+  t.mpjpe_mm /= frames;
+  return t;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int frames = 600;
+  int mesh_frames = 40;
+  std::string json_path;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--frames") && i + 1 < argc) frames = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--mesh-frames") && i + 1 < argc) mesh_frames = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--json") && i + 1 < argc) json_path = argv[++i];
+  }
+  const HandModel model = MakeStandinModel(Hand::kRight);
+  const CompressedEvaluator compressed(model);
+  const MeshEvaluator mesh(MakeStandinMesh(Hand::kRight));
+  const std::vector<double> betas = {0.8, -0.5, 0.3, 0.2, -0.4, 0.1, 0.6, -0.2, 0.3, 0.0};
+  const Timing c_warm = Run(compressed, model, betas, frames, true);
+  const Timing c_cold = Run(compressed, model, betas, frames / 4, false);
+  const Timing m_warm = Run(mesh, model, betas, mesh_frames, true);
+  const Timing t_warm = Run(compressed, model, betas, frames, true, "tiny");
+  const double ratio = m_warm.cpu_ms_per_frame / c_warm.cpu_ms_per_frame;
+  std::printf("fitting speed (one core, 2 mm noise, 21 joints, beta fixed, stand-in model)\n");
+  std::printf("%-26s %8s %10s %10s %8s %10s %9s\n", "fitter", "frames", "cpu ms/hf", "wall ms/hf", "iters", "converged",
+              "mpjpe mm");
+  auto row = [](const char* name, const Timing& t) {
+    std::printf("%-26s %8d %10.4f %10.4f %8.1f %10d %9.2f\n", name, t.frames, t.cpu_ms_per_frame, t.ms_per_frame,
+                t.iterations, t.converged, t.mpjpe_mm);
+  };
+  row("compressed, warm start", c_warm);
+  row("compressed, cold start", c_cold);
+  row("full mesh, warm start", m_warm);
+  row("compressed, TinySolver", t_warm);
+  std::printf("ratio full mesh / compressed (warm, cpu time): %.1fx; goals: <= 0.5 ms/hand-frame, >= 20x\n", ratio);
+  std::printf("500,000 hand-frames on one core: %.1f min (compressed, warm, cpu time)\n",
+              c_warm.cpu_ms_per_frame * 5e5 / 60000.0);
+  if (!json_path.empty()) {
+    auto to_json = [](const Timing& t) {
+      return nlohmann::json{{"frames", t.frames}, {"ms_per_hand_frame", t.ms_per_frame}, {"cpu_ms_per_hand_frame", t.cpu_ms_per_frame}, {"iterations", t.iterations},
+                            {"converged", t.converged}, {"mpjpe_mm", t.mpjpe_mm}};
+    };
+    const nlohmann::json j = {{"benchmark", "fitting_speed"},
+                              {"compressed_warm", to_json(c_warm)},
+                              {"compressed_cold", to_json(c_cold)},
+                              {"mesh_warm", to_json(m_warm)},
+                              {"compressed_warm_tinysolver", to_json(t_warm)},
+                              {"ratio", ratio}};
+    std::ofstream(json_path) << j.dump(2) << "\n";
+  }
+  return 0;
+}
