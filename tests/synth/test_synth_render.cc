@@ -230,6 +230,29 @@ TEST_CASE("detector: swaps, misses and outliers follow their rates and the JSON 
   REQUIRE(t.json.contains("hand_landmarks"));
   REQUIRE(t.json.contains("handedness"));
   REQUIRE(t.json.contains("hand_world_landmarks"));
+  // Labels name the subject's hands; --mirrored gives the legacy selfie convention instead.
+  DetectorOptions clean;
+  clean.swap_rate = 0;
+  clean.miss_rate = 0;
+  clean.outlier_rate = 0;
+  for (bool mirrored : {false, true}) {
+    clean.mirrored = mirrored;
+    const auto d = SimulateDetection(rig.cameras[0], joints.data(), capsules, clean, 3, 0, 0);
+    REQUIRE(d.json["multi_hand_landmarks"].size() == 2u);
+    for (size_t h = 0; h < 2; ++h) {
+      const std::string label = d.json["multi_handedness"][h]["classification"][0]["label"];
+      // Which hand this entry is: the one whose true projections its landmarks are closest to.
+      double to_left = 0, to_right = 0;
+      for (int j = 0; j < kJointsPerHand; ++j) {
+        const auto& lm = d.json["multi_hand_landmarks"][h]["landmark"][j];
+        const Eigen::Vector2d p(lm["x"].get<double>() * rig.cameras[0].width, lm["y"].get<double>() * rig.cameras[0].height);
+        to_left += (p - rig.cameras[0].Project(Eigen::Vector3d(&joints[j * 3]))).norm();
+        to_right += (p - rig.cameras[0].Project(Eigen::Vector3d(&joints[(kJointsPerHand + j) * 3]))).norm();
+      }
+      const bool is_left = to_left < to_right;
+      CHECK(label == ((is_left != mirrored) ? "Left" : "Right"));
+    }
+  }
   o.format = "openpose";
   CHECK_THROWS_WITH(o.Check(), Catch::Contains("--detections-format"));
 }
