@@ -98,17 +98,22 @@ TEST_CASE("8 in-process fake Aravis cameras, software trigger, 3 s at 30 fps: gr
   // overshoots slots and the fake makes fewer frames. The recorder must then leave explicit, counted holes and
   // never shift a camera: every image missing from a group is a hole, ids stay consecutive within a camera.
   int64_t missing_images = 0;
-  for (const auto& cam : rig.cameras) {
+  for (size_t ci = 0; ci < rig.cameras.size(); ++ci) {
+    const auto& cam = rig.cameras[ci];
     const auto rows = Rows(dir / "s", cam.name);
+    int64_t id_gaps = 0;
     missing_images += 90 - static_cast<int64_t>(rows.size());
     REQUIRE(rows.size() >= 45);
     for (size_t i = 0; i < rows.size(); ++i) {
       CHECK(rows[i].position == static_cast<int64_t>(i));
       CHECK(rows[i].group_index < 90);
       if (i > 0) CHECK(rows[i].group_index > rows[i - 1].group_index);
-      // Consecutive 16-bit GigE-style ids (the fake camera starts near 65400 and wraps to 1).
-      if (i > 0) CHECK((rows[i].camera_frame_id - rows[i - 1].camera_frame_id + 65535) % 65535 == 1);
+      // 16-bit GigE-style ids (the fake camera starts near 65400 and wraps to 1); a frame not stored between
+      // two rows was rejected by the grouping and counted.
+      if (i > 0) id_gaps += (rows[i].camera_frame_id - rows[i - 1].camera_frame_id + 65535) % 65535 - 1;
     }
+    const auto& status = r.final_status.cameras[ci];
+    CHECK(id_gaps <= status.sync_rejects + status.missing);
     CHECK(CountVideoFrames(dir / "s" / VideoPath(cam.name, "motion", 0, "ffv1")) == static_cast<int64_t>(rows.size()));
   }
   CHECK(r.spread.holes == missing_images);
