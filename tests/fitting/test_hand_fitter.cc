@@ -303,3 +303,32 @@ TEST_CASE("ceres::Solve and ceres::TinySolver minimise the same robust objective
     CHECK(worst < 1e-6);
   }
 }
+
+TEST_CASE("refining the shape on the joint residuals keeps the fit within the noise", "[fitting][shape]") {
+  const HandModel model = MakeStandinModel(Hand::kRight);
+  const CompressedEvaluator eval(model);
+  const auto betas = TrueBetas();
+  std::mt19937 rng(14);
+  std::vector<test::TruthFrame> truth;
+  std::vector<HandObservation> obs;
+  for (int f = 0; f < 40; ++f) {
+    truth.push_back(test::MakeTruth(model, betas, f / 10.0, 0.7));
+    obs.push_back(test::Observe(truth.back(), 0.002, 0.10, rng));
+  }
+  FitOptions options;
+  options.shape = "refine";
+  const SequenceFit fit = FitSequence(eval, obs, options);
+  CHECK(fit.shape.method == "bones + refine");
+  double mpjpe = 0;
+  for (size_t f = 0; f < obs.size(); ++f) {
+    CHECK(fit.frames[f].converged);
+    mpjpe += test::Mpjpe(fit.frames[f].joints, truth[f].joints) / obs.size();
+  }
+  const auto true_bones = BoneLengths(model, betas.data());
+  const auto fitted_bones = BoneLengths(model, fit.shape.betas.data());
+  double worst = 0;
+  for (size_t b = 0; b < true_bones.size(); ++b) worst = std::max(worst, std::abs(true_bones[b] - fitted_bones[b]));
+  INFO("MPJPE " << mpjpe * 1000 << " mm, worst bone " << worst * 1000 << " mm");
+  CHECK(mpjpe < 0.002);
+  CHECK(worst < 0.001);
+}
