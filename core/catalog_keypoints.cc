@@ -4,9 +4,8 @@
 
 namespace handrig {
 
-std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequence_id_t sequence,
-                                                    int64_t first_index, int64_t last_index,
-                                                    std::optional<KeypointSource> source) {
+std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequence_id_t sequence, int64_t first_index,
+                                                    int64_t last_index, std::optional<KeypointSource> source) {
   Statement st(catalog,
                "SELECT k.frame_id, k.camera_id, k.source, k.points FROM frames f JOIN keypoints2d k "
                "ON k.frame_id = f.frame_id WHERE f.sequence_id = ?1 AND f.frame_index BETWEEN ?2 AND ?3 "

@@ -13,9 +13,8 @@ namespace handrig {
 
 // 2D keypoint rows of the frames of `sequence` with first_index <= frame_index <= last_index, of one source
 // (or both when nullopt), ordered by frame index, camera id, source.
-std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequence_id_t sequence,
-                                                    int64_t first_index, int64_t last_index,
-                                                    std::optional<KeypointSource> source);
+std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequence_id_t sequence, int64_t first_index,
+                                                    int64_t last_index, std::optional<KeypointSource> source);
 
 // Deletes the rows of one source of these frames; returns how many went.
 int64_t DeleteKeypoints2dOfFrames(Catalog& catalog, std::span<const frame_id_t> frames, KeypointSource source);

@@ -218,15 +218,16 @@ FrameTriangulation TriangulateFrame(const Rig& rig, const std::vector<Triangulat
         if (!v.valid[j] || !(v.conf[j] >= options.min_confidence)) continue;
         ++confident;
         const auto& own = results[j].point;
-        if (own.ok) keep += SquaredReprojectionErrorPx(cameras[v.view], {v.view, v.nx[j], v.ny[j], 1.0},
-                                                       own.point_in_world) < t2;
+        if (own.ok)
+          keep += SquaredReprojectionErrorPx(cameras[v.view], {v.view, v.nx[j], v.ny[j], 1.0}, own.point_in_world) < t2;
       }
       if (confident - keep < 3 || keep * 3 >= confident) continue;  // agrees with its own hands well enough
       for (int j = 0; j < kFrameJoints; ++j) {
         if (!v.valid[j] || !(v.conf[j] >= options.min_confidence)) continue;
         const auto& other = results[OtherHandJoint(j)].point;
-        if (other.ok) swap += SquaredReprojectionErrorPx(cameras[v.view], {v.view, v.nx[j], v.ny[j], 1.0},
-                                                         other.point_in_world) < t2;
+        if (other.ok)
+          swap +=
+              SquaredReprojectionErrorPx(cameras[v.view], {v.view, v.nx[j], v.ny[j], 1.0}, other.point_in_world) < t2;
       }
       if (swap >= 3 && swap > 2 * keep) {
         v.SwapHands();

@@ -19,13 +19,13 @@ enum class TriangulationMethod { kRobust, kWeightedDlt };
 
 struct FrameTriangulationOptions {
   TriangulationMethod method = TriangulationMethod::kRobust;
-  double min_confidence = 0.95;   // per joint: detections below are not used (the seed pipeline's filter)
+  double min_confidence = 0.95;  // per joint: detections below are not used (the seed pipeline's filter)
   RobustTriangulationOptions robust;
-  bool swap_test = true;          // detect and fix views whose two hands are exchanged
-  int review_min_views = 3;       // a measured joint with fewer inlier views needs review
-  double review_error_px = 5.0;   // ... or with a larger RMS reprojection error
-  bool use_manual = true;         // manual 2D points override the detector's where present
-  int ranked_views = 6;           // views ranked for the annotator
+  bool swap_test = true;         // detect and fix views whose two hands are exchanged
+  int review_min_views = 3;      // a measured joint with fewer inlier views needs review
+  double review_error_px = 5.0;  // ... or with a larger RMS reprojection error
+  bool use_manual = true;        // manual 2D points override the detector's where present
+  int ranked_views = 6;          // views ranked for the annotator
   uint64_t seed = 1;
   void Check() const;
 };
@@ -43,7 +43,7 @@ struct ViewScoreResult {
   std::optional<double> agreement_px;  // median error of the view's detections against the 3D joints
   std::optional<double> overlap;       // intersection of the two hands' boxes over the smaller box
   double score = 0;
-  std::optional<int> rank;             // 1..ranked_views
+  std::optional<int> rank;  // 1..ranked_views
 };
 
 struct FrameTriangulation {
@@ -54,7 +54,7 @@ struct FrameTriangulation {
   std::vector<ViewScoreResult> view_scores;      // one per view given
   int joints_measured = 0;
   int joints_review = 0;
-  int hypotheses = 0;                            // RANSAC hypotheses evaluated in the frame
+  int hypotheses = 0;  // RANSAC hypotheses evaluated in the frame
   bool needs_review = false;
 };
 

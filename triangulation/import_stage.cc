@@ -54,11 +54,11 @@ namespace {
 // One detection to parse: a per-frame file, a JSON Lines line, or a CSV frame (already parsed).
 struct Unit {
   int camera = 0;
-  std::string file;      // file name (per-frame) or the path of the JSON Lines / CSV file
-  int line = 0;          // JSON Lines / CSV line (0 for per-frame files)
+  std::string file;         // file name (per-frame) or the path of the JSON Lines / CSV file
+  int line = 0;             // JSON Lines / CSV line (0 for per-frame files)
   int64_t name_frame = -1;  // frame index from the file name
-  std::string text;      // JSON Lines: the line
-  bool parsed = false;   // CSV: `view` is ready
+  std::string text;         // JSON Lines: the line
+  bool parsed = false;      // CSV: `view` is ready
   ParsedView view;
   std::string error;
 };
@@ -71,7 +71,7 @@ const char* LayoutName(Layout l) {
 struct CameraSource {
   int camera = 0;
   Layout layout = Layout::kFrameFiles;
-  fs::path path;  // folder (per-frame files) or file
+  fs::path path;                                             // folder (per-frame files) or file
   std::vector<std::pair<int64_t, std::string>> frame_files;  // (frame index from the name, file name)
 };
 
@@ -226,7 +226,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     ctx.tri_cameras = MakeTriangulationCameras(*ctx.rig);
   }
 
-  // Sources: <root>/<cam>/ (per-frame files; <root>/<cam>/<sequence>/ when present), <root>/<cam>.jsonl, <root>/<cam>.csv.
+  // Sources: <root>/<cam>/ (per-frame files; <root>/<cam>/<sequence>/ when present), <root>/<cam>.jsonl,
+  // <root>/<cam>.csv.
   std::vector<CameraSource> sources;
   std::vector<fs::directory_entry> entries;
   for (const auto& e : fs::directory_iterator(root)) entries.push_back(e);
@@ -291,8 +292,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     stats->inconsistent_per_camera.assign(ctx.cameras.size(), 0);
     std::vector<std::vector<bool>> seen(ctx.cameras.size(), std::vector<bool>(ctx.frames.size(), false));
     int64_t total = 0;  // per-frame files are counted; JSON Lines and CSV are assumed to cover every frame
-    for (const auto& s : sources)
-      total += s.layout == Layout::kFrameFiles ? s.frame_files.size() : ctx.frames.size();
+    for (const auto& s : sources) total += s.layout == Layout::kFrameFiles ? s.frame_files.size() : ctx.frames.size();
     std::unique_ptr<Progress> progress;
     if (options.progress && store) progress = std::make_unique<Progress>("import " + sequence->name, total, "views");
     bool deleted = false;
@@ -319,8 +319,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
           int64_t index = u.view.frame ? *u.view.frame : u.name_frame;
           if (u.view.frame && u.name_frame >= 0 && *u.view.frame != u.name_frame) {
             ++stats->malformed;
-            stats->Error(fmt::format("{}: frame {} inside, {} in the file name", Where(src, u), *u.view.frame,
-                                     u.name_frame));
+            stats->Error(
+                fmt::format("{}: frame {} inside, {} in the file name", Where(src, u), *u.view.frame, u.name_frame));
             continue;
           }
           if (index < 0) index = u.line - 1;  // JSON Lines without "frame": line n is frame n-1
@@ -374,7 +374,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         row_camera.push_back(u.camera);
       }
       // Handedness across views: triangulate every N-th frame and count the views the swap test flips.
-      if (ctx.rig) {
+      if (ctx.rig && store) {  // the strict mode's checking pass leaves it to the storing pass
         std::map<size_t, std::vector<ViewKeypoints>> by_frame;
         for (size_t r = 0; r < rows.size(); ++r) {
           if (ctx.frames[row_frame[r]].index % options.handedness_check_every != 0) continue;
@@ -387,7 +387,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
           std::sort(work[i].second.begin(), work[i].second.end(),
                     [](const ViewKeypoints& a, const ViewKeypoints& b) { return a.view < b.view; });
           if (work[i].second.size() >= 3)
-            results[i] = TriangulateFrame(*ctx.rig, ctx.tri_cameras, work[i].second, ctx.frames[work[i].first].index, fo);
+            results[i] =
+                TriangulateFrame(*ctx.rig, ctx.tri_cameras, work[i].second, ctx.frames[work[i].first].index, fo);
         });
         for (size_t i = 0; i < work.size(); ++i) {
           if (work[i].second.size() < 3) continue;
@@ -432,9 +433,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       auto source_of_unit = std::make_shared<std::vector<int>>(sources_in);
       ParseUnits(ctx, sources, units.get(), *source_of_unit);
       if (pending.valid()) pending.get();  // rethrows what the store of the previous batch threw
-      pending = std::async(std::launch::async, [&store_batch, units, source_of_unit] {
-        store_batch(*units, *source_of_unit);
-      });
+      pending = std::async(std::launch::async,
+                           [&store_batch, units, source_of_unit] { store_batch(*units, *source_of_unit); });
     };
     struct Drain {  // an exception on the way out still waits for the store thread
       std::future<void>* f;
@@ -564,9 +564,10 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     if (stats.inconsistent_per_camera[c] > 0) cameras_json[ctx.cameras[c].name] = share;
     if (share > 0.5 && stats.checked_per_camera[c] >= 3) {
       mostly_swapped.push_back(ctx.cameras[c].name);
-      spdlog::warn("camera '{}' labels the hands the other way round in {:.0f}% of the checked frames: is its image "
-                   "mirrored, or its --handedness convention different?",
-                   ctx.cameras[c].name, 100 * share);
+      spdlog::warn(
+          "camera '{}' labels the hands the other way round in {:.0f}% of the checked frames: is its image "
+          "mirrored, or its --handedness convention different?",
+          ctx.cameras[c].name, 100 * share);
     }
   }
   nlohmann::json handedness_check = nullptr;
@@ -579,41 +580,41 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   }
   std::string confidence_source = "none";
   if (stats.landmarks > 0)
-    confidence_source = stats.per_landmark_scores == 0 ? "hand score"
+    confidence_source = stats.per_landmark_scores == 0                 ? "hand score"
                         : stats.per_landmark_scores >= stats.landmarks ? "per-landmark"
-                                                                        : "mixed";
+                                                                       : "mixed";
   std::vector<std::string> layouts;
   for (const auto& s : sources)
     if (std::find(layouts.begin(), layouts.end(), LayoutName(s.layout)) == layouts.end())
       layouts.push_back(LayoutName(s.layout));
-  nlohmann::json summary = {
-      {"session", session->name},
-      {"sequence", sequence->name},
-      {"root", root.string()},
-      {"layouts", layouts},
-      {"formats", stats.formats},
-      {"cameras_with_detections", sources.size()},
-      {"cameras", ctx.cameras.size()},
-      {"frames", ctx.frames.size()},
-      {"detections", stats.units},
-      {"rows_stored", stats.rows},
-      {"rows_replaced", stats.deleted},
-      {"hands", stats.hands},
-      {"duplicate_labels", stats.duplicate_labels},
-      {"dropped_hands", stats.dropped_hands},
-      {"malformed", stats.malformed},
-      {"out_of_range", stats.out_of_range},
-      {"duplicates", stats.duplicates},
-      {"skipped", stats.errors},
-      {"confidence_source", confidence_source},
-      {"handedness", options.handedness == Handedness::kSubject ? "subject" : "mirrored"},
-      {"handedness_check", handedness_check},
-      {"seconds", seconds},
-      {"frame_views_per_second", seconds > 0 ? stats.rows / seconds : 0.0}};
-  spdlog::info("import {}: {} rows from {} detections of {} cameras ({} malformed, {} out of range skipped), "
-               "{:.0f} frame-views/s",
-               sequence->name, stats.rows, stats.units, sources.size(), stats.malformed, stats.out_of_range,
-               seconds > 0 ? stats.rows / seconds : 0.0);
+  nlohmann::json summary = {{"session", session->name},
+                            {"sequence", sequence->name},
+                            {"root", root.string()},
+                            {"layouts", layouts},
+                            {"formats", stats.formats},
+                            {"cameras_with_detections", sources.size()},
+                            {"cameras", ctx.cameras.size()},
+                            {"frames", ctx.frames.size()},
+                            {"detections", stats.units},
+                            {"rows_stored", stats.rows},
+                            {"rows_replaced", stats.deleted},
+                            {"hands", stats.hands},
+                            {"duplicate_labels", stats.duplicate_labels},
+                            {"dropped_hands", stats.dropped_hands},
+                            {"malformed", stats.malformed},
+                            {"out_of_range", stats.out_of_range},
+                            {"duplicates", stats.duplicates},
+                            {"skipped", stats.errors},
+                            {"confidence_source", confidence_source},
+                            {"handedness", options.handedness == Handedness::kSubject ? "subject" : "mirrored"},
+                            {"handedness_check", handedness_check},
+                            {"seconds", seconds},
+                            {"frame_views_per_second", seconds > 0 ? stats.rows / seconds : 0.0}};
+  spdlog::info(
+      "import {}: {} rows from {} detections of {} cameras ({} malformed, {} out of range skipped), "
+      "{:.0f} frame-views/s",
+      sequence->name, stats.rows, stats.units, sources.size(), stats.malformed, stats.out_of_range,
+      seconds > 0 ? stats.rows / seconds : 0.0);
   return summary;
 }
 
@@ -625,7 +626,8 @@ int RunImport(int argc, char** argv) {
   std::string format = "auto", handedness = "subject", match = "index";
   bool quiet = false;
   app.add_option("--input", o.input, "A session folder: its detections/<cam>/... are imported");
-  app.add_option("--detections", o.detections, "A folder of per-camera detections (<cam>/NNNNNN.json, <cam>.jsonl, <cam>.csv)");
+  app.add_option("--detections", o.detections,
+                 "A folder of per-camera detections (<cam>/NNNNNN.json, <cam>.jsonl, <cam>.csv)");
   app.add_option("--session", o.session, "Catalogue session (default with --input: the name in session.toml)");
   app.add_option("--sequence", o.sequence, "Sequence (default: the session's only one)");
   app.add_option("--format", format, "auto, mediapipe, tasks, openpose or csv")->capture_default_str();

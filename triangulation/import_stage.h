@@ -3,7 +3,6 @@
 #pragma once
 
 #include <nlohmann/json.hpp>
-
 #include <string>
 
 #include "core/catalog.h"
@@ -21,9 +20,9 @@ struct ImportOptions {
   KeypointFormat format = KeypointFormat::kAuto;
   Handedness handedness = Handedness::kSubject;
   FrameMatch match = FrameMatch::kIndex;
-  bool strict = false;           // any malformed input: exit 1, nothing stored
-  int batch_frames = 256;        // frames per batch (per camera for JSON Lines and CSV) and transaction
-  int threads = 0;               // 0: every core
+  bool strict = false;              // any malformed input: exit 1, nothing stored
+  int batch_frames = 256;           // frames per batch (per camera for JSON Lines and CSV) and transaction
+  int threads = 0;                  // 0: every core
   int handedness_check_every = 10;  // triangulate every N-th frame to test the labels across views (0: off)
   bool progress = true;
   void Check() const;

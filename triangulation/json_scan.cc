@@ -15,13 +15,19 @@ constexpr int kMaxDepth = 64;
 
 const char* JsonKindName(JsonNode::Kind kind) {
   switch (kind) {
-    case JsonNode::kNull: return "null";
+    case JsonNode::kNull:
+      return "null";
     case JsonNode::kFalse:
-    case JsonNode::kTrue: return "a boolean";
-    case JsonNode::kNumber: return "a number";
-    case JsonNode::kString: return "a string";
-    case JsonNode::kArray: return "an array";
-    case JsonNode::kObject: return "an object";
+    case JsonNode::kTrue:
+      return "a boolean";
+    case JsonNode::kNumber:
+      return "a number";
+    case JsonNode::kString:
+      return "a string";
+    case JsonNode::kArray:
+      return "an array";
+    case JsonNode::kObject:
+      return "an object";
   }
   return "?";
 }
@@ -163,11 +169,16 @@ bool JsonDocument::Value(uint32_t* index, int depth) {
       nodes_[*index].length = length;
       return true;
     }
-    case 't': return literal("true", JsonNode::kTrue, 1);
-    case 'f': return literal("false", JsonNode::kFalse, 0);
-    case 'n': return literal("null", JsonNode::kNull, 0);
-    case 'N': return literal("NaN", JsonNode::kNumber, std::numeric_limits<double>::quiet_NaN());
-    case 'I': return literal("Infinity", JsonNode::kNumber, std::numeric_limits<double>::infinity());
+    case 't':
+      return literal("true", JsonNode::kTrue, 1);
+    case 'f':
+      return literal("false", JsonNode::kFalse, 0);
+    case 'n':
+      return literal("null", JsonNode::kNull, 0);
+    case 'N':
+      return literal("NaN", JsonNode::kNumber, std::numeric_limits<double>::quiet_NaN());
+    case 'I':
+      return literal("Infinity", JsonNode::kNumber, std::numeric_limits<double>::infinity());
     default: {
       if (c == '-' && text_.compare(pos_, 9, "-Infinity") == 0)
         return literal("-Infinity", JsonNode::kNumber, -std::numeric_limits<double>::infinity());

@@ -42,8 +42,8 @@ class JsonDocument {
   bool Value(uint32_t* index, int depth);
   bool Fail(const char* reason);
   void SkipSpace() {
-    while (pos_ < text_.size() && (text_[pos_] == ' ' || text_[pos_] == '\n' || text_[pos_] == '\r' ||
-                                   text_[pos_] == '\t'))
+    while (pos_ < text_.size() &&
+           (text_[pos_] == ' ' || text_[pos_] == '\n' || text_[pos_] == '\r' || text_[pos_] == '\t'))
       ++pos_;
   }
   bool StringToken(uint32_t* offset, uint32_t* length);

@@ -1,13 +1,13 @@
 #include "triangulation/keypoint_formats.h"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <array>
 #include <charconv>
 #include <cmath>
 #include <limits>
 #include <map>
-
-#include <fmt/format.h>
 
 #include "core/error.h"
 #include "core/skeleton.h"
@@ -16,11 +16,16 @@ namespace handrig {
 
 const char* FormatName(KeypointFormat format) {
   switch (format) {
-    case KeypointFormat::kAuto: return "auto";
-    case KeypointFormat::kMediapipe: return "mediapipe";
-    case KeypointFormat::kTasks: return "tasks";
-    case KeypointFormat::kOpenPose: return "openpose";
-    case KeypointFormat::kCsv: return "csv";
+    case KeypointFormat::kAuto:
+      return "auto";
+    case KeypointFormat::kMediapipe:
+      return "mediapipe";
+    case KeypointFormat::kTasks:
+      return "tasks";
+    case KeypointFormat::kOpenPose:
+      return "openpose";
+    case KeypointFormat::kCsv:
+      return "csv";
   }
   return "?";
 }
@@ -63,11 +68,12 @@ inline double NumberAt(const JsonDocument& doc, const JsonNode& n, Name&& name) 
   return NumberOf(doc, n, name());
 }
 
-const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key,
-                       const std::string& field, JsonNode::Kind kind) {
+const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key, const std::string& field,
+                       JsonNode::Kind kind) {
   const JsonNode* n = doc.Find(object, key);
   if (!n) ThrowInput("{}: member '{}' is missing", field, key);
-  if (n->kind != kind) ThrowInput("{}.{}: expected {}, found {}", field, key, JsonKindName(kind), JsonKindName(n->kind));
+  if (n->kind != kind)
+    ThrowInput("{}.{}: expected {}, found {}", field, key, JsonKindName(kind), JsonKindName(n->kind));
   return *n;
 }
 
@@ -92,11 +98,16 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
     for (uint32_t m = lm.first; m; m = doc.node(m).next) {
       const JsonNode& member = doc.node(m);
       const std::string_view key = doc.Key(member);
-      if (key == "x") x = &member;
-      else if (key == "y") y = &member;
-      else if (key == "score" && score_rank > 1) score = &member, score_rank = 1, score_key = ".score";
-      else if (key == "visibility" && score_rank > 2) score = &member, score_rank = 2, score_key = ".visibility";
-      else if (key == "presence" && score_rank > 3) score = &member, score_rank = 3, score_key = ".presence";
+      if (key == "x")
+        x = &member;
+      else if (key == "y")
+        y = &member;
+      else if (key == "score" && score_rank > 1)
+        score = &member, score_rank = 1, score_key = ".score";
+      else if (key == "visibility" && score_rank > 2)
+        score = &member, score_rank = 2, score_key = ".visibility";
+      else if (key == "presence" && score_rank > 3)
+        score = &member, score_rank = 3, score_key = ".presence";
     }
     if (!x || !y) ThrowInput("{}: x or y is missing", name(""));
     const double xn = NumberAt(doc, *x, [&] { return name(".x"); });
@@ -290,9 +301,15 @@ ParsedView ParseDetectionJson(const JsonDocument& doc, const ParseContext& ctx) 
   out.format = format;
   ReadFrameFields(doc, root, &out);
   switch (format) {
-    case KeypointFormat::kOpenPose: ParseOpenPose(doc, root, ctx, &out); break;
-    case KeypointFormat::kTasks: ParseTasks(doc, root, ctx, &out); break;
-    default: ParseMediapipe(doc, root, ctx, &out); break;
+    case KeypointFormat::kOpenPose:
+      ParseOpenPose(doc, root, ctx, &out);
+      break;
+    case KeypointFormat::kTasks:
+      ParseTasks(doc, root, ctx, &out);
+      break;
+    default:
+      ParseMediapipe(doc, root, ctx, &out);
+      break;
   }
   return out;
 }
@@ -304,7 +321,8 @@ std::vector<std::string_view> SplitCsv(std::string_view line) {
   size_t start = 0;
   while (true) {
     const size_t comma = line.find(',', start);
-    std::string_view cell = line.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start);
+    std::string_view cell =
+        line.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start);
     while (!cell.empty() && (cell.front() == ' ' || cell.front() == '\t')) cell.remove_prefix(1);
     while (!cell.empty() && (cell.back() == ' ' || cell.back() == '\t' || cell.back() == '\r')) cell.remove_suffix(1);
     out.push_back(cell);
@@ -355,9 +373,14 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
       columns = cells.size();
       for (size_t c = 0; c < cells.size(); ++c) {
         const std::string_view h = cells[c];
-        int* slot = h == "frame" ? &col_frame : h == "timestamp_s" ? &col_time : h == "hand" ? &col_hand
-                  : h == "joint" ? &col_joint : h == "x" ? &col_x : h == "y" ? &col_y
-                  : h == "confidence" ? &col_conf : nullptr;
+        int* slot = h == "frame"         ? &col_frame
+                    : h == "timestamp_s" ? &col_time
+                    : h == "hand"        ? &col_hand
+                    : h == "joint"       ? &col_joint
+                    : h == "x"           ? &col_x
+                    : h == "y"           ? &col_y
+                    : h == "confidence"  ? &col_conf
+                                         : nullptr;
         if (!slot) ThrowInput("line 1: unknown column '{}' (the header is {})", h, kCsvHeader);
         *slot = static_cast<int>(c);
       }
@@ -373,7 +396,8 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
     double time = std::numeric_limits<double>::quiet_NaN();
     if (col_frame >= 0) {
       const double f = CsvNumber(cells[col_frame], line_no, "frame");
-      if (f != std::floor(f) || f < 0) ThrowInput("line {}, column 'frame': '{}' is not a frame index", line_no, cells[col_frame]);
+      if (f != std::floor(f) || f < 0)
+        ThrowInput("line {}, column 'frame': '{}' is not a frame index", line_no, cells[col_frame]);
       frame = static_cast<int64_t>(f);
     }
     if (col_time >= 0) time = CsvNumber(cells[col_time], line_no, "timestamp_s");
@@ -409,7 +433,8 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
     ParsedView& v = out[it->second].view;
     const int slot = ctx.handedness == Handedness::kMirrored ? 1 - label : label;
     float* p = &v.points[(slot * kJointsPerHand + joint) * 3];
-    if (!std::isnan(p[0])) ThrowInput("line {}: {} {} {} appears twice in this frame", line_no, hand_cell, "joint", joint);
+    if (!std::isnan(p[0]))
+      ThrowInput("line {}: {} {} {} appears twice in this frame", line_no, hand_cell, "joint", joint);
     p[0] = static_cast<float>(x);
     p[1] = static_cast<float>(y);
     p[2] = static_cast<float>(c);

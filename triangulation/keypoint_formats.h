@@ -30,13 +30,13 @@ struct ParseContext {
 
 struct ParsedView {
   Keypoints2d points;
-  std::optional<int64_t> frame;        // "frame" member (JSON Lines) or CSV column
-  std::optional<double> timestamp_s;   // "timestamp_s" / "timestamp_ms" member or CSV column
+  std::optional<int64_t> frame;       // "frame" member (JSON Lines) or CSV column
+  std::optional<double> timestamp_s;  // "timestamp_s" / "timestamp_ms" member or CSV column
   KeypointFormat format = KeypointFormat::kAuto;
-  int hands = 0;                       // hands stored
-  int duplicate_labels = 0;            // two hands with the same label: the weaker took the free slot
-  int dropped_hands = 0;               // hands beyond the two slots (or extra OpenPose people)
-  int per_landmark_scores = 0;         // landmarks that carried their own score/visibility/presence
+  int hands = 0;                // hands stored
+  int duplicate_labels = 0;     // two hands with the same label: the weaker took the free slot
+  int dropped_hands = 0;        // hands beyond the two slots (or extra OpenPose people)
+  int per_landmark_scores = 0;  // landmarks that carried their own score/visibility/presence
 };
 
 // Parses one JSON detection (a per-frame file or one JSON Lines line). Throws InputError whose message names

@@ -2,7 +2,6 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
-
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -246,8 +245,8 @@ TriangulatedPoint TriangulateRobust(std::span<const TriangulationCamera> cameras
   const int64_t num_pairs = int64_t(n) * (n - 1) / 2;
   auto consider = [&](int i, int j) {
     Eigen::Vector3d X;
-    if (!TwoViewMidpoint(cameras[observations[i].view], observations[i], cameras[observations[j].view],
-                         observations[j], min_cos_angle, &X))
+    if (!TwoViewMidpoint(cameras[observations[i].view], observations[i], cameras[observations[j].view], observations[j],
+                         min_cos_angle, &X))
       return false;
     int inliers = 0;
     const double cost = score(X, best_cost, &inliers);

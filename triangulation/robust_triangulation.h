@@ -4,7 +4,6 @@
 #pragma once
 
 #include <Eigen/Core>
-
 #include <cstdint>
 #include <limits>
 #include <span>
@@ -18,7 +17,7 @@ namespace handrig {
 struct TriangulationCamera {
   Eigen::Matrix<double, 3, 4> cam_from_world;  // [R | t]
   Eigen::Vector3d center_in_world;
-  double fx = 1, fy = 1;  // pixels per normalised unit: turns normalised residuals into pixels
+  double fx = 1, fy = 1;        // pixels per normalised unit: turns normalised residuals into pixels
   double r[9] = {}, t[3] = {};  // R row-major and t, for the hand-written inner loops
 
   // Point in camera coordinates.
@@ -38,13 +37,13 @@ struct PointObservation {
 };
 
 struct RobustTriangulationOptions {
-  double threshold_px = 10.0;   // a view is an inlier when its own reprojection error is below this
-  int min_views = 3;            // fewer inliers: the point is not triangulated (2 views cannot expose an outlier)
-  int max_hypotheses = 40;      // view pairs sampled at most (all pairs when there are fewer)
-  double confidence = 0.999;    // RANSAC stops when an all-inlier pair was drawn with this probability
-  double min_angle_deg = 2.0;   // pairs whose rays meet at a smaller angle give no hypothesis
-  int refine_rounds = 3;        // inlier re-selection + refinement rounds
-  int max_iterations = 10;      // Gauss-Newton iterations per refinement
+  double threshold_px = 10.0;  // a view is an inlier when its own reprojection error is below this
+  int min_views = 3;           // fewer inliers: the point is not triangulated (2 views cannot expose an outlier)
+  int max_hypotheses = 40;     // view pairs sampled at most (all pairs when there are fewer)
+  double confidence = 0.999;   // RANSAC stops when an all-inlier pair was drawn with this probability
+  double min_angle_deg = 2.0;  // pairs whose rays meet at a smaller angle give no hypothesis
+  int refine_rounds = 3;       // inlier re-selection + refinement rounds
+  int max_iterations = 10;     // Gauss-Newton iterations per refinement
   void Check() const;
 };
 

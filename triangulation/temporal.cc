@@ -1,7 +1,6 @@
 #include "triangulation/temporal.h"
 
 #include <Eigen/Core>
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -93,10 +92,9 @@ TemporalSummary ApplyTemporal(const std::vector<int64_t>& frame_index, double fp
               (last > 0 && present(last - 1, j) && frame_index[last] - frame_index[last - 1] == 1)
                   ? Eigen::Vector3d(pa - position(last - 1, j))
                   : chord;
-          const Eigen::Vector3d mb =
-              (f + 1 < n && present(f + 1, j) && frame_index[f + 1] - frame_index[f] == 1)
-                  ? Eigen::Vector3d(position(f + 1, j) - pb)
-                  : chord;
+          const Eigen::Vector3d mb = (f + 1 < n && present(f + 1, j) && frame_index[f + 1] - frame_index[f] == 1)
+                                         ? Eigen::Vector3d(position(f + 1, j) - pb)
+                                         : chord;
           for (int g = last + 1; g < f; ++g) {
             const double t = (g - last) / span, t2 = t * t, t3 = t2 * t;
             const Eigen::Vector3d p = (2 * t3 - 3 * t2 + 1) * pa + (t3 - 2 * t2 + t) * span * ma +

@@ -115,106 +115,106 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   seq.swaps_per_camera.assign(rig.size(), 0);
 
   tbb::parallel_pipeline(
-      3,
-      tbb::make_filter<void, std::shared_ptr<Batch>>(
-          tbb::filter_mode::serial_in_order,
-          [&](tbb::flow_control& fc) -> std::shared_ptr<Batch> {
-            if (next >= frames.size()) {
-              fc.stop();
-              return nullptr;
-            }
-            auto batch = std::make_shared<Batch>();
-            const size_t end = std::min(frames.size(), next + options.batch_frames);
-            batch->frames.assign(frames.begin() + next, frames.begin() + end);
-            next = end;
-            {
-              std::lock_guard lock(catalog_mutex);
-              batch->rows = Keypoints2dOfFrameRange(catalog, sequence.id, batch->frames.front().index,
-                                                    batch->frames.back().index, std::nullopt);
-            }
-            std::unordered_map<int64_t, size_t> position;
-            for (size_t i = 0; i < batch->frames.size(); ++i) position[batch->frames[i].id.value] = i;
-            batch->views.resize(batch->frames.size());
-            for (const Keypoints2dRow& row : batch->rows) {
-              const auto f = position.find(row.frame.value);
-              const auto c = camera_index.find(row.camera.value);
-              HR_CHECK(f != position.end(), "keypoints2d row of frame {} outside the batch", row.frame.value);
-              HR_CHECK(c != camera_index.end(), "keypoints2d row of camera {} outside the session", row.camera.value);
-              auto& views = batch->views[f->second];
-              if (views.empty() || views.back().view != c->second) views.push_back({c->second, nullptr, nullptr});
-              if (row.source == KeypointSource::kDetector)
-                views.back().detector = &row.points;
-              else
-                views.back().manual = &row.points;
-            }
-            return batch;
-          }) &
-          tbb::make_filter<std::shared_ptr<Batch>, std::shared_ptr<Batch>>(
-              tbb::filter_mode::parallel,
-              [&](std::shared_ptr<Batch> batch) {
-                batch->results.resize(batch->frames.size());
-                tbb::parallel_for(size_t(0), batch->frames.size(), [&](size_t i) {
-                  batch->results[i] =
-                      TriangulateFrame(rig, cameras, batch->views[i], batch->frames[i].index, options.frame);
-                });
-                return batch;
-              }) &
-          tbb::make_filter<std::shared_ptr<Batch>, void>(
-              tbb::filter_mode::serial_in_order, [&](std::shared_ptr<Batch> batch) {
-                std::vector<Keypoints3dRow> rows;
-                std::vector<ViewScore> scores;
-                std::vector<frame_id_t> ids;
-                rows.reserve(batch->frames.size());
-                for (size_t i = 0; i < batch->frames.size(); ++i) {
-                  const FrameTriangulation& r = batch->results[i];
-                  Keypoints3dRow row;
-                  row.frame = batch->frames[i].id;
-                  row.joints = r.joints;
-                  row.flags = r.flags;
-                  row.inliers = r.inliers;
-                  row.method = method;
-                  rows.push_back(row);
-                  ids.push_back(row.frame);
-                  for (const ViewScoreResult& s : r.view_scores)
-                    scores.push_back(
-                        {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
-                  ++seq.frames;
-                  seq.joints_measured += r.joints_measured;
-                  seq.joints_review += r.joints_review;
-                  seq.frames_review += r.needs_review;
-                  seq.hypotheses += r.hypotheses;
-                  seq.swaps += r.swapped_views.size();
-                  for (int v : r.swapped_views) {
-                    ++seq.swaps_per_camera[v];
-                    if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
-                      seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
-                  }
-                  for (int j = 0; j < kFrameJoints; ++j) {
-                    if (!(r.flags[j] & kJointMeasured)) continue;
-                    seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
-                    seq.errors.push_back(r.joints[j * 5 + 3]);
-                  }
-                }
-                for (const auto& vk : batch->views)
-                  for (const auto& v : vk) {
-                    seq.rows_2d += v.detector != nullptr;
-                    seq.manual_rows += v.manual != nullptr;
-                  }
-                {
-                  std::lock_guard lock(catalog_mutex);
-                  auto tx = catalog.Begin();
-                  DeleteViewScoresOfFrames(catalog, ids);
-                  if (!temporal) catalog.PutKeypoints3d(rows);
-                  catalog.PutViewScores(scores);
-                  for (size_t i = 0; i < ids.size(); ++i) {
-                    if (batch->frames[i].needs_review != batch->results[i].needs_review)
-                      catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
-                  }
-                  tx.Commit();
-                }
-                if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
-                if (progress) progress->Add(batch->frames.size());
-              }));
+      3, tbb::make_filter<void, std::shared_ptr<Batch>>(
+             tbb::filter_mode::serial_in_order,
+             [&](tbb::flow_control& fc) -> std::shared_ptr<Batch> {
+               if (next >= frames.size()) {
+                 fc.stop();
+                 return nullptr;
+               }
+               auto batch = std::make_shared<Batch>();
+               const size_t end = std::min(frames.size(), next + options.batch_frames);
+               batch->frames.assign(frames.begin() + next, frames.begin() + end);
+               next = end;
+               {
+                 std::lock_guard lock(catalog_mutex);
+                 batch->rows = Keypoints2dOfFrameRange(catalog, sequence.id, batch->frames.front().index,
+                                                       batch->frames.back().index, std::nullopt);
+               }
+               std::unordered_map<int64_t, size_t> position;
+               for (size_t i = 0; i < batch->frames.size(); ++i) position[batch->frames[i].id.value] = i;
+               batch->views.resize(batch->frames.size());
+               for (const Keypoints2dRow& row : batch->rows) {
+                 const auto f = position.find(row.frame.value);
+                 const auto c = camera_index.find(row.camera.value);
+                 HR_CHECK(f != position.end(), "keypoints2d row of frame {} outside the batch", row.frame.value);
+                 HR_CHECK(c != camera_index.end(), "keypoints2d row of camera {} outside the session",
+                          row.camera.value);
+                 auto& views = batch->views[f->second];
+                 if (views.empty() || views.back().view != c->second) views.push_back({c->second, nullptr, nullptr});
+                 if (row.source == KeypointSource::kDetector)
+                   views.back().detector = &row.points;
+                 else
+                   views.back().manual = &row.points;
+               }
+               return batch;
+             }) &
+             tbb::make_filter<std::shared_ptr<Batch>, std::shared_ptr<Batch>>(
+                 tbb::filter_mode::parallel,
+                 [&](std::shared_ptr<Batch> batch) {
+                   batch->results.resize(batch->frames.size());
+                   tbb::parallel_for(size_t(0), batch->frames.size(), [&](size_t i) {
+                     batch->results[i] =
+                         TriangulateFrame(rig, cameras, batch->views[i], batch->frames[i].index, options.frame);
+                   });
+                   return batch;
+                 }) &
+             tbb::make_filter<std::shared_ptr<Batch>, void>(
+                 tbb::filter_mode::serial_in_order, [&](std::shared_ptr<Batch> batch) {
+                   std::vector<Keypoints3dRow> rows;
+                   std::vector<ViewScore> scores;
+                   std::vector<frame_id_t> ids;
+                   rows.reserve(batch->frames.size());
+                   for (size_t i = 0; i < batch->frames.size(); ++i) {
+                     const FrameTriangulation& r = batch->results[i];
+                     Keypoints3dRow row;
+                     row.frame = batch->frames[i].id;
+                     row.joints = r.joints;
+                     row.flags = r.flags;
+                     row.inliers = r.inliers;
+                     row.method = method;
+                     rows.push_back(row);
+                     ids.push_back(row.frame);
+                     for (const ViewScoreResult& s : r.view_scores)
+                       scores.push_back(
+                           {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
+                     ++seq.frames;
+                     seq.joints_measured += r.joints_measured;
+                     seq.joints_review += r.joints_review;
+                     seq.frames_review += r.needs_review;
+                     seq.hypotheses += r.hypotheses;
+                     seq.swaps += r.swapped_views.size();
+                     for (int v : r.swapped_views) {
+                       ++seq.swaps_per_camera[v];
+                       if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
+                         seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
+                     }
+                     for (int j = 0; j < kFrameJoints; ++j) {
+                       if (!(r.flags[j] & kJointMeasured)) continue;
+                       seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
+                       seq.errors.push_back(r.joints[j * 5 + 3]);
+                     }
+                   }
+                   for (const auto& vk : batch->views)
+                     for (const auto& v : vk) {
+                       seq.rows_2d += v.detector != nullptr;
+                       seq.manual_rows += v.manual != nullptr;
+                     }
+                   {
+                     std::lock_guard lock(catalog_mutex);
+                     auto tx = catalog.Begin();
+                     DeleteViewScoresOfFrames(catalog, ids);
+                     if (!temporal) catalog.PutKeypoints3d(rows);
+                     catalog.PutViewScores(scores);
+                     for (size_t i = 0; i < ids.size(); ++i) {
+                       if (batch->frames[i].needs_review != batch->results[i].needs_review)
+                         catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
+                     }
+                     tx.Commit();
+                   }
+                   if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
+                   if (progress) progress->Add(batch->frames.size());
+                 }));
   if (progress) progress->Finish();
 
   nlohmann::json temporal_json = nullptr;
@@ -252,10 +252,11 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
       {"temporal", temporal_json},
       {"seconds", seconds},
       {"joints_per_second", seconds > 0 ? joints / seconds : 0.0}};
-  spdlog::info("{}: {} frames, {}/{} joints measured, {} need review ({} frames), {} swapped views fixed, "
-               "median error {:.2f} px, {:.0f} joints/s",
-               sequence.name, seq.frames, seq.joints_measured, joints, seq.joints_review, seq.frames_review,
-               seq.swaps, Quantile(seq.errors, 0.5), seconds > 0 ? joints / seconds : 0.0);
+  spdlog::info(
+      "{}: {} frames, {}/{} joints measured, {} need review ({} frames), {} swapped views fixed, "
+      "median error {:.2f} px, {:.0f} joints/s",
+      sequence.name, seq.frames, seq.joints_measured, joints, seq.joints_review, seq.frames_review, seq.swaps,
+      Quantile(seq.errors, 0.5), seconds > 0 ? joints / seconds : 0.0);
   totals->frames += seq.frames;
   totals->joints_measured += seq.joints_measured;
   totals->joints_review += seq.joints_review;
@@ -276,8 +277,9 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   if (options.calibration_version) {
     for (const auto& c : catalog.Calibrations(session->id))
       if (c.version == *options.calibration_version) calibration = c.id;
-    if (!calibration) ThrowInput("--calibration: session '{}' has no calibration version {}", session->name,
-                                 *options.calibration_version);
+    if (!calibration)
+      ThrowInput("--calibration: session '{}' has no calibration version {}", session->name,
+                 *options.calibration_version);
   }
   const Rig rig = catalog.LoadRig(session->id, calibration);
   rig.Check();

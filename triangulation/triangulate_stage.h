@@ -3,7 +3,6 @@
 #pragma once
 
 #include <nlohmann/json.hpp>
-
 #include <optional>
 #include <string>
 
@@ -18,10 +17,10 @@ struct TriangulateOptions {
   std::string sequence;                    // empty: every sequence of the session
   std::optional<int> calibration_version;  // default: the newest calibration
   FrameTriangulationOptions frame;
-  bool auto_threshold = true;              // threshold_px from the images: 0.5 % of the median width, >= 4 px
+  bool auto_threshold = true;  // threshold_px from the images: 0.5 % of the median width, >= 4 px
   TemporalOptions temporal;
-  int batch_frames = 512;                  // frames per read/compute/write batch (one transaction each)
-  int threads = 0;                         // 0: every core
+  int batch_frames = 512;  // frames per read/compute/write batch (one transaction each)
+  int threads = 0;         // 0: every core
   bool progress = true;
   void Check() const;
   nlohmann::json ToJson() const;

@@ -5,19 +5,17 @@
 //   - handrig-import of Mediapipe JSON as per-frame files and as JSON Lines (frame-views/s).
 //   bench_triangulation_speed [--frames N] [--cameras C] [--import-frames N] [--no-import] [--threads T]
 //                             [--dir DIR] [--json PATH] [--keep]
+#include <fmt/format.h>
+#include <sys/resource.h>
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
-
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
-
-#include <sys/resource.h>
 
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <string>
 #include <vector>
@@ -50,7 +48,8 @@ Rig Dome(int n) {
     const double s = std::sin(-0.4) + (std::sin(1.3) - std::sin(-0.4)) * (i + 0.5) / n;
     const double ring = std::sqrt(1 - s * s);
     const Eigen::Vector3d centre(0, 0, 1);
-    const Eigen::Vector3d c = centre + 1.1 * Eigen::Vector3d(ring * std::cos(golden * i), ring * std::sin(golden * i), s);
+    const Eigen::Vector3d c =
+        centre + 1.1 * Eigen::Vector3d(ring * std::cos(golden * i), ring * std::sin(golden * i), s);
     const Eigen::Vector3d z = (centre - c).normalized();
     Eigen::Vector3d x = z.cross(std::abs(s) > 0.97 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d::UnitZ()).normalized();
     const Eigen::Vector3d y = z.cross(x);
@@ -128,8 +127,8 @@ std::string MediapipeLine(const Keypoints2d& p, int w, int h, const std::string&
     for (int j = 0; j < kJointsPerHand; ++j) {
       const float* q = &p[(hand * kJointsPerHand + j) * 3];
       if (!std::isfinite(q[0])) continue;
-      l += fmt::format("{}{{\"x\": {:.7f}, \"y\": {:.7f}, \"z\": -0.0123, \"visibility\": {:.4f}}}", l.empty() ? "" : ", ",
-                       (q[0] + 0.5) / w, (q[1] + 0.5) / h, q[2]);
+      l += fmt::format("{}{{\"x\": {:.7f}, \"y\": {:.7f}, \"z\": -0.0123, \"visibility\": {:.4f}}}",
+                       l.empty() ? "" : ", ", (q[0] + 0.5) / w, (q[1] + 0.5) / h, q[2]);
     }
     lms += fmt::format("{}{{\"landmark\": [{}]}}", lms.empty() ? "" : ", ", l);
     cls += fmt::format("{}{{\"classification\": [{{\"index\": {}, \"score\": 0.97, \"label\": \"{}\"}}]}}",
@@ -154,17 +153,27 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    if (a == "--frames") frames = std::stoll(next());
-    else if (a == "--cameras") cameras = std::stoi(next());
-    else if (a == "--import-frames") import_frames = std::stoll(next());
-    else if (a == "--no-import") do_import = false;
-    else if (a == "--threads") threads = std::stoi(next());
-    else if (a == "--dir") dir = next();
-    else if (a == "--json") json_path = next();
-    else if (a == "--keep") keep = true;
+    if (a == "--frames")
+      frames = std::stoll(next());
+    else if (a == "--cameras")
+      cameras = std::stoi(next());
+    else if (a == "--import-frames")
+      import_frames = std::stoll(next());
+    else if (a == "--no-import")
+      do_import = false;
+    else if (a == "--threads")
+      threads = std::stoi(next());
+    else if (a == "--dir")
+      dir = next();
+    else if (a == "--json")
+      json_path = next();
+    else if (a == "--keep")
+      keep = true;
     else {
-      std::fprintf(stderr, "usage: %s [--frames N] [--cameras C] [--import-frames N] [--no-import] [--threads T] "
-                   "[--dir DIR] [--json PATH] [--keep]\n", argv[0]);
+      std::fprintf(stderr,
+                   "usage: %s [--frames N] [--cameras C] [--import-frames N] [--no-import] [--threads T] "
+                   "[--dir DIR] [--json PATH] [--keep]\n",
+                   argv[0]);
       return 1;
     }
   }
@@ -214,8 +223,9 @@ int main(int argc, char** argv) {
       const std::string name = method == TriangulationMethod::kRobust ? "robust" : "dlt";
       const double rate = n * kFrameJoints / s;
       const double cpu = row(fmt::format("in-memory {} (MPJPE {:.3f} mm)", name, sum / count), rate, "joints/s", s);
-      out["memory_" + name] = {{"joints_per_s", rate}, {"seconds", s}, {"cpu_seconds", cpu},
-                               {"joints_per_cpu_s", n * kFrameJoints / cpu}, {"mpjpe_mm", sum / count}, {"frames", n}};
+      out["memory_" + name] = {{"joints_per_s", rate},    {"seconds", s},
+                               {"cpu_seconds", cpu},      {"joints_per_cpu_s", n * kFrameJoints / cpu},
+                               {"mpjpe_mm", sum / count}, {"frames", n}};
     }
   }
 
@@ -266,7 +276,8 @@ int main(int argc, char** argv) {
       tbb::parallel_for(int64_t(0), n, [&](int64_t i) { data[i] = MakeFrame(rig, f0 + i); });
       std::vector<Keypoints2dRow> rows;
       for (int64_t i = 0; i < n; ++i)
-        for (int c = 0; c < cameras; ++c) rows.push_back({frame_ids[f0 + i], cam_ids[c], KeypointSource::kDetector, data[i].views[c]});
+        for (int c = 0; c < cameras; ++c)
+          rows.push_back({frame_ids[f0 + i], cam_ids[c], KeypointSource::kDetector, data[i].views[c]});
       const auto t0 = Clock::now();
       catalog.PutKeypoints2d(rows);
       store_s += Seconds(t0, Clock::now());
@@ -282,8 +293,11 @@ int main(int argc, char** argv) {
     const nlohmann::json summary = TriangulateSession(catalog, o);
     const double s = Seconds(t0, Clock::now());
     const double cpu = row("handrig-triangulate stage (robust, I/O incl.)", frames * kFrameJoints / s, "joints/s", s);
-    out["stage"] = {{"joints_per_s", frames * kFrameJoints / s}, {"seconds", s}, {"cpu_seconds", cpu},
-                    {"joints_measured", summary["joints_measured"]}, {"swapped_views", summary["swapped_views"]},
+    out["stage"] = {{"joints_per_s", frames * kFrameJoints / s},
+                    {"seconds", s},
+                    {"cpu_seconds", cpu},
+                    {"joints_measured", summary["joints_measured"]},
+                    {"swapped_views", summary["swapped_views"]},
                     {"median_error_px", summary["sequences"][0]["error_px"]["median"]}};
   }
 
@@ -311,10 +325,11 @@ int main(int argc, char** argv) {
         }
     }
     jsonl.clear();
-    std::printf("(wrote %lld frame-views, %.0f MB of JSON per layout, in %.1f s)\n", static_cast<long long>(n * cameras),
-                bytes / 1e6, Seconds(tw, Clock::now()));
+    std::printf("(wrote %lld frame-views, %.0f MB of JSON per layout, in %.1f s)\n",
+                static_cast<long long>(n * cameras), bytes / 1e6, Seconds(tw, Clock::now()));
     Catalog catalog(db, OpenMode::kReadWrite);
-    for (const auto& [name, path] : {std::pair<std::string, fs::path>{"per-frame files", files}, {"json lines", lines}}) {
+    for (const auto& [name, path] :
+         {std::pair<std::string, fs::path>{"per-frame files", files}, {"json lines", lines}}) {
       for (int check : {10, 0}) {
         ImportOptions o;
         o.detections = path.string();
@@ -330,7 +345,10 @@ int main(int argc, char** argv) {
         const std::string label = fmt::format("import {}{}", name, check ? " (+handedness check)" : "");
         const double cpu = row(label, rate, "views/s", s);
         out["import_" + std::string(name == "json lines" ? "jsonl" : "files") + (check ? "_checked" : "")] = {
-            {"frame_views_per_s", rate}, {"seconds", s}, {"cpu_seconds", cpu}, {"rows", summary["rows_stored"]},
+            {"frame_views_per_s", rate},
+            {"seconds", s},
+            {"cpu_seconds", cpu},
+            {"rows", summary["rows_stored"]},
             {"mb", bytes / 1e6}};
       }
     }

@@ -11,9 +11,7 @@
 
 namespace handrig::test {
 
-inline bool HandPresent(const Keypoints2d& p, int hand) {
-  return std::isfinite(p[hand * kJointsPerHand * 3]);
-}
+inline bool HandPresent(const Keypoints2d& p, int hand) { return std::isfinite(p[hand * kJointsPerHand * 3]); }
 // The label a file written in `mirrored` convention gives the subject's hand `hand`.
 inline const char* Label(int hand, bool mirrored) { return (hand == 0) != mirrored ? "Left" : "Right"; }
 

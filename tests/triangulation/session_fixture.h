@@ -21,8 +21,8 @@ struct SyntheticSession {
   std::vector<std::vector<SyntheticView>> views;  // [frame][camera]
 };
 
-inline SyntheticSession MakeSyntheticSession(Catalog& catalog, const std::string& name, int num_cameras,
-                                             int num_frames, const NoiseModel& noise, uint64_t seed = 1) {
+inline SyntheticSession MakeSyntheticSession(Catalog& catalog, const std::string& name, int num_cameras, int num_frames,
+                                             const NoiseModel& noise, uint64_t seed = 1) {
   SyntheticSession s;
   s.rig = TestRig(num_cameras);
   std::mt19937_64 rng(seed);

@@ -3,7 +3,6 @@
 #pragma once
 
 #include <Eigen/Geometry>
-
 #include <array>
 #include <cmath>
 #include <limits>
@@ -29,8 +28,7 @@ inline std::array<Eigen::Vector3d, kJointsPerHand> RightHandTemplate(std::mt1993
   j[4] = {0.060, 0.093, 0.020 + 0.03 * thumb_bend};
   const double mcp_x[4] = {0.024, 0.006, -0.011, -0.026};
   const double mcp_y[4] = {0.090, 0.093, 0.088, 0.080};
-  const double len[4][3] = {{0.043, 0.025, 0.021}, {0.047, 0.029, 0.022}, {0.043, 0.028, 0.022},
-                            {0.035, 0.020, 0.019}};
+  const double len[4][3] = {{0.043, 0.025, 0.021}, {0.047, 0.029, 0.022}, {0.043, 0.028, 0.022}, {0.035, 0.020, 0.019}};
   for (int f = 0; f < 4; ++f) {
     Eigen::Vector3d p(mcp_x[f], mcp_y[f], 0.0);
     j[5 + 4 * f] = p;
@@ -50,8 +48,7 @@ inline Eigen::Quaterniond RandomRotation(std::mt19937_64& rng) {
 }
 
 // 42 joints (left 0-20, right 21-41) of two hands about 0.25 m apart around `centre`.
-inline std::array<Eigen::Vector3d, kFrameJoints> RandomTwoHands(std::mt19937_64& rng,
-                                                                const Eigen::Vector3d& centre) {
+inline std::array<Eigen::Vector3d, kFrameJoints> RandomTwoHands(std::mt19937_64& rng, const Eigen::Vector3d& centre) {
   std::uniform_real_distribution<double> u(-1, 1);
   std::array<Eigen::Vector3d, kFrameJoints> out;
   for (int h = 0; h < kHands; ++h) {
@@ -70,11 +67,11 @@ inline std::array<Eigen::Vector3d, kFrameJoints> RandomTwoHands(std::mt19937_64&
 
 struct NoiseModel {
   double noise_px = 1.0;
-  double outlier_view_rate = 0.2;   // views whose detections are grossly wrong
+  double outlier_view_rate = 0.2;        // views whose detections are grossly wrong
   double confident_outlier_share = 0.5;  // ... of which this share keeps a high confidence
-  double swap_rate = 0.05;          // views whose two hands are exchanged
-  double miss_rate = 0.05;          // views that miss one hand
-  double low_conf_joint_rate = 0.05;  // single joints with a low confidence
+  double swap_rate = 0.05;               // views whose two hands are exchanged
+  double miss_rate = 0.05;               // views that miss one hand
+  double low_conf_joint_rate = 0.05;     // single joints with a low confidence
 };
 
 struct SyntheticView {

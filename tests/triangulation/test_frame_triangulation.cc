@@ -1,6 +1,5 @@
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <random>
 
 #include "tests/triangulation/synthetic_views.h"
@@ -44,8 +43,8 @@ struct ErrorStats {
   double mean() const { return count ? sum_mm / count : 0; }
 };
 
-ErrorStats Evaluate(const Rig& rig, const Frames& frames, const FrameTriangulationOptions& options,
-                    int min_inliers, int* swaps_found = nullptr) {
+ErrorStats Evaluate(const Rig& rig, const Frames& frames, const FrameTriangulationOptions& options, int min_inliers,
+                    int* swaps_found = nullptr) {
   const auto cams = MakeTriangulationCameras(rig);
   ErrorStats s;
   for (size_t i = 0; i < frames.truth.size(); ++i) {
@@ -149,7 +148,7 @@ TEST_CASE("a swapped view is detected, fixed and reported", "[triangulation]") {
   for (int j = 0; j < kFrameJoints; ++j) {
     REQUIRE((r.flags[j] & kJointMeasured));
     CHECK(((r.inliers[j] >> 4) & 1) == 1u);  // the fixed view counts as an inlier again
-    int seen = 0;  // views that detected the joint (view 4 in the other slot)
+    int seen = 0;                            // views that detected the joint (view 4 in the other slot)
     for (int c = 0; c < rig.size(); ++c) seen += std::isfinite(views[c].points[(c == 4 ? OtherHandJoint(j) : j) * 3]);
     CHECK(r.joints[j * 5 + 4] == Approx(seen));
   }

@@ -1,10 +1,8 @@
 #include <catch2/catch.hpp>
-
-#include <nlohmann/json.hpp>
-
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 
 #include "core/catalog.h"
 #include "core/catalog_keypoints.h"
@@ -138,9 +136,8 @@ TEST_CASE("import: mirrored handedness, hand-score fallback and the cross-view h
   fx.CheckRowsMatch(fx.Rows());
 
   // One camera mirrored, the others not: the check across views names it.
-  fx.WriteFrameFiles(fx.dir / "one", [&](const Keypoints2d& p, size_t c, size_t) {
-    return test::MediapipeJson(p, w, h, c == 2);
-  });
+  fx.WriteFrameFiles(fx.dir / "one",
+                     [&](const Keypoints2d& p, size_t c, size_t) { return test::MediapipeJson(p, w, h, c == 2); });
   const auto summary = fx.dir / "one.json";
   REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "one").string(), "--session", "imp",
                   "--handedness-check-every", "1", "--summary-json", summary.string()}) == 0);
@@ -150,9 +147,8 @@ TEST_CASE("import: mirrored handedness, hand-score fallback and the cross-view h
   CHECK(j["handedness_check"]["inconsistent_views"].get<int>() >= 8);
 
   // No per-landmark visibility: every landmark takes the hand's score.
-  fx.WriteFrameFiles(fx.dir / "score", [&](const Keypoints2d& p, size_t, size_t) {
-    return test::MediapipeJson(p, w, h, false, false);
-  });
+  fx.WriteFrameFiles(fx.dir / "score",
+                     [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h, false, false); });
   REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "score").string(), "--session", "imp",
                   "--summary-json", summary.string()}) == 0);
   CHECK(ReadJson(summary)["confidence_source"] == "hand score");
@@ -169,7 +165,8 @@ TEST_CASE("import: re-import replaces the detector's rows and never touches manu
     Catalog catalog(fx.db, OpenMode::kReadWrite);
     Keypoints2d manual;
     manual.fill(1.5f);
-    catalog.PutKeypoints2d(std::vector<Keypoints2dRow>{{fx.s.frames[1], fx.s.cameras[2], KeypointSource::kManual, manual}});
+    catalog.PutKeypoints2d(
+        std::vector<Keypoints2dRow>{{fx.s.frames[1], fx.s.cameras[2], KeypointSource::kManual, manual}});
     // A stale detector row from an earlier import that the new files no longer have.
     std::vector<FrameInfo> extra = {{frame_id_t(), fx.s.sequence, 100, 100 / 30.0, false}};
     const auto id = catalog.AddFrames(extra)[0];
@@ -209,8 +206,8 @@ TEST_CASE("import: a session folder as handrig-synth writes it, frames matched b
     }
     test::WriteFile(fx.dir / "ts" / (fx.cam(c).name + ".jsonl"), jsonl);
   }
-  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "ts").string(), "--session", "imp",
-                  "--match", "timestamp"}) == 0);
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "ts").string(), "--session", "imp", "--match",
+                  "timestamp"}) == 0);
   fx.CheckRowsMatch(fx.Rows());
 }
 
@@ -252,7 +249,8 @@ TEST_CASE("import: truncated JSON, NaN, unknown camera, frames out of range: cle
   test::WriteFile(unknown / "cam77" / "000000.json", "{}");
 
   for (const auto& [dir, expect] : std::vector<std::pair<fs::path, std::string>>{
-           {trunc, "000002.json: line 1, column"}, {nan, "multi_hand_landmarks[0].landmark[1].x: NaN is not a finite"},
+           {trunc, "000002.json: line 1, column"},
+           {nan, "multi_hand_landmarks[0].landmark[1].x: NaN is not a finite"},
            {range, "frame 99 is not in sequence 'imp_seq' (frames 0..3)"}}) {
     INFO(dir.string());
     REQUIRE(Import({"--catalog", fx.db.string(), "--detections", good.string(), "--session", "imp"}) == 0);

@@ -1,9 +1,7 @@
 #include <catch2/catch.hpp>
-
-#include <nlohmann/json.hpp>
-
 #include <cmath>
 #include <fstream>
+#include <nlohmann/json.hpp>
 
 #include "core/catalog.h"
 #include "tests/test_util.h"
@@ -36,7 +34,8 @@ TEST_CASE("handrig-triangulate: robust joints, diagnostics, view ranks, review f
     s = test::MakeSyntheticSession(catalog, "tri", 50, 24, test::NoiseModel(), 5);
     test::StoreDetections(catalog, s);
   }
-  REQUIRE(Triangulate({"--catalog", db.string(), "--session", "tri", "--summary-json", (dir / "t.json").string()}) == 0);
+  REQUIRE(Triangulate({"--catalog", db.string(), "--session", "tri", "--summary-json", (dir / "t.json").string()}) ==
+          0);
   const auto summary = ReadJson(dir / "t.json");
   CHECK(summary["frames"] == 24);
   CHECK(summary["swapped_views"].get<int>() > 10);
