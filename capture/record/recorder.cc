@@ -276,6 +276,8 @@ struct CameraChannel {
   bool anchored = false;
   int64_t group_offset = 0;             // software trigger: re-anchoring after skipped triggers
   int off_streak = 0;                   // consecutive frames late (> 0) or early (< 0) by half a period
+  int64_t prev_seq = 0;
+  int64_t prev_host_ns = 0;
   std::atomic<int64_t> resyncs{0};
   std::atomic<int64_t> max_lag_ns{0};
 };
@@ -469,7 +471,16 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
                 c->anchored = true;
               }
               const int64_t deviation = f.host_timestamp_ns - c->latency_ns - ref[group];
-              if (std::abs(deviation) > period_ns / 2) {
+              // A frame that follows the previous one at the camera's cadence is evidence; one in a burst
+              // (the host was busy and several frames were waiting) says nothing about skipped triggers.
+              const int64_t id_step = std::max<int64_t>(1, *seq - c->prev_seq);
+              const int64_t gap = f.host_timestamp_ns - c->prev_host_ns;
+              const bool on_cadence = c->prev_host_ns > 0 && gap > id_step * period_ns / 2 && gap < id_step * period_ns * 3 / 2;
+              c->prev_seq = *seq;
+              c->prev_host_ns = f.host_timestamp_ns;
+              if (std::abs(deviation) > period_ns / 2 && !on_cadence) {
+                c->off_streak = 0;
+              } else if (std::abs(deviation) > period_ns / 2) {
                 c->off_streak = (c->off_streak != 0 && (c->off_streak > 0) == (deviation > 0)) ? c->off_streak + (deviation > 0 ? 1 : -1) : (deviation > 0 ? 1 : -1);
                 if (std::abs(c->off_streak) >= 3) {
                   const int64_t shift = std::llround(static_cast<double>(deviation) / period_ns);
