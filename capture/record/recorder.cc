@@ -278,6 +278,7 @@ struct CameraChannel {
   int off_streak = 0;                   // consecutive frames late (> 0) or early (< 0) by half a period
   int64_t prev_seq = 0;
   int64_t prev_host_ns = 0;
+  int64_t on_time_frames = 0;
   std::atomic<int64_t> resyncs{0};
   std::atomic<int64_t> max_lag_ns{0};
 };
@@ -453,7 +454,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
             // before trigger 0, so jitter in arrival times cannot move a frame). A camera that ignores a
             // trigger still numbers its next frame consecutively, which ids alone would shift silently, so
             // each frame's arrival is checked against the time of its trigger (less the camera's latency,
-            // measured on its first frame and tracked): three frames in a row more than half a period off
+            // measured on its first frame and tracked): three frames in a row more than 3/4 of a period off
             // mean the camera skipped (or repeated) triggers, and its groups are re-anchored and counted.
             std::lock_guard lock(trigger_mutex);
             const std::vector<int64_t>& ref = c->source->follows_trigger_schedule() ? trigger_schedule : trigger_times_sent;
@@ -478,9 +479,10 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
               const bool on_cadence = c->prev_host_ns > 0 && gap > id_step * period_ns / 2 && gap < id_step * period_ns * 3 / 2;
               c->prev_seq = *seq;
               c->prev_host_ns = f.host_timestamp_ns;
-              if (std::abs(deviation) > period_ns / 2 && !on_cadence) {
+              const int64_t off_limit = period_ns * 3 / 4;
+              if (std::abs(deviation) > off_limit && !on_cadence) {
                 c->off_streak = 0;
-              } else if (std::abs(deviation) > period_ns / 2) {
+              } else if (std::abs(deviation) > off_limit) {
                 c->off_streak = (c->off_streak != 0 && (c->off_streak > 0) == (deviation > 0)) ? c->off_streak + (deviation > 0 ? 1 : -1) : (deviation > 0 ? 1 : -1);
                 if (std::abs(c->off_streak) >= 3) {
                   const int64_t shift = std::llround(static_cast<double>(deviation) / period_ns);
@@ -494,7 +496,8 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
                 }
               } else {
                 c->off_streak = 0;
-                c->latency_ns += deviation / 16;  // follow slow drift of the camera's latency
+                // The first frame's latency is one sample: converge fast to the camera's mean, then follow drift.
+                c->latency_ns += deviation / (++c->on_time_frames < 16 ? 4 : 16);
               }
               const int64_t lag = f.host_timestamp_ns - ref[std::clamp<int64_t>(group, 0, ref.size() - 1)];
               c->max_lag_ns = std::max<int64_t>(c->max_lag_ns, lag);

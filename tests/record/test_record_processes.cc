@@ -183,11 +183,18 @@ TEST_CASE("three GigE Vision fake cameras over loopback record in sync", "[recor
     CHECK(c.driver.count("n_received_packets") == 1);
     CHECK(c.driver.at("n_received_packets").get<uint64_t>() > 0);
   }
-  for (const auto& cam : rig.cameras) {
+  for (size_t ci = 0; ci < rig.cameras.size(); ++ci) {
+    const auto& cam = rig.cameras[ci];
     const auto rows = ReadSidecar(dir / "s" / SidecarPath(cam.name, "motion", 0));
     CHECK(CountVideoFrames(dir / "s" / VideoPath(cam.name, "motion", 0, "ffv1")) == static_cast<int64_t>(rows.size()));
-    for (size_t i = 1; i < rows.size(); ++i)
-      CHECK((rows[i].camera_frame_id - rows[i - 1].camera_frame_id + 65535) % 65535 ==
-            rows[i].group_index - rows[i - 1].group_index);
+    // Ids and groups advance together, except where the recorder said it rejected a frame or re-anchored.
+    int64_t mismatches = 0;
+    for (size_t i = 1; i < rows.size(); ++i) {
+      CHECK(rows[i].group_index > rows[i - 1].group_index);
+      mismatches += (rows[i].camera_frame_id - rows[i - 1].camera_frame_id + 65535) % 65535 !=
+                    rows[i].group_index - rows[i - 1].group_index;
+    }
+    const auto& st = r.final_status.cameras[ci];
+    CHECK(mismatches <= st.sync_rejects + st.resyncs);
   }
 }
