@@ -104,7 +104,21 @@ nlohmann::json MedianMax(std::vector<double> v) {
   return {{"median", JointErrors::Quantile(std::move(v), 0.5)}, {"max", max}};
 }
 
-nlohmann::json EvaluateCalibration(const Catalog& catalog, session_id_t session) {
+// The estimate lives in its own world frame (a reference camera's, the board's): the similarity carrying the newest
+// calibration's camera centres onto the true ones. Identity for the synthetic truth itself.
+struct WorldAlignment {
+  bool applied = false;
+  Eigen::Matrix3d sR = Eigen::Matrix3d::Identity();  // scale * rotation
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d t = Eigen::Vector3d::Zero();
+  double scale = 1.0;
+  void Apply(const float* in, float* out) const {
+    const Eigen::Vector3d p = sR * Eigen::Vector3d(in[0], in[1], in[2]) + t;
+    for (int c = 0; c < 3; ++c) out[c] = static_cast<float>(p[c]);
+  }
+};
+
+nlohmann::json EvaluateCalibration(const Catalog& catalog, session_id_t session, WorldAlignment* alignment) {
   const auto truth = catalog.GroundTruthCameras(session);
   const auto latest = catalog.LatestCalibration(session);
   if (truth.empty() || !latest) return nullptr;
@@ -126,6 +140,13 @@ nlohmann::json EvaluateCalibration(const Catalog& catalog, session_id_t session)
   const Eigen::Matrix3d sR = true_from_est.topLeftCorner<3, 3>();
   const double scale = std::cbrt(sR.determinant());
   const Eigen::Matrix3d R = sR / scale;
+  if (latest->method != "synthetic-truth") {
+    alignment->applied = true;
+    alignment->sR = sR;
+    alignment->R = R;
+    alignment->t = true_from_est.topRightCorner<3, 1>();
+    alignment->scale = scale;
+  }
   std::vector<double> centre_mm, rotation_deg, focal_rel;
   for (size_t i = 0; i < pairs.size(); ++i) {
     const Eigen::Vector3d c = sR * src.col(i) + true_from_est.topRightCorner<3, 1>();
@@ -156,6 +177,11 @@ nlohmann::json EvaluateSession(const Catalog& catalog, const EvaluateOptions& op
     ThrowInput("{}: session '{}' has no sequence named '{}'", catalog.path().string(), options.session,
                options.sequence);
 
+  // 3D results live in the world frame of the calibration they were made with (the newest): compare them in the
+  // true world after the similarity that aligns that calibration's cameras to the true ones.
+  WorldAlignment align;
+  const nlohmann::json calibration_summary = EvaluateCalibration(catalog, session->id, &align);
+
   JointErrors k3d_errors(options.pck_threshold_mm), fit_errors(options.pck_threshold_mm);
   int64_t gt_frames = 0, k3d_frames = 0, fit_rows = 0;
   std::vector<double> betas_abs, orient_deg, pose_deg, translation_mm;
@@ -175,7 +201,8 @@ nlohmann::json EvaluateSession(const Catalog& catalog, const EvaluateOptions& op
       for (int j = 0; j < kFrameJoints; ++j) {
         const float* gt = &it->second->joints[j * 3];
         if (!Finite3(gt)) continue;
-        const float* est = &row.joints[j * 5];
+        float est[3];
+        align.Apply(&row.joints[j * 5], est);
         if (Finite3(est)) k3d_errors.Add(j, DistanceMm(est, gt));
         else k3d_errors.AddMissing();
       }
@@ -190,7 +217,8 @@ nlohmann::json EvaluateSession(const Catalog& catalog, const EvaluateOptions& op
         const int slot = h * kJointsPerHand + j;
         const float* gt = &it->second->joints[slot * 3];
         if (!Finite3(gt)) continue;
-        const float* est = &fit.joints[j * 3];
+        float est[3];
+        align.Apply(&fit.joints[j * 3], est);
         if (Finite3(est)) fit_errors.Add(slot, DistanceMm(est, gt));
         else fit_errors.AddMissing();
       }
@@ -198,12 +226,19 @@ nlohmann::json EvaluateSession(const Catalog& catalog, const EvaluateOptions& op
       const size_t nb = std::min(gt.betas.size(), fit.params.betas.size());
       for (size_t b = 0; b < nb; ++b)
         if (std::isfinite(fit.params.betas[b])) betas_abs.push_back(std::abs(fit.params.betas[b] - gt.betas[b]));
-      if (Finite3(fit.params.global_orient.data()))
-        orient_deg.push_back(AngleBetweenDeg(fit.params.global_orient.data(), gt.global_orient.data()));
+      if (Finite3(fit.params.global_orient.data())) {
+        // The global rotation carried into the true world: R * R_fit.
+        const Eigen::AngleAxisd aa(align.R * RotationOf(fit.params.global_orient.data()));
+        const Eigen::Vector3d v = aa.axis() * aa.angle();
+        const float orient[3] = {static_cast<float>(v.x()), static_cast<float>(v.y()), static_cast<float>(v.z())};
+        orient_deg.push_back(AngleBetweenDeg(orient, gt.global_orient.data()));
+      }
       for (int m = 0; m < 15; ++m)
         if (Finite3(&fit.params.hand_pose[m * 3]))
           pose_deg.push_back(AngleBetweenDeg(&fit.params.hand_pose[m * 3], &gt.hand_pose[m * 3]));
-      if (Finite3(fit.params.translation.data()))
+      // MANO's translation does not carry through a change of world frame on its own (it pairs with the rotation
+      // about the wrist), so it is compared only when no alignment was needed.
+      if (!align.applied && Finite3(fit.params.translation.data()))
         translation_mm.push_back(DistanceMm(fit.params.translation.data(), gt.translation.data()));
     }
   }
@@ -231,7 +266,11 @@ nlohmann::json EvaluateSession(const Catalog& catalog, const EvaluateOptions& op
   } else {
     summary["hand_fits"] = nullptr;
   }
-  summary["calibration"] = EvaluateCalibration(catalog, session->id);
+  summary["calibration"] = calibration_summary;
+  summary["world_alignment"] =
+      align.applied ? nlohmann::json{{"applied", true}, {"scale", align.scale}, {"note", "3D results compared after the "
+                                     "similarity aligning the newest calibration's camera centres to the true ones"}}
+                    : nlohmann::json{{"applied", false}};
   return summary;
 }
 

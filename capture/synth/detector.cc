@@ -144,8 +144,10 @@ ViewDetection SimulateDetection(const Camera& camera, const double* joints42, co
       v.reported[slot * 3 + 2] = static_cast<float>(conf);
       // z: depth relative to the wrist, on roughly the scale of x (Mediapipe's convention).
       const double z = (in_cam[k].z() - in_cam[wrist_k].z()) * camera.fx() / in_cam[wrist_k].z() / camera.width;
-      report.image.push_back({{"x", Round6(u / camera.width)},
-                              {"y", Round6(w / camera.height)},
+      // Mediapipe normalises by the image size with the left edge at 0; OpenCV puts the first pixel centre
+      // at 0, so x = (u + 0.5) / width (the importer inverts it).
+      report.image.push_back({{"x", Round6((u + 0.5) / camera.width)},
+                              {"y", Round6((w + 0.5) / camera.height)},
                               {"z", Round6(z)},
                               {"visibility", Round4(conf)}});
       report.world.push_back({{"x", Round5(wn.x())}, {"y", Round5(wn.y())}, {"z", Round5(wn.z())}});

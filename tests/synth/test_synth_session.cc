@@ -125,7 +125,7 @@ TEST_CASE("synth session: noise-free detections are the projections of the groun
             const Eigen::Vector3d p(joints[(f * kFrameJoints + k) * 3], joints[(f * kFrameJoints + k) * 3 + 1],
                                     joints[(f * kFrameJoints + k) * 3 + 2]);
             const Eigen::Vector2d truth = cam.Project(p);
-            const double u = points[j]["x"].get<double>() * cam.width, v = points[j]["y"].get<double>() * cam.height;
+            const double u = points[j]["x"].get<double>() * cam.width - 0.5, v = points[j]["y"].get<double>() * cam.height - 0.5;
             worst = std::max(worst, (truth - Eigen::Vector2d(u, v)).norm());
             CHECK(points[j].contains("visibility"));
           }
