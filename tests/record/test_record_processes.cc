@@ -177,9 +177,11 @@ TEST_CASE("three GigE Vision fake cameras over loopback record in sync", "[recor
   for (auto& c : cameras) c->Kill(SIGTERM);
   CHECK(r.stop_reason == "frames");
   CHECK(r.spread.groups == 60);
-  CHECK(r.spread.complete >= 58);  // UDP over loopback on a loaded machine may lose a frame
+  // UDP over loopback on a loaded machine, and a fake that answers triggers on its own 25 Hz slots, may cost
+  // a few groups; each is an explicit hole.
+  CHECK(r.spread.complete >= 54);
   for (const auto& c : r.final_status.cameras) {
-    CHECK(c.written + c.missing + c.queue_drops >= 58);
+    CHECK(c.written >= 54);
     CHECK(c.driver.count("n_received_packets") == 1);
     CHECK(c.driver.at("n_received_packets").get<uint64_t>() > 0);
   }
