@@ -93,8 +93,10 @@ double SampleGray(const cv::Mat& gray, const Eigen::Vector2d& p, int radius) {
 std::optional<BoardDetection> BoardDetector::DetectCheckerboard(const cv::Mat& gray) const {
   const int cx = board_.corners_x(), cy = board_.corners_y();
   std::vector<cv::Point2f> corners;
+  // CALIB_CB_EXHAUSTIVE would find boards in harder images but costs seconds per 1080p frame (measured by
+  // bench_calibration_speed); calibration footage has many frames, so the default search runs.
   const bool found = cv::findChessboardCornersSB(gray, cv::Size(cx, cy), corners,
-                                                 cv::CALIB_CB_EXHAUSTIVE | cv::CALIB_CB_ACCURACY);
+                                                 cv::CALIB_CB_ACCURACY | cv::CALIB_CB_NORMALIZE_IMAGE);
   if (!found || static_cast<int>(corners.size()) != cx * cy) return std::nullopt;
   std::vector<Eigen::Vector2d> px(corners.size());
   for (size_t i = 0; i < corners.size(); ++i) px[i] = {corners[i].x, corners[i].y};

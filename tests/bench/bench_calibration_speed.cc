@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -19,6 +20,9 @@
 using namespace handrig;
 
 namespace {
+
+// Process CPU seconds (all threads): comparable on a shared, loaded machine where wall time is not.
+double CpuSeconds() { return static_cast<double>(std::clock()) / CLOCKS_PER_SEC; }
 
 double Seconds(std::chrono::steady_clock::time_point since) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
@@ -72,7 +76,7 @@ int main(int argc, char** argv) {
   }
   spdlog::set_level(spdlog::level::warn);
   nlohmann::json out = {{"machine_threads", std::thread::hardware_concurrency()}};
-  std::printf("%-44s %12s %10s\n", "case", "per item", "items");
+  std::printf("%-44s %12s %12s %8s\n", "case", "wall", "cpu", "items");
 
   // Detection per image: a 1920x1080 view, the board about a third of the image wide.
   const test::PinholeView view{1920, 1080, 1500};
@@ -86,11 +90,14 @@ int main(int argc, char** argv) {
     const BoardDetector detector(board);
     int found = 0;
     const auto t0 = std::chrono::steady_clock::now();
+    const double c0 = CpuSeconds();
     for (const auto& f : frames) found += detector.Detect(f, 0).has_value() ? 1 : 0;
-    const double per = Seconds(t0) / images;
-    std::printf("%-44s %9.1f ms %10d\n", ("detect " + spec + " 1920x1080").c_str(), per * 1e3, images);
+    const double per = Seconds(t0) / images, cpu = (CpuSeconds() - c0) / images;
+    std::printf("%-44s %9.1f ms %9.1f ms %8d\n", ("detect/image " + spec + " 1920x1080").c_str(), per * 1e3,
+                cpu * 1e3, images);
     out["detect"][board.type == BoardType::kCharuco ? "charuco" : "checkerboard"] = {
-        {"board", spec}, {"image", "1920x1080"}, {"ms_per_image", per * 1e3}, {"found", found}, {"images", images}};
+        {"board", spec}, {"image", "1920x1080"}, {"ms_per_image", per * 1e3}, {"cpu_ms_per_image", cpu * 1e3},
+        {"found", found}, {"images", images}};
   }
 
   // The rig: 50 cameras x 200 board poses, 0.2 px corner noise.
@@ -105,22 +112,23 @@ int main(int argc, char** argv) {
   RigCalibrationOptions options;
   options.world = "camera:cam00";
   const auto t0 = std::chrono::steady_clock::now();
+  const double c0 = CpuSeconds();
   const RigCalibration rig = CalibrateRig(board, synth.detections, options);
-  const double total = Seconds(t0);
+  const double total = Seconds(t0), total_cpu = CpuSeconds() - c0;
   double ba_time = 0;
   int iterations = 0;
   for (const auto& r : rig.report["bundle_adjustment"]["rounds"]) {
     ba_time += r["time_s"].get<double>();
     iterations += r["iterations"].get<int>();
   }
-  std::printf("%-44s %10.2f s %10d\n",
-              fmt::format("calibrate {} cams x {} poses (all stages)", cameras, poses).c_str(), total, 1);
-  std::printf("%-44s %10.2f s %10d\n", "  of which bundle adjustment (all rounds)", ba_time, iterations);
-  std::printf("%-44s %12lld %10s\n", "  corners observed", static_cast<long long>(corners), "");
-  std::printf("%-44s %10.3f px %10s\n", "  final RMS", rig.rms_px, "");
+  std::printf("%-44s %10.2f s %10.2f s %8d\n",
+              fmt::format("calibrate {} cams x {} poses (all stages)", cameras, poses).c_str(), total, total_cpu, 1);
+  std::printf("%-44s %10.2f s %12s %8d\n", "  of which bundle adjustment (Ceres time)", ba_time, "", iterations);
+  std::printf("%-44s %12lld\n", "  corners observed", static_cast<long long>(corners));
+  std::printf("%-44s %9.3f px\n", "  final RMS", rig.rms_px);
   out["rig"] = {{"cameras", cameras},        {"board_poses", poses},
                 {"detections", synth.total_detections}, {"corners", corners},
-                {"total_s", total},          {"bundle_adjustment_s", ba_time},
+                {"total_s", total}, {"total_cpu_s", total_cpu},          {"bundle_adjustment_s", ba_time},
                 {"iterations", iterations},  {"rms_px", rig.rms_px},
                 {"linear_solver", rig.report["bundle_adjustment"]["linear_solver"]},
                 {"calibrated", rig.cameras.size()}};

@@ -8,6 +8,8 @@
 #include <nlohmann/json.hpp>
 #include <random>
 
+#include <spdlog/spdlog.h>
+
 #include "calibration/calibrate.h"
 #include "calibration/extrinsics.h"
 #include "capture/synth/virtual_rig.h"
@@ -73,7 +75,7 @@ std::string Calibrate(const std::string& args) { return (test::BinDir() / "handr
 
 }  // namespace
 
-TEST_CASE("image folders calibrate into the catalogue; export and import keep the parameters", "[cli]") {
+TEST_CASE("image folders calibrate into the catalogue and export and import keep the parameters", "[cli]") {
   test::TempDir dir;
   const ImageRig rig = WriteImageRig(dir / "images", 24);
   const auto catalog = dir / "cat.sqlite";
@@ -214,13 +216,20 @@ TEST_CASE("a synthetic session's calibration footage calibrates close to its tru
     return truth[0];
   };
   const Rigid3d world_from_ref = truth_of(ref).cam_from_world.Inverse();
+  double worst_f = 0, worst_c = 0, worst_r = 0;
   for (const auto& cam : rig.cameras) {
     const auto t = truth_of(cam.name);
     INFO(cam.name);
     const Rigid3d expected = t.cam_from_world * world_from_ref;
-    CHECK(std::abs(cam.fx() / t.intrinsics[0] - 1) < 0.02);
-    CHECK((cam.Center() - expected.Inverse().translation).norm() < 0.02);
-    CHECK(RotationAngleDeg(cam.cam_from_world.rotation, expected.rotation) < 1.0);
+    worst_f = std::max(worst_f, std::abs(cam.fx() / t.intrinsics[0] - 1));
+    worst_c = std::max(worst_c, (cam.Center() - expected.Inverse().translation).norm());
+    worst_r = std::max(worst_r, RotationAngleDeg(cam.cam_from_world.rotation, expected.rotation));
   }
+  spdlog::info("synthetic session: {} of {} cameras, focal {:.3f} %, centre {:.2f} mm, rotation {:.3f} deg, RMS {:.3f} px",
+               rig.size(), cams.size(), worst_f * 100, worst_c * 1000, worst_r, summary["rms_px"].get<double>());
+  CHECK(rig.size() == static_cast<int>(cams.size()));
+  CHECK(worst_f < 0.02);
+  CHECK(worst_c < 0.02);
+  CHECK(worst_r < 1.0);
   CHECK(summary["rms_px"].get<double>() < 1.0);
 }

@@ -40,7 +40,7 @@ BoardSpec Charuco() { return ParseBoardSpec("charuco:7x5:0.03:0.022:DICT_4X4_50"
 
 }  // namespace
 
-TEST_CASE("board specs parse, print back, and refuse bad values naming them", "[board]") {
+TEST_CASE("board specs parse and print back and bad values are refused by name", "[board]") {
   const BoardSpec c = ParseBoardSpec("charuco:7x5:0.04:0.03");
   CHECK(c.type == BoardType::kCharuco);
   CHECK(c.num_corners() == 24);
@@ -59,7 +59,7 @@ TEST_CASE("board specs parse, print back, and refuse bad values naming them", "[
   CHECK_THROWS_WITH(ParseBoardSpec("hexagons:7x5:0.04"), Catch::Contains("hexagons"));
 }
 
-TEST_CASE("board.toml is written and read back; bad files name the key", "[board]") {
+TEST_CASE("board.toml is written and read back and bad files name the key", "[board]") {
   test::TempDir dir;
   const BoardSpec b = ParseBoardSpec("charuco:9x7:0.035:0.026:DICT_5X5_100");
   WriteBoardToml(dir / "board.toml", b);
@@ -81,7 +81,7 @@ TEST_CASE("the corner numbering matches OpenCV's ChArUco board", "[board]") {
   }
 }
 
-TEST_CASE("ChArUco corners are found to sub-pixel accuracy in rendered views, partial views included", "[detect]") {
+TEST_CASE("ChArUco corners are found to sub-pixel accuracy in rendered views including partial views", "[detect]") {
   const BoardSpec board = Charuco();
   const BoardDetector detector(board);
   const std::vector<Rigid3d> poses = {
@@ -135,7 +135,7 @@ TEST_CASE("sharpness drops for a blurred view", "[detect]") {
   CHECK(blurred->quality.sharpness < 0.5 * sharp->quality.sharpness);
 }
 
-TEST_CASE("image folders are detected per camera; unreadable images are named and skipped", "[detect]") {
+TEST_CASE("image folders are detected per camera and unreadable images are named and skipped", "[detect]") {
   test::TempDir dir;
   const BoardSpec board = Charuco();
   std::filesystem::create_directories(dir / "a");

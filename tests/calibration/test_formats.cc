@@ -47,7 +47,7 @@ void CheckSame(const CalibrationFile& a, const CalibrationFile& b) {
 
 }  // namespace
 
-TEST_CASE("anipose, Pose2Sim and OpenCV files keep every parameter to 1e-9", "[formats]") {
+TEST_CASE("anipose and Pose2Sim and OpenCV files keep every parameter to 1e-9", "[formats]") {
   test::TempDir dir;
   for (const auto format : {CalibrationFormat::kAnipose, CalibrationFormat::kPose2Sim, CalibrationFormat::kOpenCV}) {
     const std::string name = CalibrationFormatName(format);

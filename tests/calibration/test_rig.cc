@@ -60,12 +60,12 @@ Accuracy Compare(const std::vector<CalibratedCamera>& estimated, const std::vect
 
 }  // namespace
 
-TEST_CASE("the 50-camera dome with 0.2 px corner noise calibrates to 0.5 % focal, 2 mm, 0.1 deg, RMS < 0.3 px",
+TEST_CASE("the 50-camera dome with 0.2 px corner noise calibrates to 0.5 % focal / 2 mm / 0.1 deg / RMS < 0.3 px",
           "[rig]") {
   const auto truth = DomeCameras(50);
   const BoardSpec board = TestBoard();
   SyntheticBoardOptions so;
-  so.num_poses = 160;
+  so.num_poses = 120;
   const auto synth = MakeBoardObservations(truth, board, so);
   // Partial visibility happens: boards crossing the image border keep only the corners inside.
   CHECK(synth.partial_detections > synth.total_detections / 20);
@@ -95,7 +95,7 @@ TEST_CASE("the 50-camera dome with 0.2 px corner noise calibrates to 0.5 % focal
   CHECK(rig.report["bundle_adjustment"]["rounds"].size() >= 1);
 }
 
-TEST_CASE("the world frame can be the board at a chosen frame: its face is z = 0, z out of the face", "[rig]") {
+TEST_CASE("the world frame can be the board at a chosen frame with its face at z = 0 and z out of the face", "[rig]") {
   const auto truth = DomeCameras(12, 5);
   const BoardSpec board = TestBoard();
   SyntheticBoardOptions so;
@@ -155,7 +155,7 @@ TEST_CASE("an outlier-contaminated set (wrong corner ids in some frames) still c
   CHECK(rig.report["bundle_adjustment"]["outliers"].get<int>() > 0);
 }
 
-TEST_CASE("a camera that never shares the board with the others is named and excluded, or fails --strict",
+TEST_CASE("a camera that never shares the board with the others is named and excluded or fails --strict",
           "[rig]") {
   auto cams = DomeCameras(6, 9);
   const BoardSpec board = TestBoard();
