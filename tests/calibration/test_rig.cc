@@ -65,7 +65,7 @@ TEST_CASE("the 50-camera dome with 0.2 px corner noise calibrates to 0.5 % focal
   const auto truth = DomeCameras(50);
   const BoardSpec board = TestBoard();
   SyntheticBoardOptions so;
-  so.num_poses = 120;
+  so.num_poses = 160;
   const auto synth = MakeBoardObservations(truth, board, so);
   // Partial visibility happens: boards crossing the image border keep only the corners inside.
   CHECK(synth.partial_detections > synth.total_detections / 20);
