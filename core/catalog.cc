@@ -625,14 +625,7 @@ std::vector<Keypoints2dRow> Catalog::Keypoints2dOfFrame(frame_id_t frame, Keypoi
                "ORDER BY camera_id");
   st.Bind(1, frame).Bind(2, static_cast<int>(source));
   std::vector<Keypoints2dRow> out;
-  while (st.Step()) {
-    Keypoints2dRow r;
-    r.frame = frame_id_t(st.Int(0));
-    r.camera = camera_id_t(st.Int(1));
-    r.source = static_cast<KeypointSource>(st.Int(2));
-    st.BlobInto(3, r.points, "keypoints2d.points");
-    out.push_back(r);
-  }
+  while (st.Step()) out.push_back(ReadKeypoints2dRow(st));
   return out;
 }
 
@@ -643,14 +636,7 @@ std::vector<Keypoints2dRow> Catalog::Keypoints2dOfSequence(sequence_id_t sequenc
                "k.camera_id");
   st.Bind(1, sequence).Bind(2, static_cast<int>(source));
   std::vector<Keypoints2dRow> out;
-  while (st.Step()) {
-    Keypoints2dRow r;
-    r.frame = frame_id_t(st.Int(0));
-    r.camera = camera_id_t(st.Int(1));
-    r.source = static_cast<KeypointSource>(st.Int(2));
-    st.BlobInto(3, r.points, "keypoints2d.points");
-    out.push_back(r);
-  }
+  while (st.Step()) out.push_back(ReadKeypoints2dRow(st));
   return out;
 }
 

@@ -116,4 +116,14 @@ class Statement {
   const char* sql_;
 };
 
+// A keypoints2d row from a statement whose columns 0-3 are frame_id, camera_id, source, points.
+inline Keypoints2dRow ReadKeypoints2dRow(const Statement& st) {
+  Keypoints2dRow r;
+  r.frame = frame_id_t(st.Int(0));
+  r.camera = camera_id_t(st.Int(1));
+  r.source = static_cast<KeypointSource>(st.Int(2));
+  st.BlobInto(3, r.points, "keypoints2d.points");
+  return r;
+}
+
 }  // namespace handrig

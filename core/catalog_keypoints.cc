@@ -12,14 +12,7 @@ std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequ
                "AND (?4 < 0 OR k.source = ?4) ORDER BY f.frame_index, k.camera_id, k.source");
   st.Bind(1, sequence).Bind(2, first_index).Bind(3, last_index).Bind(4, source ? static_cast<int>(*source) : -1);
   std::vector<Keypoints2dRow> out;
-  while (st.Step()) {
-    Keypoints2dRow r;
-    r.frame = frame_id_t(st.Int(0));
-    r.camera = camera_id_t(st.Int(1));
-    r.source = static_cast<KeypointSource>(st.Int(2));
-    st.BlobInto(3, r.points, "keypoints2d.points");
-    out.push_back(r);
-  }
+  while (st.Step()) out.push_back(ReadKeypoints2dRow(st));
   return out;
 }
 
