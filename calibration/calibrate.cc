@@ -29,7 +29,7 @@ void CalibrateRunOptions::Check() const {
   detect.Check();
   rig.Check();
   if (!out.empty()) ParseCalibrationFormat(format);
-  FormatOptions{anipose_unit_m}.Check();
+  FormatOptions{anipose_unit_m, {}}.Check();
 }
 
 nlohmann::json CalibrateRunOptions::ToJson() const {
@@ -43,14 +43,14 @@ void CalibrationExportOptions::Check() const {
   if (version < 0) ThrowInput("--version: {} must be >= 1 (0: the newest)", version);
   ParseCalibrationFormat(format);
   if (out.empty()) ThrowInput("--out: the file to write is required");
-  FormatOptions{anipose_unit_m}.Check();
+  FormatOptions{anipose_unit_m, {}}.Check();
 }
 
 void CalibrationImportOptions::Check() const {
   CheckName(session, "--session");
   ParseCalibrationFormat(format);
   if (file.empty()) ThrowInput("--file: the calibration file to read is required");
-  FormatOptions{anipose_unit_m}.Check();
+  FormatOptions{anipose_unit_m, {}}.Check();
   if (!camera_name.empty()) CheckName(camera_name, "--camera");
 }
 
@@ -168,7 +168,7 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   summary["stage"] = "calibrate";
   if (!options.out.empty()) {
     CalibrationFile file{rig.cameras, rig.rms_px};
-    WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m});
+    WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m, {}});
     summary["file"] = options.out;
     spdlog::info("wrote {} ({})", options.out, options.format);
   }
@@ -263,7 +263,7 @@ nlohmann::json ExportCalibration(const Catalog& catalog, const CalibrationExport
     ThrowInput("{}: session '{}' has no calibration{}", catalog.path().string(), options.session,
                options.version ? fmt::format(" version {}", options.version) : std::string());
   const CalibrationFile file = LoadCalibration(catalog, session->id, chosen->id);
-  WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m});
+  WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m, {}});
   spdlog::info("wrote calibration version {} of session '{}' ({} cameras) to {} ({})", chosen->version,
                options.session, file.cameras.size(), options.out, options.format);
   return {{"stage", "calibrate export"}, {"session", options.session}, {"version", chosen->version},
