@@ -7,6 +7,7 @@
 #include "core/catalog.h"
 #include "core/error.h"
 #include "core/evaluate.h"
+#include "tests/core/catalog_fixture.h"
 #include "tests/test_util.h"
 
 using namespace handrig;
@@ -27,23 +28,11 @@ float GtCoord(int f, int j, int c) { return 0.01f * j + 0.1f * c + 0.002f * f; }
 GtSession MakeGtSession(Catalog& catalog, int num_frames = 6) {
   GtSession out;
   auto tx = catalog.Begin();
-  out.session = catalog.AddSession({session_id_t(), "gt", "", "synth", "", "{}"});
-  for (int c = 0; c < 4; ++c) {
-    CameraInfo cam;
-    cam.session = out.session;
-    cam.name = "cam" + std::to_string(c);
-    cam.width = 320;
-    cam.height = 180;
-    out.cameras.push_back(catalog.AddCamera(cam));
-  }
-  SequenceInfo seq;
-  seq.session = out.session;
-  seq.name = "gt_motion";
-  seq.category = "random";
-  out.sequence = catalog.AddSequence(seq);
-  std::vector<FrameInfo> frames;
-  for (int f = 0; f < num_frames; ++f) frames.push_back({frame_id_t(), out.sequence, f, f / 30.0, false});
-  out.frames = catalog.AddFrames(frames);
+  const auto small = test::FillSmallCatalog(catalog, 4, num_frames, "gt");
+  out.session = small.session;
+  out.cameras = small.cameras;
+  out.sequence = small.sequence;
+  out.frames = small.frames;
   for (int f = 0; f < num_frames; ++f) {
     GroundTruthFrame g;
     g.frame = out.frames[f];
