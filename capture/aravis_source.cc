@@ -134,16 +134,12 @@ class AravisSource : public FrameSource {
   int64_t frame_id_wrap() const override { return 65535; }
   bool follows_trigger_schedule() const override { return in_process_fake_; }
 
-  SourceStats stats() const override {
-    SourceStats s;
-    s.delivered = delivered_;
-    s.failed = failed_;
+  void AddDriverStats(SourceStats* s) const override {
     const guint n = arv_stream_get_n_infos(stream_);
     for (guint i = 0; i < n; ++i)
       if (arv_stream_get_info_type(stream_, i) == G_TYPE_UINT64)
-        s.driver[arv_stream_get_info_name(stream_, i)] = arv_stream_get_info_uint64(stream_, i);
-    s.driver["trigger_failures"] = trigger_failures_;
-    return s;
+        s->driver[arv_stream_get_info_name(stream_, i)] = arv_stream_get_info_uint64(stream_, i);
+    s->driver["trigger_failures"] = trigger_failures_;
   }
 
  private:
@@ -221,8 +217,6 @@ class AravisSource : public FrameSource {
   bool in_process_fake_ = false;
   bool started_ = false;
   std::mutex control_;
-  std::atomic<int64_t> delivered_{0};
-  std::atomic<int64_t> failed_{0};
   std::atomic<uint64_t> trigger_failures_{0};
 };
 

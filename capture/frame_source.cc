@@ -84,6 +84,15 @@ cv::Mat SyntheticFrame(int64_t frame_id, int width, int height, int channels, ui
   return image;
 }
 
+SourceStats FrameSource::stats() const {
+  SourceStats s;
+  s.delivered = delivered_;
+  s.failed = failed_;
+  s.missing = missing_;
+  AddDriverStats(&s);
+  return s;
+}
+
 int64_t SyntheticFrameId(const cv::Mat& frame) {
   int64_t id = 0;
   const uint8_t* first = frame.ptr(0);
@@ -153,11 +162,6 @@ class SyntheticSource : public FrameSource {
     return true;
   }
   int64_t frame_id_wrap() const override { return 65535; }
-  SourceStats stats() const override {
-    SourceStats s;
-    s.delivered = delivered_;
-    return s;
-  }
 
  private:
   uint32_t seed_;
@@ -167,7 +171,6 @@ class SyntheticSource : public FrameSource {
   bool running_ = false;
   int pending_triggers_ = 0;
   int64_t next_id_ = 0;
-  std::atomic<int64_t> delivered_{0};
   std::chrono::steady_clock::time_point next_due_;
 };
 

@@ -11,6 +11,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 namespace handrig {
 
@@ -99,14 +100,21 @@ class FrameSource {
   virtual int64_t frame_id_wrap() const { return 0; }
   // Replay: true once every recorded frame was delivered.
   virtual bool finished() const { return false; }
-  virtual SourceStats stats() const = 0;
+  // The counters every backend keeps (delivered, failed, missing) and the backend's own driver counters.
+  // Safe to call from any thread while frames flow.
+  SourceStats stats() const;
   // Test hook and operator action: the camera stops delivering (as if unplugged). Default: no effect.
   virtual void Disconnect() { disconnected_ = true; }
 
  protected:
   explicit FrameSource(CameraSettings settings) : settings_(std::move(settings)) {}
+  // The backend's own counters (Aravis stream infos, libcamera buffer bookkeeping); default none.
+  virtual void AddDriverStats(SourceStats* /*stats*/) const {}
   CameraSettings settings_;
   std::atomic<bool> disconnected_{false};
+  std::atomic<int64_t> delivered_{0};  // good frames handed out by Next
+  std::atomic<int64_t> failed_{0};     // bad buffers skipped
+  std::atomic<int64_t> missing_{0};    // frames the backend knows it lost (sequence gaps it saw)
 };
 
 // Opens the backend named by settings.backend. InputError names the camera when it cannot be opened or
@@ -119,6 +127,8 @@ std::unique_ptr<FrameSource> OpenV4l2Source(const CameraSettings& settings);
 std::unique_ptr<FrameSource> OpenLibcameraSource(const CameraSettings& settings);
 std::unique_ptr<FrameSource> OpenReplaySource(const CameraSettings& settings);
 std::unique_ptr<FrameSource> OpenSyntheticSource(const CameraSettings& settings);
+// The ids of the cameras libcamera's CameraManager lists on this machine (possibly none).
+std::vector<std::string> ListLibcameraCameras();
 
 // The synthetic source's frame content: a test pattern whose first row encodes the frame id (8 bytes,
 // little endian, from pixel 0), so a test can tell every frame apart after a lossless round trip.

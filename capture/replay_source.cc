@@ -88,13 +88,6 @@ class ReplaySource : public FrameSource {
     return true;
   }
 
-  SourceStats stats() const override {
-    SourceStats s;
-    s.delivered = delivered_;
-    s.failed = failed_;
-    return s;
-  }
-
  private:
   bool OpenNextSegment() {
     if (next_segment_ >= segments_.size()) return false;
@@ -119,8 +112,6 @@ class ReplaySource : public FrameSource {
   bool done_ = false;
   int64_t first_ts_ = -1;
   std::chrono::steady_clock::time_point start_host_;
-  std::atomic<int64_t> delivered_{0};
-  std::atomic<int64_t> failed_{0};
 };
 
 }  // namespace

@@ -134,13 +134,6 @@ class V4l2Source : public FrameSource {
     return ok;
   }
 
-  SourceStats stats() const override {
-    SourceStats s;
-    s.delivered = delivered_;
-    s.failed = failed_;
-    return s;
-  }
-
  private:
   [[noreturn]] void Fail(const char* what) { ThrowInput("{}: {} failed: {}", where_, what, std::strerror(errno)); }
 
@@ -193,8 +186,6 @@ class V4l2Source : public FrameSource {
   uint32_t stride_ = 0;
   std::vector<std::pair<void*, size_t>> maps_;
   bool streaming_ = false;
-  std::atomic<int64_t> delivered_{0};
-  std::atomic<int64_t> failed_{0};
 };
 
 }  // namespace

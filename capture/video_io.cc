@@ -8,6 +8,11 @@ extern "C" {
 #include <libswscale/swscale.h>
 }
 
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <opencv2/imgproc.hpp>
+
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -42,6 +47,11 @@ void VideoWriterOptions::Check() const {
     ThrowInput("width/height: {}x{} must be even for mjpeg (4:2:0 chroma)", width, height);
   if (channels != 1 && channels != 3) ThrowInput("channels: {} must be 1 (gray) or 3 (BGR)", channels);
   if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("mjpeg_quality: {} must be in 1..100", mjpeg_quality);
+  if (ffv1_level != 1 && ffv1_level != 3) ThrowInput("ffv1_level: {} must be 1 or 3", ffv1_level);
+  if (ffv1_slices < 1 || ffv1_slices > 64) ThrowInput("ffv1_slices: {} must be within 1..64", ffv1_slices);
+  if (ffv1_level == 1 && ffv1_slices != 1) ThrowInput("ffv1_slices: {} needs ffv1_level 3", ffv1_slices);
+  if (ffv1_coder != "rice" && ffv1_coder != "range") ThrowInput("ffv1_coder: '{}' is not rice or range", ffv1_coder);
+  if (ffv1_context != 0 && ffv1_context != 1) ThrowInput("ffv1_context: {} must be 0 or 1", ffv1_context);
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -54,12 +64,13 @@ struct VideoWriter::Impl {
   int64_t bytes = 0;
   bool closed = false;
   // raw
-  std::FILE* file = nullptr;
+  int fd = -1;
   // libav
   AVFormatContext* format = nullptr;
   AVCodecContext* codec = nullptr;
   AVStream* stream = nullptr;
-  AVFrame* frame = nullptr;
+  AVFrame* frame = nullptr;   // the encoder's input where the image is converted (colour, mjpeg)
+  AVFrame* shared = nullptr;  // FFV1 gray: a frame that shares the image's pixels (no copy)
   AVPacket* packet = nullptr;
   SwsContext* sws = nullptr;
 
@@ -88,10 +99,13 @@ struct VideoWriter::Impl {
     AVDictionary* codec_opts = nullptr;
     if (ffv1) {
       codec->pix_fmt = options.channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_0RGB32;  // 0RGB32 = bgr0 in memory
-      codec->level = 3;
-      av_dict_set(&codec_opts, "slicecrc", "1", 0);  // a damaged frame is detected, not shown
-      av_dict_set(&codec_opts, "context", "0", 0);
-      av_dict_set(&codec_opts, "coder", "rice", 0);  // Golomb-Rice: the fastest lossless FFV1 coder
+      codec->level = options.ffv1_level;
+      if (options.ffv1_level >= 3) {
+        codec->slices = options.ffv1_slices;
+        av_dict_set(&codec_opts, "slicecrc", options.ffv1_slicecrc ? "1" : "0", 0);
+      }
+      av_dict_set(&codec_opts, "context", options.ffv1_context ? "1" : "0", 0);
+      av_dict_set(&codec_opts, "coder", options.ffv1_coder == "range" ? "range_def" : "rice", 0);
     } else {
       codec->pix_fmt = AV_PIX_FMT_YUVJ420P;
       codec->flags |= AV_CODEC_FLAG_QSCALE;
@@ -121,8 +135,9 @@ struct VideoWriter::Impl {
     av_dict_free(&mux_opts);
     if (rc < 0) Fail("cannot write the Matroska header", rc);
     frame = av_frame_alloc();
+    shared = av_frame_alloc();
     packet = av_packet_alloc();
-    if (!frame || !packet) ThrowBug("out of memory allocating libav frames");
+    if (!frame || !shared || !packet) ThrowBug("out of memory allocating libav frames");
     frame->format = codec->pix_fmt;
     frame->width = options.width;
     frame->height = options.height;
@@ -130,8 +145,9 @@ struct VideoWriter::Impl {
     if (rc < 0) Fail("cannot allocate a frame", rc);
   }
 
-  void Drain(bool flush) {
-    int rc = avcodec_send_frame(codec, flush ? nullptr : frame);
+  void Drain(AVFrame* input) {
+    const bool flush = input == nullptr;
+    int rc = avcodec_send_frame(codec, input);
     if (rc < 0 && !(flush && rc == AVERROR_EOF)) Fail("encoder rejected frame " + std::to_string(frames), rc);
     while (true) {
       rc = avcodec_receive_packet(codec, packet);
@@ -147,6 +163,33 @@ struct VideoWriter::Impl {
   }
 
   void WriteLibav(const cv::Mat& image) {
+    if (options.codec == "ffv1" && options.channels == 1 && image.u) {
+      // Gray FFV1 encodes straight from the image: the frame holds a reference to its pixels (the encoder
+      // only reads them), released when libav lets go of the frame.
+      auto* holder = new cv::Mat(image);
+      AVBufferRef* buffer = av_buffer_create(
+          holder->data, static_cast<size_t>(holder->step[0]) * (holder->rows - 1) + holder->cols * holder->elemSize(),
+          [](void* opaque, uint8_t*) { delete static_cast<cv::Mat*>(opaque); }, holder, AV_BUFFER_FLAG_READONLY);
+      if (!buffer) {
+        delete holder;
+        ThrowBug("out of memory wrapping a frame");
+      }
+      shared->buf[0] = buffer;
+      shared->data[0] = holder->data;
+      shared->linesize[0] = static_cast<int>(holder->step[0]);
+      shared->format = codec->pix_fmt;
+      shared->width = options.width;
+      shared->height = options.height;
+      shared->pts = frames;
+      try {
+        Drain(shared);
+      } catch (...) {
+        av_frame_unref(shared);
+        throw;
+      }
+      av_frame_unref(shared);
+      return;
+    }
     int rc = av_frame_make_writable(frame);
     if (rc < 0) Fail("frame buffer not writable", rc);
     if (options.codec == "ffv1") {
@@ -154,16 +197,9 @@ struct VideoWriter::Impl {
         for (int y = 0; y < options.height; ++y)
           std::memcpy(frame->data[0] + y * frame->linesize[0], image.ptr(y), options.width);
       } else {
-        for (int y = 0; y < options.height; ++y) {
-          const uint8_t* src = image.ptr(y);
-          uint8_t* dst = frame->data[0] + y * frame->linesize[0];
-          for (int x = 0; x < options.width; ++x) {
-            dst[4 * x] = src[3 * x];
-            dst[4 * x + 1] = src[3 * x + 1];
-            dst[4 * x + 2] = src[3 * x + 2];
-            dst[4 * x + 3] = 0;
-          }
-        }
+        // bgr0 in memory; the fourth byte is padding FFV1 does not store.
+        cv::Mat bgr0(options.height, options.width, CV_8UC4, frame->data[0], frame->linesize[0]);
+        cv::cvtColor(image, bgr0, cv::COLOR_BGR2BGRA);
       }
     } else {
       const uint8_t* src[1] = {image.data};
@@ -171,17 +207,18 @@ struct VideoWriter::Impl {
       sws_scale(sws, src, stride, 0, options.height, frame->data, frame->linesize);
     }
     frame->pts = frames;
-    Drain(false);
+    Drain(frame);
   }
 
   void Release() {
-    if (file) std::fclose(file);
-    file = nullptr;
+    if (fd >= 0) ::close(fd);
+    fd = -1;
     if (format && format->pb) avio_closep(&format->pb);
     if (format) avformat_free_context(format);
     format = nullptr;
     avcodec_free_context(&codec);
     av_frame_free(&frame);
+    av_frame_free(&shared);
     av_packet_free(&packet);
     if (sws) sws_freeContext(sws);
     sws = nullptr;
@@ -198,8 +235,8 @@ VideoWriter::VideoWriter(const fs::path& path, const VideoWriterOptions& options
   impl_->options = options;
   try {
     if (options.codec == "raw") {
-      impl_->file = std::fopen(path.c_str(), "wb");
-      if (!impl_->file) ThrowInput("{}: cannot open for writing: {}", path.string(), std::strerror(errno));
+      impl_->fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+      if (impl_->fd < 0) ThrowInput("{}: cannot open for writing: {}", path.string(), std::strerror(errno));
     } else {
       impl_->OpenLibav();
     }
@@ -225,13 +262,21 @@ void VideoWriter::Write(const cv::Mat& image) {
     ThrowInput("{}: frame {} is {}x{} with {} channels (type {}), the file is {}x{} with {}", impl_->path.string(),
                impl_->frames, image.cols, image.rows, image.channels(), image.type(), o.width, o.height, o.channels);
   if (o.codec == "raw") {
+    // One write(2) per frame, straight from the image (no stdio buffer): a crash loses at most the frame in
+    // flight, the OS keeps what was written.
     const size_t row = static_cast<size_t>(o.width) * o.channels;
-    for (int y = 0; y < o.height; ++y)
-      if (std::fwrite(image.ptr(y), 1, row, impl_->file) != row)
-        ThrowInput("{}: write failed at frame {}: {}", impl_->path.string(), impl_->frames, std::strerror(errno));
-    // Flush so that a crash loses at most the frame in flight: the OS keeps what was written.
-    if (std::fflush(impl_->file) != 0)
-      ThrowInput("{}: write failed at frame {}: {}", impl_->path.string(), impl_->frames, std::strerror(errno));
+    const cv::Mat packed = image.isContinuous() ? image : image.clone();
+    const uint8_t* data = packed.data;
+    size_t left = row * o.height;
+    while (left > 0) {
+      const ssize_t n = ::write(impl_->fd, data, left);
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0)
+        ThrowInput("{}: write failed at frame {}: {}", impl_->path.string(), impl_->frames,
+                   n < 0 ? std::strerror(errno) : "no progress");
+      data += n;
+      left -= static_cast<size_t>(n);
+    }
     impl_->bytes += static_cast<int64_t>(row) * o.height;
   } else {
     impl_->WriteLibav(image);
@@ -243,14 +288,14 @@ void VideoWriter::Write(const cv::Mat& image) {
 void VideoWriter::Close() {
   if (impl_->closed) return;
   impl_->closed = true;
-  if (impl_->file) {
-    const bool bad = std::fclose(impl_->file) != 0;
-    impl_->file = nullptr;
+  if (impl_->fd >= 0) {
+    const bool bad = ::close(impl_->fd) != 0;
+    impl_->fd = -1;
     if (bad) ThrowInput("{}: close failed: {}", impl_->path.string(), std::strerror(errno));
     return;
   }
   if (!impl_->format) return;
-  impl_->Drain(true);
+  impl_->Drain(nullptr);
   const int rc = av_write_trailer(impl_->format);
   if (rc < 0) impl_->Fail("cannot finalise the Matroska file", rc);
   impl_->bytes = avio_tell(impl_->format->pb);

@@ -18,6 +18,13 @@ struct VideoWriterOptions {
   int height = 0;
   int channels = 1;            // 1: gray (Mono8), 3: BGR
   int mjpeg_quality = 90;      // 1..100, mjpeg only
+  // FFV1 encoder settings. The defaults are the cheapest lossless setting measured with one encoder thread
+  // per file (bench_capture_record --encoders; docs/recording.md, "FFV1 settings").
+  int ffv1_level = 3;              // 1 or 3 (3 carries slice CRCs)
+  int ffv1_slices = 1;             // level 3: slices per frame (more cost more with one thread per encoder)
+  bool ffv1_slicecrc = true;       // level 3: a damaged frame is detected, never shown
+  std::string ffv1_coder = "rice"; // rice (Golomb-Rice) | range (range coder: smaller on clean images, slower)
+  int ffv1_context = 0;            // 0 small, 1 large context model
   void Check() const;          // InputError naming the field
 };
 

@@ -16,6 +16,8 @@
 
 #include <pthread.h>
 #include <sched.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include "capture/video_io.h"
 #include "core/catalog.h"
@@ -125,7 +127,8 @@ struct Item {
   SidecarRow row;
 };
 
-// Bounded and never blocking on push: a full queue refuses the frame, which the caller counts as dropped.
+// Bounded and never blocking on push: a full queue refuses the frame, which the caller counts as dropped. The
+// writer pool is told of each queued frame (WriterPool::Notify) and pops without waiting.
 class FrameQueue {
  public:
   explicit FrameQueue(size_t capacity) : capacity_(capacity) {}
@@ -134,7 +137,6 @@ class FrameQueue {
     if (items_.size() >= capacity_) return false;
     items_.push_back(std::move(item));
     peak_ = std::max(peak_, items_.size());
-    cv_.notify_one();
     return true;
   }
   // Waits for room (offline replay only: a file source may wait, a live camera never does); false on `stop`.
@@ -146,23 +148,16 @@ class FrameQueue {
     }
     items_.push_back(std::move(item));
     peak_ = std::max(peak_, items_.size());
-    cv_.notify_one();
     return true;
   }
-  // Waits for an item; false once closed and empty.
-  bool Pop(Item* item) {
-    std::unique_lock lock(mutex_);
-    cv_.wait(lock, [&] { return !items_.empty() || closed_; });
+  // The next item without waiting; false when none waits.
+  bool TryPop(Item* item) {
+    std::lock_guard lock(mutex_);
     if (items_.empty()) return false;
     *item = std::move(items_.front());
     items_.pop_front();
     space_.notify_one();
     return true;
-  }
-  void Close() {
-    std::lock_guard lock(mutex_);
-    closed_ = true;
-    cv_.notify_all();
   }
   size_t size() const {
     std::lock_guard lock(mutex_);
@@ -177,10 +172,9 @@ class FrameQueue {
  private:
   size_t capacity_;
   mutable std::mutex mutex_;
-  std::condition_variable cv_, space_;
+  std::condition_variable space_;
   std::deque<Item> items_;
   size_t peak_ = 0;
-  bool closed_ = false;
 };
 
 // Which cameras stored an image of each group, and the spread of their host timestamps.
@@ -263,7 +257,8 @@ struct CameraChannel {
   std::unique_ptr<FrameSink> sink;
   std::unique_ptr<FrameQueue> queue;
   FrameIdTracker ids;
-  std::thread acquisition, writer;
+  std::thread acquisition;
+  bool write_failed = false;  // the sink threw: later frames are counted as write drops (writer pool only)
   std::atomic<int64_t> delivered{0}, written{0}, queue_drops{0}, sync_rejects{0}, write_drops{0}, missing{0};
   std::atomic<int64_t> last_group{-1};
   std::atomic<int64_t> last_frame_ns{0};  // steady clock of the last delivered frame
@@ -286,6 +281,91 @@ struct CameraChannel {
 int64_t SteadyNs() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now().time_since_epoch()).count();
 }
+
+int64_t ThreadCpuNs() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<int64_t>(ts.tv_sec) * 1'000'000'000 + ts.tv_nsec;
+}
+
+// Writers run this much nicer than acquisition: when the CPUs are short, the threads that take frames from the
+// cameras (and the cameras' own driver threads) run first and the queues absorb the writers' delay.
+constexpr int kWriterNiceIncrement = 5;
+
+void NameThread(const char* name) { pthread_setname_np(pthread_self(), name); }
+
+// The writer threads, shared by every camera (right-sized to the cores: the encoders are CPU-bound). A camera
+// with frames waiting is on the ready list exactly once; a writer takes it, writes a few of its frames and puts
+// it back while more wait. One camera is written by one thread at a time, so its frames stay in order.
+class WriterPool {
+ public:
+  // write(camera): writes some of the camera's waiting frames; pending(camera): frames still wait.
+  WriterPool(size_t cameras, std::function<void(size_t)> write, std::function<bool(size_t)> pending)
+      : scheduled_(cameras, false), write_(std::move(write)), pending_(std::move(pending)) {}
+  ~WriterPool() { Finish(); }
+
+  void Start(int threads) {
+    for (int i = 0; i < threads; ++i) threads_.emplace_back([this] { Run(); });
+  }
+  // Called after a frame was queued for the camera.
+  void Notify(size_t camera) {
+    std::lock_guard lock(mutex_);
+    if (scheduled_[camera]) return;
+    scheduled_[camera] = true;
+    ready_.push_back(camera);
+    wake_.notify_one();
+  }
+  // Writes every frame still queued, then joins the threads. Call once no more frames are queued.
+  void Finish() {
+    {
+      std::lock_guard lock(mutex_);
+      closing_ = true;
+      wake_.notify_all();
+    }
+    for (auto& t : threads_) t.join();
+    threads_.clear();
+  }
+  double cpu_s() const { return cpu_ns_ * 1e-9; }
+  size_t threads() const { return threads_.size(); }
+
+ private:
+  void Run() {
+    NameThread("hr-write");
+    errno = 0;
+    const int nice_now = getpriority(PRIO_PROCESS, 0);
+    if (errno == 0) setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), nice_now + kWriterNiceIncrement);
+    while (true) {
+      size_t camera;
+      {
+        std::unique_lock lock(mutex_);
+        wake_.wait(lock, [&] { return !ready_.empty() || closing_; });
+        if (ready_.empty()) break;  // closing, and every queue is empty
+        camera = ready_.front();
+        ready_.pop_front();
+      }
+      write_(camera);
+      std::lock_guard lock(mutex_);
+      // Under the pool's lock: a frame queued after this check finds the camera unscheduled and schedules it.
+      if (pending_(camera)) {
+        ready_.push_back(camera);
+        wake_.notify_one();
+      } else {
+        scheduled_[camera] = false;
+      }
+    }
+    cpu_ns_ += ThreadCpuNs();
+  }
+
+  std::mutex mutex_;
+  std::condition_variable wake_;
+  std::deque<size_t> ready_;
+  std::vector<bool> scheduled_;
+  bool closing_ = false;
+  std::function<void(size_t)> write_;
+  std::function<bool(size_t)> pending_;
+  std::vector<std::thread> threads_;
+  std::atomic<int64_t> cpu_ns_{0};
+};
 
 }  // namespace
 
@@ -326,6 +406,9 @@ nlohmann::json RecordResult::ToJson() const {
           {"complete_groups", spread.complete},
           {"holes", spread.holes},
           {"spread_us", {{"median", spread.median_us}, {"p99", spread.p99_us}, {"max", spread.max_us}}},
+          {"writer_threads", writer_threads},
+          {"thread_cpu_s", {{"acquisition", thread_cpu.acquisition_s}, {"writers", thread_cpu.writers_s},
+                            {"trigger", thread_cpu.trigger_s}}},
           {"cameras", cams}};
 }
 
@@ -395,10 +478,42 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
     c->source->Start();  // armed: in trigger modes nothing arrives before the first trigger or pulse
   }
 
+  // Writers: a few frames of one camera at a time (a write error stops the recording in order; the camera's
+  // later frames are counted as write drops).
+  WriterPool writers(
+      cams.size(),
+      [&](size_t ci) {
+        CameraChannel* c = cams[ci].get();
+        Item item;
+        for (int n = 0; n < 4 && c->queue->TryPop(&item); ++n) {
+          if (c->write_failed) {
+            ++c->write_drops;
+            continue;
+          }
+          try {
+            c->sink->Write(item.image, item.row);
+            ++c->written;
+            groups.Add(item.row.group_index, c->index, item.row.host_timestamp_ns);
+          } catch (const InputError& e) {
+            c->write_failed = true;
+            ++c->write_drops;
+            spdlog::error("camera '{}': {}", c->settings.name, e.what());
+            request_stop("write error", e.what());
+          }
+        }
+      },
+      [&](size_t ci) { return cams[ci]->queue->size() > 0; });
+  std::atomic<int64_t> acquisition_cpu_ns{0};
+
   // Acquisition: never blocks on the writer.
   for (auto& cp : cams) {
     CameraChannel* c = cp.get();
     c->acquisition = std::thread([&, c] {
+      NameThread("hr-acq");
+      struct CpuOnExit {
+        std::atomic<int64_t>* sum;
+        ~CpuOnExit() { *sum += ThreadCpuNs(); }
+      } cpu_on_exit{&acquisition_cpu_ns};
       const int64_t stall_ns = static_cast<int64_t>(rig.stall_timeout_s * 1e9);
       // Replay as fast as possible reads files: it waits for the writer instead of dropping.
       const bool offline = c->settings.backend == "replay" && !c->settings.replay_paced;
@@ -516,38 +631,27 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
         row.camera_frame_id = f.frame_id;
         row.device_timestamp_ns = f.device_timestamp_ns;
         row.host_timestamp_ns = f.host_timestamp_ns;
+        bool queued;
         if (offline) {
-          if (!c->queue->PushWait({std::move(f.image), row}, acquisition_stop)) ++c->queue_drops;
-        } else if (!c->queue->TryPush({std::move(f.image), row})) {
+          queued = c->queue->PushWait({std::move(f.image), row}, acquisition_stop);
+        } else {
+          queued = c->queue->TryPush({std::move(f.image), row});
+        }
+        if (queued) {
+          writers.Notify(c->index);
+        } else {
           ++c->queue_drops;
         }
       }
     });
-    c->writer = std::thread([&, c] {
-      Item item;
-      bool failed = false;
-      while (c->queue->Pop(&item)) {
-        if (failed) {
-          ++c->write_drops;
-          continue;
-        }
-        try {
-          c->sink->Write(item.image, item.row);
-          ++c->written;
-          groups.Add(item.row.group_index, c->index, item.row.host_timestamp_ns);
-        } catch (const InputError& e) {
-          failed = true;
-          ++c->write_drops;
-          spdlog::error("camera '{}': {}", c->settings.name, e.what());
-          request_stop("write error", e.what());
-        }
-      }
-    });
   }
+  writers.Start(rig.resolved_writer_threads());
 
   std::thread trigger_thread;
+  std::atomic<int64_t> trigger_cpu_ns{0};
   if (rig.sync == "software") {
     trigger_thread = std::thread([&] {
+      NameThread("hr-trigger");
       // Real-time priority where allowed (root or CAP_SYS_NICE): trigger jitter becomes group spread.
       sched_param param{};
       param.sched_priority = 10;
@@ -568,6 +672,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
         ++triggers;
         next += std::chrono::nanoseconds(period_ns);
       }
+      trigger_cpu_ns = ThreadCpuNs();
       triggers_done = true;
     });
   }
@@ -700,8 +805,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   acquisition_stop = true;
   for (auto& c : cams) c->acquisition.join();
   for (auto& c : cams) c->source->Stop();
-  for (auto& c : cams) c->queue->Close();
-  for (auto& c : cams) c->writer.join();
+  writers.Finish();
   for (auto& c : cams) {
     try {
       c->sink->Close();
@@ -720,6 +824,10 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   // Report per camera totals rather than the last interval's rate.
   for (auto& cs : status.cameras) cs.fps = result.elapsed_s > 0 ? cs.written / result.elapsed_s : 0;
   result.final_status = status;
+  result.writer_threads = static_cast<int>(rig.resolved_writer_threads());
+  result.thread_cpu.acquisition_s = acquisition_cpu_ns * 1e-9;
+  result.thread_cpu.writers_s = writers.cpu_s();
+  result.thread_cpu.trigger_s = trigger_cpu_ns * 1e-9;
   int64_t last = rig.sync == "software" ? fired : groups.size();
   if (options.max_groups > 0) last = std::min(last, options.max_groups);
   const int64_t first = rig.sync == "replay" ? groups.first() : 0;
@@ -728,7 +836,8 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
     WriteManifest(dir, manifest);
     nlohmann::json summary = result.ToJson();
     summary["rig"] = {{"name", rig.name}, {"sync", rig.sync}, {"fps", rig.fps}, {"codec", rig.codec},
-                      {"segment_s", rig.segment_s}, {"queue_frames", rig.queue_frames}};
+                      {"segment_s", rig.segment_s}, {"queue_frames", rig.queue_frames},
+                      {"writer_threads", rig.resolved_writer_threads()}};
     const fs::path json_path = dir / "recording.json";
     std::ofstream out(json_path.string() + ".partial");
     out << summary.dump(2) << "\n";

@@ -94,6 +94,13 @@ struct GroupSpread {
   double max_us = 0;
 };
 
+// CPU time the recorder's own threads used (the drivers' threads, e.g. Aravis' stream threads, are not in it).
+struct ThreadCpu {
+  double acquisition_s = 0;  // all acquisition threads together
+  double writers_s = 0;      // the writer pool (encoding, files, sidecars)
+  double trigger_s = 0;
+};
+
 struct RecordResult {
   std::string stop_reason;  // "duration", "frames", "signal", "disk", "write error", "replay finished", "all stopped"
   std::string error;        // the write error that stopped it (names the file), empty otherwise
@@ -101,6 +108,8 @@ struct RecordResult {
   int64_t bytes = 0;
   GroupSpread spread;
   RecordStatus final_status;
+  int writer_threads = 0;
+  ThreadCpu thread_cpu;
   nlohmann::json ToJson() const;
 };
 

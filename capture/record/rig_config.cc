@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <set>
+#include <thread>
 
 #include "capture/video_io.h"
 #include "core/catalog.h"
@@ -17,6 +18,12 @@ int64_t RigConfig::frames_per_segment() const {
   return std::max<int64_t>(1, std::llround(segment_s * fps));
 }
 
+int RigConfig::resolved_writer_threads() const {
+  const int cameras_n = std::max<int>(1, static_cast<int>(cameras.size()));
+  if (writer_threads > 0) return std::min(writer_threads, cameras_n);
+  return std::min(cameras_n, std::max(2, static_cast<int>(std::thread::hardware_concurrency())));
+}
+
 void RigConfig::Check() const {
   CheckName(name, "rig.name");
   if (sync != "software" && sync != "hardware" && sync != "free" && sync != "replay")
@@ -26,6 +33,8 @@ void RigConfig::Check() const {
   if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("output.mjpeg_quality: {} must be in 1..100", mjpeg_quality);
   if (!(segment_s > 0)) ThrowInput("output.segment_s: {} must be positive", segment_s);
   if (queue_frames < 2 || queue_frames > 100000) ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
+  if (writer_threads < 0 || writer_threads > 1024)
+    ThrowInput("output.writer_threads: {} must be within 0..1024 (0: one per CPU core)", writer_threads);
   if (!(stall_timeout_s > 0)) ThrowInput("rig.stall_timeout_s: {} must be positive", stall_timeout_s);
   if (sync == "free" && sync_tolerance_ms >= 0 && sync_tolerance_ms * 1e-3 > period_s() / 2)
     ThrowInput("rig.sync_tolerance_ms: {} ms exceeds half the frame period ({:.1f} ms): groups would overlap",
@@ -140,7 +149,8 @@ RigConfig ReadRigConfig(const fs::path& path) {
     r.Fail("rig", "missing [rig] table");
   }
   if (const auto* out = root["output"].as_table()) {
-    r.KnownKeys(*out, "output", {"codec", "mjpeg_quality", "segment_s"});
+    r.KnownKeys(*out, "output", {"codec", "mjpeg_quality", "segment_s", "writer_threads"});
+    r.Get(*out, "writer_threads", "output", &config.writer_threads);
     r.Get(*out, "codec", "output", &config.codec);
     r.Get(*out, "mjpeg_quality", "output", &config.mjpeg_quality);
     r.Get(*out, "segment_s", "output", &config.segment_s);

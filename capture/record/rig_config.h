@@ -22,6 +22,8 @@ struct RigConfig {
   int mjpeg_quality = 90;
   double segment_s = 60.0;        // time slice of each file
   int queue_frames = 64;          // per-camera queue between acquisition and writer
+  int writer_threads = 0;         // writer threads shared by all cameras; 0: one per CPU core (at most one per
+                                  // camera). The encoders are CPU-bound: more threads than cores only switch.
   double sync_tolerance_ms = -1;  // free run: a frame further than this from its group time is rejected;
                                   // < 0: 0.45 period (nearest group)
   double stall_timeout_s = 2.0;   // a camera silent this long while triggered is marked stopped
@@ -31,6 +33,7 @@ struct RigConfig {
   double period_s() const { return 1.0 / fps; }
   double tolerance_s() const { return sync_tolerance_ms >= 0 ? sync_tolerance_ms * 1e-3 : period_s() * 0.45; }
   int64_t frames_per_segment() const;
+  int resolved_writer_threads() const;  // writer_threads, or the automatic count
   void Check() const;  // InputError naming the key (and the camera)
 };
 

@@ -125,9 +125,13 @@ TEST_CASE("8 in-process fake Aravis cameras, software trigger, 3 s at 30 fps: gr
   getloadavg(&load, 1);
   if (load < std::thread::hardware_concurrency()) {
     CHECK(r.spread.complete >= 88);  // a machine that keeps up: (nearly) every group complete
-  } else if (r.spread.complete < 90) {
-    WARN("load average " << load << ": " << r.spread.complete << " of 90 groups complete, " << r.spread.holes
-                         << " explicit holes");
+  } else {
+    // Busy machine: the fakes' own timers slip, but a grouping that shifts or splits cameras (every group
+    // incomplete) still fails here.
+    CHECK(r.spread.complete >= 45);
+    if (r.spread.complete < 90)
+      WARN("load average " << load << ": " << r.spread.complete << " of 90 groups complete, " << r.spread.holes
+                           << " explicit holes");
   }
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
   const RegisterResult reg = RegisterSessionFolder(catalog, dir / "s", {});
@@ -325,6 +329,10 @@ TEST_CASE("rig configs are validated before the first frame, naming the camera a
                     Catch::Contains("camera 'a'") && Catch::Contains("fps"));
   CHECK_THROWS_WITH(ReadRigConfig(write(base + "[output]\ncodec = \"h264\"\n[[cameras]]\nname = \"a\"\n")),
                     Catch::Contains("output.codec"));
+  CHECK_THROWS_WITH(ReadRigConfig(write(base + "[output]\nwriter_threads = -2\n[[cameras]]\nname = \"a\"\n")),
+                    Catch::Contains("output.writer_threads"));
+  CHECK(ReadRigConfig(write(base + "[output]\nwriter_threads = 3\n[[cameras]]\nname = \"a\"\n[[cameras]]\n"
+                                   "name = \"b\"\n")).resolved_writer_threads() == 2);  // at most one per camera
   CHECK_THROWS_WITH(ReadRigConfig(write(base + "[[cameras]]\nname = \"a\"\nwidth = \"wide\"\n")),
                     Catch::Contains("camera 'a'.width") && Catch::Contains("integer"));
   CHECK_THROWS_WITH(ReadRigConfig(write("[rig]\nfps = 30\n[[cameras]\n")), Catch::Contains("rig.toml:3"));
@@ -334,6 +342,7 @@ TEST_CASE("rig configs are validated before the first frame, naming the camera a
   rig.cameras[1].id = "no-such-camera-xyz";
   CHECK_THROWS_WITH(Record(rig, Options(dir / "s")), Catch::Contains("camera 'syn1'") && Catch::Contains("no-such-camera-xyz"));
   CHECK_FALSE(fs::exists(dir / "s"));
-  for (const char* sample : {"fake8.toml", "gige3-loopback.toml", "synthetic50.toml", "webcams-freerun.toml"})
+  for (const char* sample : {"fake8.toml", "gige3-loopback.toml", "synthetic50.toml", "webcams-freerun.toml",
+                             "libcamera-freerun.toml"})
     CHECK_NOTHROW(ReadRigConfig(test::SourceDir() / "data-samples/rigs" / sample));
 }

@@ -131,11 +131,48 @@ TEST_CASE("V4L2: a real device streams when one exists", "[sources][v4l2]") {
   CHECK(got == 5);
 }
 
-TEST_CASE("libcamera: opening a camera that does not exist names it", "[sources][libcamera]") {
+TEST_CASE("libcamera: the real camera manager lists cameras and a camera captures when one exists", "[sources][libcamera]") {
+  // The real CameraManager (no mock): on a machine without cameras it lists none and the capture is skipped.
+  const std::vector<std::string> ids = ListLibcameraCameras();
   CameraSettings s;
   s.name = "lc";
   s.backend = "libcamera";
-  s.id = "no-such-libcamera-camera";
   s.trigger = "off";
-  CHECK_THROWS_WITH(OpenSource(s), Catch::Contains("camera 'lc'"));
+  s.width = 320;
+  s.height = 240;
+  s.id = "no-such-libcamera-camera";
+  CHECK_THROWS_WITH(OpenSource(s), Catch::Contains("camera 'lc'") && Catch::Contains("no-such-libcamera-camera") &&
+                                       Catch::Contains("no such camera"));
+  if (ids.empty()) {
+    WARN("SKIPPED: libcamera's camera manager lists no camera on this machine: the capture was not exercised "
+         "(its bookkeeping is tested in test_buffer_book.cc)");
+    return;
+  }
+  s.id = ids.front();
+  std::unique_ptr<FrameSource> source;
+  try {
+    source = OpenSource(s);
+  } catch (const InputError& e) {
+    WARN("SKIPPED: libcamera camera " << s.id << " cannot do Mono8 320x240: " << e.what());
+    return;
+  }
+  source->Start();
+  int got = 0;
+  int64_t prev_id = -1, prev_host = 0;
+  for (int i = 0; i < 40 && got < 10; ++i) {
+    SourceFrame f;
+    if (!source->Next(&f, 500)) continue;
+    ++got;
+    CHECK(f.image.size() == cv::Size(320, 240));
+    CHECK(f.frame_id > prev_id);
+    CHECK(f.host_timestamp_ns > prev_host);
+    CHECK(f.device_timestamp_ns > 0);
+    prev_id = f.frame_id;
+    prev_host = f.host_timestamp_ns;
+  }
+  source->Stop();
+  CHECK(got == 10);
+  const SourceStats st = source->stats();
+  CHECK(st.delivered == got);
+  CHECK(st.driver.count("missing_sequences") == 1);
 }

@@ -62,6 +62,63 @@ TEST_CASE("FFV1 gray and colour frames read back bit for bit", "[video_io]") {
   }
 }
 
+TEST_CASE("every FFV1 setting is lossless, also from images that are views into larger buffers", "[video_io]") {
+  test::TempDir dir;
+  struct Setting {
+    int level, slices;
+    bool crc;
+    const char* coder;
+    int context;
+  };
+  for (const Setting& st : {Setting{1, 1, false, "rice", 0}, Setting{1, 1, false, "range", 1},
+                            Setting{3, 4, true, "rice", 0}, Setting{3, 1, false, "range", 0}}) {
+    VideoWriterOptions o;
+    o.width = 96;
+    o.height = 64;
+    o.ffv1_level = st.level;
+    o.ffv1_slices = st.slices;
+    o.ffv1_slicecrc = st.crc;
+    o.ffv1_coder = st.coder;
+    o.ffv1_context = st.context;
+    INFO("level " << st.level << " slices " << st.slices << " coder " << st.coder << " context " << st.context);
+    const fs::path path = dir / "s.mkv";
+    // Gray frames are encoded straight from the image's memory: a region of a larger image (rows with gaps)
+    // and an image that is changed right after it was written must both come back as written.
+    std::vector<cv::Mat> written;
+    {
+      VideoWriter writer(path, o);
+      for (int i = 0; i < 6; ++i) {
+        cv::Mat big = TestFrame(i, 128, 80, 1);
+        cv::Mat view = big(cv::Rect(5, 7, 96, 64));
+        written.push_back(view.clone());
+        writer.Write(view);
+        big.setTo(0);
+      }
+      writer.Close();
+    }
+    VideoReader reader(path);
+    cv::Mat frame;
+    int n = 0;
+    while (reader.Read(&frame)) {
+      REQUIRE(n < 6);
+      CHECK(Same(frame, written[n]));
+      ++n;
+    }
+    CHECK(n == 6);
+    fs::remove(path);
+  }
+  VideoWriterOptions bad;
+  bad.width = bad.height = 32;
+  bad.ffv1_level = 2;
+  CHECK_THROWS_WITH(bad.Check(), Catch::Contains("ffv1_level"));
+  bad.ffv1_level = 1;
+  bad.ffv1_slices = 4;
+  CHECK_THROWS_WITH(bad.Check(), Catch::Contains("ffv1_slices") && Catch::Contains("level 3"));
+  bad.ffv1_slices = 1;
+  bad.ffv1_coder = "huffman";
+  CHECK_THROWS_WITH(bad.Check(), Catch::Contains("ffv1_coder"));
+}
+
 TEST_CASE("the same frames give the same bytes (bitexact FFV1 and MJPEG)", "[video_io]") {
   test::TempDir dir;
   for (std::string codec : {"ffv1", "mjpeg"}) {
