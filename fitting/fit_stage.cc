@@ -373,7 +373,7 @@ int RunFit(int argc, char** argv) {
   app.add_option("--shape", f.shape, "bones | refine | zero")->capture_default_str();
   app.add_option("--shape-prior", f.shape_prior, "Shape prior weight on |β|² (mm²)")->capture_default_str();
   app.add_option("--pca", f.pca, "Fit k pose PCA coefficients instead of 45 values (model must have them)")->capture_default_str();
-  app.add_option("--solver", f.solver, "ceres (ceres::Solve) | tiny (ceres::TinySolver)")->capture_default_str();
+  app.add_option("--solver", f.solver, "lm (handrig's LM, default) | ceres (ceres::Solve, the reference) | tiny (ceres::TinySolver)")->capture_default_str();
   app.add_option("--max-iterations", f.max_iterations, "Solver iterations per start")->capture_default_str();
   app.add_option("--max-residual-mm", f.max_residual_mm, "Mean joint residual above which a fit failed")->capture_default_str();
   app.add_option("--min-joints", f.min_joints, "Usable joints needed to fit a hand")->capture_default_str();

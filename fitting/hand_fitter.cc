@@ -17,6 +17,7 @@
 
 #include "core/catalog.h"
 #include "core/error.h"
+#include "fitting/pose_solver.h"
 
 namespace handrig {
 
@@ -326,6 +327,42 @@ SolveResult Solve(const PoseLayout& layout, const std::vector<double>& betas, co
   for (int d = 0; d < kHandPoseDims; ++d) {
     result.prior_target[d] = w > 0 ? w * temporal_target[d] / (options.pose_prior + w) : 0.0;
   }
+  if (options.solver == "lm") {
+    PoseProblem problem;
+    problem.model = layout.model;
+    problem.betas = betas.data();
+    problem.observed = obs.joints.data();
+    problem.weights = obs.weights.data();
+    problem.local = layout.local;
+    if (layout.components != nullptr) {
+      problem.components = layout.components->data();
+      problem.mean = layout.mean->empty() ? nullptr : layout.mean->data();
+    }
+    problem.loss = options.loss == "cauchy" ? RobustLoss::kCauchy
+                   : options.loss == "huber" ? RobustLoss::kHuber
+                                             : RobustLoss::kNone;
+    problem.loss_scale = options.loss_scale_mm;
+    problem.prior_weight = options.pose_prior + w;
+    problem.prior_target = result.prior_target.data();
+    PoseSolverOptions so;
+    so.max_iterations = options.max_iterations;
+    so.function_tolerance = options.function_tolerance;
+    so.parameter_tolerance = options.parameter_tolerance;
+    so.gradient_tolerance = options.gradient_tolerance;
+    const PoseSolverSummary summary = SolvePose(problem, so, result.x.data());
+    // The same "crawling" rule as for ceres::Solve below.
+    const bool crawling = summary.termination == PoseTermination::kNoConvergence && summary.last_cost > 0 &&
+                          std::abs(summary.last_cost_change) / summary.last_cost < 1e-5;
+    result.converged = summary.termination == PoseTermination::kConvergence || crawling;
+    result.iterations = summary.iterations;
+    result.initial_cost = summary.initial_cost;
+    result.final_cost = summary.final_cost;
+    const char* type = summary.termination == PoseTermination::kConvergence     ? "CONVERGENCE"
+                       : summary.termination == PoseTermination::kNoConvergence ? "NO_CONVERGENCE"
+                                                                                : "FAILURE";
+    result.termination = fmt::format("{} ({})", type, summary.reason);
+    return result;
+  }
   if (options.solver == "tiny") {
     using Solver = ceres::TinySolver<TinyFrameCost>;
     const TinyFrameCost cost(layout, betas, obs, options, options.pose_prior + w, result.prior_target.data());
@@ -428,7 +465,9 @@ void FitOptions::Check() const {
   if (loss != "cauchy" && loss != "huber" && loss != "none") ThrowInput("--loss: '{}' is not cauchy, huber or none", loss);
   if (!(loss_scale_mm > 0)) ThrowInput("--loss-scale-mm: must be > 0, got {}", loss_scale_mm);
   if (shape != "bones" && shape != "refine" && shape != "zero") ThrowInput("--shape: '{}' is not bones, refine or zero", shape);
-  if (solver != "tiny" && solver != "ceres") ThrowInput("--solver: '{}' is not tiny or ceres", solver);
+  if (solver != "lm" && solver != "ceres" && solver != "tiny") {
+    ThrowInput("--solver: '{}' is not lm, ceres or tiny", solver);
+  }
   if (!(shape_prior > 0)) ThrowInput("--shape-prior: must be > 0, got {}", shape_prior);
   if (min_shape_frames < 1) ThrowInput("--min-shape-frames: must be >= 1, got {}", min_shape_frames);
   if (pca < 0 || pca > kHandPoseDims) ThrowInput("--pca: must be 0..45, got {}", pca);
@@ -679,6 +718,17 @@ void SwingFingers(const HandEvaluator& model, const std::vector<double>& betas, 
   }
 }
 
+// A converged cold fit is trusted only when no observed joint is left beyond twice the robust loss's
+// scale; otherwise a finger may have settled in the basin of an outlier (the start swung it there), and
+// the other starts are tried too, the lowest cost winning.
+bool Settled(const HandFrameFit& fit, const FitOptions& options) {
+  const double limit = 2.0 * options.loss_scale_mm / kMm;
+  for (double r : fit.residual_m) {
+    if (std::isfinite(r) && r > limit) return false;
+  }
+  return true;
+}
+
 HandFrameFit FitFrameWith(const PoseLayout& layout, const std::vector<double>& betas, const HandObservation& obs,
                           const HandFrameFit* previous, const FitOptions& options) {
   HandFrameFit best;
@@ -718,7 +768,7 @@ HandFrameFit FitFrameWith(const PoseLayout& layout, const std::vector<double>& b
     // Cold starts: the fingers swung onto the observed joints, then (if that fails) the flat and the
     // relaxed hand; the robust loss is not convex, so a poor start can settle on an outlier.
     const int starts = options.pca > 0 ? 1 : 3;
-    for (int s = 0; s < starts && !(have && best.converged); ++s) {
+    for (int s = 0; s < starts && !(have && best.converged && Settled(best, options)); ++s) {
       std::array<double, kPoseParams> start = aligned;
       if (s == 0 && options.pca == 0) SwingFingers(*layout.model, betas, obs, &start);
       if (s == 2) std::copy(layout.model->relaxed_pose().begin(), layout.model->relaxed_pose().end(), start.begin() + 3);

@@ -25,7 +25,9 @@ struct FitOptions {
   double shape_prior = 1.0;      // mm² per unit β² in the shape fits (β ~ N(0, I))
   int min_shape_frames = 3;      // frames with a bone measured needed to use that bone
   int pca = 0;                   // 0: the full 45 hand-pose values; k > 0: k pose PCA coefficients
-  std::string solver = "ceres";  // ceres (ceres::Solve, LM) | tiny (ceres::TinySolver: same objective, less setup)
+  // lm: handrig's Levenberg-Marquardt (fitting/pose_solver.h, Ceres' algorithm on the sparse normal
+  // equations) | ceres: ceres::Solve, the reference | tiny: ceres::TinySolver, a cross-check.
+  std::string solver = "lm";
   int max_iterations = 50;
   double function_tolerance = 1e-7;
   double parameter_tolerance = 1e-9;

@@ -1,5 +1,6 @@
 // Fitting speed: per hand-frame fit time, warm-started from the previous frame, one core, compressed
-// model vs the full-mesh reference, and their ratio. Usage: bench_fitting_speed [--frames N] [--json PATH]
+// model vs the full-mesh reference and their ratio, through the default LM solver and through ceres::Solve.
+// Usage: bench_fitting_speed [--frames N] [--mesh-frames N] [--json PATH]
 #include <chrono>
 #include <ctime>
 #include <cstdio>
@@ -35,7 +36,7 @@ struct Timing {
 };
 
 Timing Run(const HandEvaluator& eval, const HandModel& model, const std::vector<double>& betas, int frames,
-           bool warm, const std::string& solver = "ceres") {
+           bool warm, const std::string& solver) {
   std::mt19937 rng(42);
   std::vector<test::TruthFrame> truth;
   std::vector<HandObservation> obs;
@@ -82,36 +83,53 @@ int main(int argc, char** argv) {
   const CompressedEvaluator compressed(model);
   const MeshEvaluator mesh(MakeStandinMesh(Hand::kRight));
   const std::vector<double> betas = {0.8, -0.5, 0.3, 0.2, -0.4, 0.1, 0.6, -0.2, 0.3, 0.0};
-  const Timing c_warm = Run(compressed, model, betas, frames, true);
-  const Timing c_cold = Run(compressed, model, betas, frames / 4, false);
-  const Timing m_warm = Run(mesh, model, betas, mesh_frames, true);
+  // Every row through the same solver as its partner: the ratio measures the model evaluation only.
+  const Timing c_warm = Run(compressed, model, betas, frames, true, "lm");
+  const Timing c_cold = Run(compressed, model, betas, frames / 4, false, "lm");
+  const Timing m_warm = Run(mesh, model, betas, mesh_frames, true, "lm");
+  const Timing cc_warm = Run(compressed, model, betas, frames, true, "ceres");
+  const Timing cc_cold = Run(compressed, model, betas, frames / 4, false, "ceres");
+  const Timing mc_warm = Run(mesh, model, betas, mesh_frames, true, "ceres");
   const Timing t_warm = Run(compressed, model, betas, frames, true, "tiny");
   const double ratio = m_warm.cpu_ms_per_frame / c_warm.cpu_ms_per_frame;
+  const double ratio_ceres = mc_warm.cpu_ms_per_frame / cc_warm.cpu_ms_per_frame;
   std::printf("fitting speed (one core, 2 mm noise, 21 joints, beta fixed, stand-in model)\n");
-  std::printf("%-26s %8s %10s %10s %8s %10s %9s\n", "fitter", "frames", "cpu ms/hf", "wall ms/hf", "iters", "converged",
+  std::printf("%-34s %8s %10s %10s %8s %10s %9s\n", "fitter", "frames", "cpu ms/hf", "wall ms/hf", "iters", "converged",
               "mpjpe mm");
   auto row = [](const char* name, const Timing& t) {
-    std::printf("%-26s %8d %10.4f %10.4f %8.1f %10d %9.2f\n", name, t.frames, t.cpu_ms_per_frame, t.ms_per_frame,
+    std::printf("%-34s %8d %10.4f %10.4f %8.1f %10d %9.2f\n", name, t.frames, t.cpu_ms_per_frame, t.ms_per_frame,
                 t.iterations, t.converged, t.mpjpe_mm);
   };
-  row("compressed, warm start", c_warm);
-  row("compressed, cold start", c_cold);
-  row("full mesh, warm start", m_warm);
-  row("compressed, TinySolver", t_warm);
-  std::printf("ratio full mesh / compressed (warm, cpu time): %.1fx; goals: <= 0.5 ms/hand-frame, >= 20x\n", ratio);
-  std::printf("500,000 hand-frames on one core: %.1f min (compressed, warm, cpu time)\n",
+  row("compressed, warm start, lm", c_warm);
+  row("compressed, cold start, lm", c_cold);
+  row("full mesh, warm start, lm", m_warm);
+  row("compressed, warm start, ceres", cc_warm);
+  row("compressed, cold start, ceres", cc_cold);
+  row("full mesh, warm start, ceres", mc_warm);
+  row("compressed, warm start, tiny", t_warm);
+  std::printf("ratio full mesh / compressed (warm, cpu time): lm %.1fx, ceres %.1fx; goals: <= 0.5 ms/hand-frame, "
+              ">= 20x\n", ratio, ratio_ceres);
+  std::printf("lm vs ceres::Solve (compressed, warm, cpu time): %.1fx faster\n",
+              cc_warm.cpu_ms_per_frame / c_warm.cpu_ms_per_frame);
+  std::printf("500,000 hand-frames on one core: %.1f min (compressed, warm, lm, cpu time)\n",
               c_warm.cpu_ms_per_frame * 5e5 / 60000.0);
   if (!json_path.empty()) {
     auto to_json = [](const Timing& t) {
-      return nlohmann::json{{"frames", t.frames}, {"ms_per_hand_frame", t.ms_per_frame}, {"cpu_ms_per_hand_frame", t.cpu_ms_per_frame}, {"iterations", t.iterations},
-                            {"converged", t.converged}, {"mpjpe_mm", t.mpjpe_mm}};
+      return nlohmann::json{{"frames", t.frames},          {"ms_per_hand_frame", t.ms_per_frame},
+                            {"cpu_ms_per_hand_frame", t.cpu_ms_per_frame}, {"iterations", t.iterations},
+                            {"converged", t.converged},    {"mpjpe_mm", t.mpjpe_mm}};
     };
     const nlohmann::json j = {{"benchmark", "fitting_speed"},
+                              {"solver", "lm"},
                               {"compressed_warm", to_json(c_warm)},
                               {"compressed_cold", to_json(c_cold)},
                               {"mesh_warm", to_json(m_warm)},
+                              {"compressed_warm_ceres", to_json(cc_warm)},
+                              {"compressed_cold_ceres", to_json(cc_cold)},
+                              {"mesh_warm_ceres", to_json(mc_warm)},
                               {"compressed_warm_tinysolver", to_json(t_warm)},
-                              {"ratio", ratio}};
+                              {"ratio", ratio},
+                              {"ratio_ceres", ratio_ceres}};
     std::ofstream(json_path) << j.dump(2) << "\n";
   }
   return 0;
