@@ -1,6 +1,7 @@
 #include "capture/record/recorder.h"
 
 #include <spdlog/spdlog.h>
+#include <malloc.h>
 #include <sys/statvfs.h>
 
 #include <algorithm>
@@ -415,6 +416,15 @@ nlohmann::json RecordResult::ToJson() const {
 RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   rig.Check();
   options.Check();
+  // Frames are allocated by the acquisition threads and freed by the writers. With glibc's default trimming a
+  // freed frame can hand its pages back to the kernel and the next frame faults them in again (page faults and
+  // page clearing were ~6% of the recorder's CPU at 50 x 320x240 FFV1); FFV1's 1.6 MB packet buffers did the
+  // same through mmap. Freed memory stays in the process instead (process-wide, set once).
+  static std::once_flag malloc_tuned;
+  std::call_once(malloc_tuned, [] {
+    mallopt(M_TRIM_THRESHOLD, 1 << 30);
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);
+  });
   const fs::path dir = options.out_dir;
   if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
     ThrowInput("{}: the session folder exists and is not empty", dir.string());

@@ -6,7 +6,7 @@
 //     (level 1/3, slices, slice CRCs, coder, context) on the synthetic pattern and on a noisy camera-like image.
 // Every row states the load average when it started and the CPU time of the recorder's threads.
 // Usage: bench_capture_record [--seconds S] [--out DIR] [--cameras N] [--writer-threads N] [--no-encoders]
-//                             [--no-sweep] [--json PATH]
+//                             [--no-sweep] [--runs BACKEND:CODEC,...] [--json PATH]
 #include <sys/resource.h>
 #include <ctime>
 #include <random>
@@ -264,6 +264,7 @@ int main(int argc, char** argv) {
   fs::path out = fs::temp_directory_path() / "handrig_bench_record";
   std::string json_path;
   bool encoders = true, sweep_sizes = true;
+  std::string runs = "synthetic:raw,synthetic:ffv1,aravis:raw,aravis:ffv1";  // the 320x240 runs
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "--seconds" && i + 1 < argc) seconds = std::stod(argv[++i]);
@@ -273,9 +274,10 @@ int main(int argc, char** argv) {
     else if (a == "--writer-threads" && i + 1 < argc) g_writer_threads = std::stoi(argv[++i]);
     else if (a == "--no-encoders") encoders = false;
     else if (a == "--no-sweep") sweep_sizes = false;
+    else if (a == "--runs" && i + 1 < argc) runs = argv[++i];
     else {
       std::cerr << "usage: bench_capture_record [--seconds S] [--cameras N] [--out DIR] [--writer-threads N] "
-                   "[--no-encoders] [--no-sweep] [--json PATH]\n";
+                   "[--no-encoders] [--no-sweep] [--runs BACKEND:CODEC,...] [--json PATH]\n";
       return 1;
     }
   }
@@ -293,6 +295,7 @@ int main(int argc, char** argv) {
   nlohmann::json base = nlohmann::json::array();
   for (const char* backend : {"synthetic", "aravis"})
     for (const char* codec : {"raw", "ffv1"}) {
+      if (("," + runs + ",").find(std::string(",") + backend + ":" + codec + ",") == std::string::npos) continue;
       const Row r = RunOne(backend, codec, 320, 240, cameras, seconds, out);
       Print(r);
       base.push_back(ToJson(r));
