@@ -99,67 +99,111 @@ bool WeightedDlt(std::span<const TriangulationCamera> cameras, std::span<const P
   return point_in_world->allFinite();
 }
 
-double RefinePoint(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
-                   int max_iterations, Eigen::Vector3d* point_in_world) {
-  Eigen::Vector3d X = *point_in_world;
-  double total_weight = 0;
-  for (const auto& o : observations) total_weight += o.weight;
+namespace {
+
+// Normal equations of the weighted reprojection error at one point: H (upper triangle 00 01 02 11 12 22),
+// gradient g and the cost, all in pixels.
+struct Linearisation {
+  double H[6] = {0, 0, 0, 0, 0, 0};
+  double g[3] = {0, 0, 0};
+  double cost = 0;
+  bool behind = false;  // the point is behind one of the cameras
+};
+
+// Adds one observation's projection (camera coordinates p, in front) to the normal equations.
+inline void Accumulate(const TriangulationCamera& cam, const PointObservation& o, const double* p, Linearisation* lin) {
+  const double inv_z = 1.0 / p[2];
+  const double u = p[0] * inv_z, v = p[1] * inv_z;
+  const double* r = cam.r;
+  const double su = cam.fx * inv_z, sv = cam.fy * inv_z;
+  const double ju[3] = {su * (r[0] - u * r[6]), su * (r[1] - u * r[7]), su * (r[2] - u * r[8])};
+  const double jv[3] = {sv * (r[3] - v * r[6]), sv * (r[4] - v * r[7]), sv * (r[5] - v * r[8])};
+  const double ru = cam.fx * (u - o.x), rv = cam.fy * (v - o.y);
+  const double w = o.weight;
+  lin->cost += w * (ru * ru + rv * rv);
+  lin->H[0] += w * (ju[0] * ju[0] + jv[0] * jv[0]);
+  lin->H[1] += w * (ju[0] * ju[1] + jv[0] * jv[1]);
+  lin->H[2] += w * (ju[0] * ju[2] + jv[0] * jv[2]);
+  lin->H[3] += w * (ju[1] * ju[1] + jv[1] * jv[1]);
+  lin->H[4] += w * (ju[1] * ju[2] + jv[1] * jv[2]);
+  lin->H[5] += w * (ju[2] * ju[2] + jv[2] * jv[2]);
+  lin->g[0] += w * (ju[0] * ru + jv[0] * rv);
+  lin->g[1] += w * (ju[1] * ru + jv[1] * rv);
+  lin->g[2] += w * (ju[2] * ru + jv[2] * rv);
+}
+
+Linearisation Linearise(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
+                        const Eigen::Vector3d& X) {
+  Linearisation lin;
+  for (const auto& o : observations) {
+    const auto& cam = cameras[o.view];
+    double p[3];
+    cam.ToCamera(X.data(), p);
+    if (p[2] <= 1e-9) {
+      lin.behind = true;
+      break;
+    }
+    Accumulate(cam, o, p, &lin);
+  }
+  return lin;
+}
+
+// A micrometre is far below any triangulation's noise.
+constexpr double kStepTolerance = 1e-6;
+
+// Gauss-Newton from *X whose linearisation `first` is already known. A step below kStepTolerance is taken
+// without linearising again (the caller evaluates the errors at the result anyway); returns whether the cost
+// held by the caller's last linearisation is stale in that sense (the returned cost is then the one before the
+// final step). *cost: weighted squared error at the returned point (or just before its last tiny step).
+bool GaussNewton(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
+                 int max_iterations, Linearisation first, Eigen::Vector3d* point_in_world, double* cost_out) {
+  Eigen::Vector3d& X = *point_in_world;
   double cost = std::numeric_limits<double>::infinity();
   Eigen::Vector3d last_step = Eigen::Vector3d::Zero();
+  bool stale = false;
   for (int iter = 0; iter <= max_iterations; ++iter) {
     // Linearise at X; the cost at X comes out of the same pass.
-    double H[6] = {0, 0, 0, 0, 0, 0};  // upper triangle: 00 01 02 11 12 22
-    double g[3] = {0, 0, 0};
-    double new_cost = 0;
-    bool behind = false;
-    for (const auto& o : observations) {
-      const auto& cam = cameras[o.view];
-      double p[3];
-      cam.ToCamera(X.data(), p);
-      if (p[2] <= 1e-9) {
-        behind = true;
-        break;
-      }
-      const double inv_z = 1.0 / p[2];
-      const double u = p[0] * inv_z, v = p[1] * inv_z;
-      const double* r = cam.r;
-      const double su = cam.fx * inv_z, sv = cam.fy * inv_z;
-      const double ju[3] = {su * (r[0] - u * r[6]), su * (r[1] - u * r[7]), su * (r[2] - u * r[8])};
-      const double jv[3] = {sv * (r[3] - v * r[6]), sv * (r[4] - v * r[7]), sv * (r[5] - v * r[8])};
-      const double ru = cam.fx * (u - o.x), rv = cam.fy * (v - o.y);
-      const double w = o.weight;
-      new_cost += w * (ru * ru + rv * rv);
-      H[0] += w * (ju[0] * ju[0] + jv[0] * jv[0]);
-      H[1] += w * (ju[0] * ju[1] + jv[0] * jv[1]);
-      H[2] += w * (ju[0] * ju[2] + jv[0] * jv[2]);
-      H[3] += w * (ju[1] * ju[1] + jv[1] * jv[1]);
-      H[4] += w * (ju[1] * ju[2] + jv[1] * jv[2]);
-      H[5] += w * (ju[2] * ju[2] + jv[2] * jv[2]);
-      g[0] += w * (ju[0] * ru + jv[0] * rv);
-      g[1] += w * (ju[1] * ru + jv[1] * rv);
-      g[2] += w * (ju[2] * ru + jv[2] * rv);
-    }
-    if (behind || !(new_cost <= cost)) {
+    const Linearisation lin = iter == 0 ? first : Linearise(cameras, observations, X);
+    if (lin.behind || !(lin.cost <= cost)) {
       // The last step went uphill (or behind a camera): go back half way and try again.
       if (iter == 0 || last_step.norm() < 1e-12) break;
       last_step *= 0.5;
       X -= last_step;
       continue;
     }
-    const double decrease = cost - new_cost;
-    cost = new_cost;
-    // A micrometre is far below any triangulation's noise.
-    if (iter == max_iterations || (iter > 0 && (last_step.norm() < 1e-6 || decrease < 1e-8 * cost))) break;
+    const double decrease = cost - lin.cost;
+    cost = lin.cost;
+    if (iter == max_iterations || (iter > 0 && (last_step.norm() < kStepTolerance || decrease < 1e-8 * cost))) break;
     Eigen::Matrix3d Hm;
-    Hm << H[0], H[1], H[2], H[1], H[3], H[4], H[2], H[4], H[5];
+    Hm << lin.H[0], lin.H[1], lin.H[2], lin.H[1], lin.H[3], lin.H[4], lin.H[2], lin.H[4], lin.H[5];
     const Eigen::LDLT<Eigen::Matrix3d> ldlt(Hm);
     if (ldlt.info() != Eigen::Success) break;
-    const Eigen::Vector3d step = -ldlt.solve(Eigen::Vector3d(g[0], g[1], g[2]));
+    const Eigen::Vector3d step = -ldlt.solve(Eigen::Vector3d(lin.g[0], lin.g[1], lin.g[2]));
     if (!step.allFinite()) break;
     X += step;
     last_step = step;
+    // Converged: one more linearisation would only confirm a sub-micrometre step.
+    if (step.norm() < kStepTolerance) {
+      stale = true;
+      break;
+    }
   }
-  *point_in_world = X;
+  *cost_out = cost;
+  return stale;
+}
+
+}  // namespace
+
+double RefinePoint(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
+                   int max_iterations, Eigen::Vector3d* point_in_world) {
+  double total_weight = 0;
+  for (const auto& o : observations) total_weight += o.weight;
+  double cost = 0;
+  if (GaussNewton(cameras, observations, max_iterations, Linearise(cameras, observations, *point_in_world),
+                  point_in_world, &cost)) {
+    const Linearisation at_end = Linearise(cameras, observations, *point_in_world);
+    if (!at_end.behind) cost = at_end.cost;
+  }
   return total_weight > 0 && std::isfinite(cost) ? std::sqrt(cost / total_weight)
                                                  : std::numeric_limits<double>::quiet_NaN();
 }
@@ -174,29 +218,51 @@ TriangulatedPoint RefineFromPoint(std::span<const TriangulationCamera> cameras,
   const int need = std::max(2, options.min_views);
   Eigen::Vector3d X = start;
   ObservationBuffer inliers;
+  std::array<double, 64> e2;      // squared error of each observation at X
+  std::array<double, 64 * 3> pc;  // each observation's X in camera coordinates: the linearisation reuses them
   uint64_t mask = 0;
+  // Each round: select the inliers at X, stop when the set is stable, else refine on them (the selection's
+  // projections give the first Gauss-Newton linearisation).
+  bool stable = false;
   for (int round = 0; round < options.refine_rounds; ++round) {
     inliers.clear();
     uint64_t new_mask = 0;
     for (int k = 0; k < n; ++k) {
-      if (SquaredErrorPx(cameras[observations[k].view], observations[k], X) < t2) {
-        inliers.push_back(observations[k]);
+      const PointObservation& o = observations[k];
+      const TriangulationCamera& cam = cameras[o.view];
+      double* p = &pc[3 * k];
+      cam.ToCamera(X.data(), p);
+      e2[k] = std::numeric_limits<double>::infinity();
+      if (p[2] <= 1e-9) continue;
+      const double inv_z = 1.0 / p[2];
+      const double ex = cam.fx * (p[0] * inv_z - o.x), ey = cam.fy * (p[1] * inv_z - o.y);
+      e2[k] = ex * ex + ey * ey;
+      if (e2[k] < t2) {
+        inliers.push_back(o);
         new_mask |= uint64_t(1) << k;
       }
     }
     if (inliers.size < need) return result;
-    if (round > 0 && new_mask == mask) break;
+    if (round > 0 && new_mask == mask) {
+      stable = true;
+      break;
+    }
     mask = new_mask;
-    RefinePoint(cameras, inliers.span(), options.max_iterations, &X);
+    Linearisation lin;
+    for (int k = 0; k < n; ++k)
+      if ((new_mask >> k) & 1) Accumulate(cameras[observations[k].view], observations[k], &pc[3 * k], &lin);
+    double cost = 0;
+    GaussNewton(cameras, inliers.span(), options.max_iterations, lin, &X, &cost);
   }
+  if (!stable)
+    for (int k = 0; k < n; ++k) e2[k] = SquaredErrorPx(cameras[observations[k].view], observations[k], X);
   // Final inlier set and error with the final point.
   uint64_t views = 0;
   double sum_e2 = 0;
   int count = 0;
   for (int k = 0; k < n; ++k) {
-    const double e2 = SquaredErrorPx(cameras[observations[k].view], observations[k], X);
-    if (e2 < t2) {
-      sum_e2 += e2;
+    if (e2[k] < t2) {
+      sum_e2 += e2[k];
       ++count;
       views |= uint64_t(1) << observations[k].view;
     }

@@ -1,11 +1,14 @@
 #include "triangulation/triangulate_stage.h"
 
 #include <spdlog/spdlog.h>
+#include <tbb/blocked_range.h>
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_pipeline.h>
+#include <time.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <map>
@@ -13,7 +16,7 @@
 #include <mutex>
 #include <unordered_map>
 
-#include "core/catalog_keypoints.h"
+#include "core/catalog_triangulation.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/progress.h"
@@ -87,6 +90,26 @@ struct Totals {
   std::vector<float> errors;                               // a sample of joint errors for the quantiles
 };
 
+// CPU seconds of the calling thread: on a shared machine the wall clock also counts the others' work.
+double ThreadCpuSeconds() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
+}
+
+// Adds the calling thread's CPU time from construction to destruction to *total.
+class CpuTimer {
+ public:
+  explicit CpuTimer(std::atomic<double>* total) : total_(total), start_(ThreadCpuSeconds()) {}
+  ~CpuTimer() { total_->fetch_add(ThreadCpuSeconds() - start_); }
+  CpuTimer(const CpuTimer&) = delete;
+  CpuTimer& operator=(const CpuTimer&) = delete;
+
+ private:
+  std::atomic<double>* total_;
+  double start_;
+};
+
 double Quantile(std::vector<float> v, double q) {
   if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
   const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * (v.size() - 1) + 0.5));
@@ -110,111 +133,120 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   std::vector<Keypoints3dRow> kept_rows;  // the temporal stage needs the whole sequence
   std::mutex catalog_mutex;               // the read and write stages share one connection
   size_t next = 0;
+  size_t rows_per_batch = 0;
+  // CPU seconds of the three steps, summed over threads: on a shared machine they show where the time goes.
+  std::atomic<double> read_cpu = 0, compute_cpu = 0, write_cpu = 0;
   const std::string method = std::string(MethodName(options.frame.method)) + (options.frame.swap_test ? "+swap" : "");
   Totals seq;
   seq.swaps_per_camera.assign(rig.size(), 0);
 
   tbb::parallel_pipeline(
-      3, tbb::make_filter<void, std::shared_ptr<Batch>>(
-             tbb::filter_mode::serial_in_order,
-             [&](tbb::flow_control& fc) -> std::shared_ptr<Batch> {
-               if (next >= frames.size()) {
-                 fc.stop();
-                 return nullptr;
-               }
-               auto batch = std::make_shared<Batch>();
-               const size_t end = std::min(frames.size(), next + options.batch_frames);
-               batch->frames.assign(frames.begin() + next, frames.begin() + end);
-               next = end;
-               {
-                 std::lock_guard lock(catalog_mutex);
-                 batch->rows = Keypoints2dOfFrameRange(catalog, sequence.id, batch->frames.front().index,
-                                                       batch->frames.back().index, std::nullopt);
-               }
-               std::unordered_map<int64_t, size_t> position;
-               for (size_t i = 0; i < batch->frames.size(); ++i) position[batch->frames[i].id.value] = i;
-               batch->views.resize(batch->frames.size());
-               for (const Keypoints2dRow& row : batch->rows) {
-                 const auto f = position.find(row.frame.value);
-                 const auto c = camera_index.find(row.camera.value);
-                 HR_CHECK(f != position.end(), "keypoints2d row of frame {} outside the batch", row.frame.value);
-                 HR_CHECK(c != camera_index.end(), "keypoints2d row of camera {} outside the session",
-                          row.camera.value);
-                 auto& views = batch->views[f->second];
-                 if (views.empty() || views.back().view != c->second) views.push_back({c->second, nullptr, nullptr});
-                 if (row.source == KeypointSource::kDetector)
-                   views.back().detector = &row.points;
-                 else
-                   views.back().manual = &row.points;
-               }
-               return batch;
-             }) &
-             tbb::make_filter<std::shared_ptr<Batch>, std::shared_ptr<Batch>>(
-                 tbb::filter_mode::parallel,
-                 [&](std::shared_ptr<Batch> batch) {
-                   batch->results.resize(batch->frames.size());
-                   tbb::parallel_for(size_t(0), batch->frames.size(), [&](size_t i) {
-                     batch->results[i] =
-                         TriangulateFrame(rig, cameras, batch->views[i], batch->frames[i].index, options.frame);
-                   });
-                   return batch;
-                 }) &
-             tbb::make_filter<std::shared_ptr<Batch>, void>(
-                 tbb::filter_mode::serial_in_order, [&](std::shared_ptr<Batch> batch) {
-                   std::vector<Keypoints3dRow> rows;
-                   std::vector<ViewScore> scores;
-                   std::vector<frame_id_t> ids;
-                   rows.reserve(batch->frames.size());
-                   for (size_t i = 0; i < batch->frames.size(); ++i) {
-                     const FrameTriangulation& r = batch->results[i];
-                     Keypoints3dRow row;
-                     row.frame = batch->frames[i].id;
-                     row.joints = r.joints;
-                     row.flags = r.flags;
-                     row.inliers = r.inliers;
-                     row.method = method;
-                     rows.push_back(row);
-                     ids.push_back(row.frame);
-                     for (const ViewScoreResult& s : r.view_scores)
-                       scores.push_back(
-                           {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
-                     ++seq.frames;
-                     seq.joints_measured += r.joints_measured;
-                     seq.joints_review += r.joints_review;
-                     seq.frames_review += r.needs_review;
-                     seq.hypotheses += r.hypotheses;
-                     seq.swaps += r.swapped_views.size();
-                     for (int v : r.swapped_views) {
-                       ++seq.swaps_per_camera[v];
-                       if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
-                         seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
-                     }
-                     for (int j = 0; j < kFrameJoints; ++j) {
-                       if (!(r.flags[j] & kJointMeasured)) continue;
-                       seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
-                       seq.errors.push_back(r.joints[j * 5 + 3]);
-                     }
-                   }
-                   for (const auto& vk : batch->views)
-                     for (const auto& v : vk) {
-                       seq.rows_2d += v.detector != nullptr;
-                       seq.manual_rows += v.manual != nullptr;
-                     }
-                   {
-                     std::lock_guard lock(catalog_mutex);
-                     auto tx = catalog.Begin();
-                     DeleteViewScoresOfFrames(catalog, ids);
-                     if (!temporal) catalog.PutKeypoints3d(rows);
-                     catalog.PutViewScores(scores);
-                     for (size_t i = 0; i < ids.size(); ++i) {
-                       if (batch->frames[i].needs_review != batch->results[i].needs_review)
-                         catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
-                     }
-                     tx.Commit();
-                   }
-                   if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
-                   if (progress) progress->Add(batch->frames.size());
-                 }));
+      3,
+      tbb::make_filter<void, std::shared_ptr<Batch>>(
+          tbb::filter_mode::serial_in_order,
+          [&](tbb::flow_control& fc) -> std::shared_ptr<Batch> {
+            if (next >= frames.size()) {
+              fc.stop();
+              return nullptr;
+            }
+            CpuTimer timer(&read_cpu);
+            auto batch = std::make_shared<Batch>();
+            const size_t end = std::min(frames.size(), next + options.batch_frames);
+            batch->frames.assign(frames.begin() + next, frames.begin() + end);
+            next = end;
+            batch->rows.reserve(rows_per_batch);
+            {
+              std::lock_guard lock(catalog_mutex);
+              ReadKeypoints2dOfFrames(catalog, batch->frames, &batch->rows);
+            }
+            rows_per_batch = std::max(rows_per_batch, batch->rows.size());
+            std::unordered_map<int64_t, size_t> position;
+            for (size_t i = 0; i < batch->frames.size(); ++i) position[batch->frames[i].id.value] = i;
+            batch->views.resize(batch->frames.size());
+            for (const Keypoints2dRow& row : batch->rows) {
+              const auto f = position.find(row.frame.value);
+              const auto c = camera_index.find(row.camera.value);
+              HR_CHECK(f != position.end(), "keypoints2d row of frame {} outside the batch", row.frame.value);
+              HR_CHECK(c != camera_index.end(), "keypoints2d row of camera {} outside the session", row.camera.value);
+              auto& views = batch->views[f->second];
+              if (views.empty() || views.back().view != c->second) views.push_back({c->second, nullptr, nullptr});
+              if (row.source == KeypointSource::kDetector)
+                views.back().detector = &row.points;
+              else
+                views.back().manual = &row.points;
+            }
+            return batch;
+          }) &
+          tbb::make_filter<std::shared_ptr<Batch>, std::shared_ptr<Batch>>(
+              tbb::filter_mode::parallel,
+              [&](std::shared_ptr<Batch> batch) {
+                batch->results.resize(batch->frames.size());
+                tbb::parallel_for(
+                    tbb::blocked_range<size_t>(0, batch->frames.size()), [&](const tbb::blocked_range<size_t>& range) {
+                      CpuTimer timer(&compute_cpu);
+                      for (size_t i = range.begin(); i != range.end(); ++i)
+                        batch->results[i] =
+                            TriangulateFrame(rig, cameras, batch->views[i], batch->frames[i].index, options.frame);
+                    });
+                return batch;
+              }) &
+          tbb::make_filter<std::shared_ptr<Batch>, void>(
+              tbb::filter_mode::serial_in_order, [&](std::shared_ptr<Batch> batch) {
+                CpuTimer timer(&write_cpu);
+                std::vector<Keypoints3dRow> rows;
+                std::vector<ViewScore> scores;
+                std::vector<frame_id_t> ids;
+                rows.reserve(batch->frames.size());
+                scores.reserve(batch->rows.size());
+                for (size_t i = 0; i < batch->frames.size(); ++i) {
+                  const FrameTriangulation& r = batch->results[i];
+                  Keypoints3dRow row;
+                  row.frame = batch->frames[i].id;
+                  row.joints = r.joints;
+                  row.flags = r.flags;
+                  row.inliers = r.inliers;
+                  row.method = method;
+                  rows.push_back(row);
+                  ids.push_back(row.frame);
+                  for (const ViewScoreResult& s : r.view_scores)
+                    scores.push_back(
+                        {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
+                  ++seq.frames;
+                  seq.joints_measured += r.joints_measured;
+                  seq.joints_review += r.joints_review;
+                  seq.frames_review += r.needs_review;
+                  seq.hypotheses += r.hypotheses;
+                  seq.swaps += r.swapped_views.size();
+                  for (int v : r.swapped_views) {
+                    ++seq.swaps_per_camera[v];
+                    if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
+                      seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
+                  }
+                  for (int j = 0; j < kFrameJoints; ++j) {
+                    if (!(r.flags[j] & kJointMeasured)) continue;
+                    seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
+                    seq.errors.push_back(r.joints[j * 5 + 3]);
+                  }
+                }
+                for (const auto& vk : batch->views)
+                  for (const auto& v : vk) {
+                    seq.rows_2d += v.detector != nullptr;
+                    seq.manual_rows += v.manual != nullptr;
+                  }
+                {
+                  std::lock_guard lock(catalog_mutex);
+                  auto tx = catalog.Begin();
+                  if (!temporal) catalog.PutKeypoints3d(rows);
+                  ReplaceViewScores(catalog, batch->frames, scores);
+                  for (size_t i = 0; i < ids.size(); ++i) {
+                    if (batch->frames[i].needs_review != batch->results[i].needs_review)
+                      catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
+                  }
+                  tx.Commit();
+                }
+                if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
+                if (progress) progress->Add(batch->frames.size());
+              }));
   if (progress) progress->Finish();
 
   nlohmann::json temporal_json = nullptr;
@@ -222,6 +254,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
     std::vector<int64_t> index;
     for (const FrameInfo& f : frames) index.push_back(f.index);
     const TemporalSummary t = ApplyTemporal(index, sequence.fps, options.temporal, &kept_rows);
+    CpuTimer timer(&write_cpu);
     for (size_t b = 0; b < kept_rows.size(); b += options.batch_frames) {
       const size_t n = std::min<size_t>(options.batch_frames, kept_rows.size() - b);
       catalog.PutKeypoints3d(std::span(kept_rows).subspan(b, n));
@@ -251,6 +284,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
       {"error_px", {{"median", Quantile(seq.errors, 0.5)}, {"p95", Quantile(seq.errors, 0.95)}}},
       {"temporal", temporal_json},
       {"seconds", seconds},
+      {"cpu_seconds", {{"read", read_cpu.load()}, {"triangulate", compute_cpu.load()}, {"write", write_cpu.load()}}},
       {"joints_per_second", seconds > 0 ? joints / seconds : 0.0}};
   spdlog::info(
       "{}: {} frames, {}/{} joints measured, {} need review ({} frames), {} swapped views fixed, "

@@ -142,7 +142,7 @@ std::string MediapipeLine(const Keypoints2d& p, int w, int h, const std::string&
 int main(int argc, char** argv) {
   int64_t frames = 5000, import_frames = -1;
   int cameras = 50, threads = 0;
-  bool do_import = true, keep = false;
+  bool do_import = true, do_stage = true, keep = false;
   std::string dir = fs::temp_directory_path().string(), json_path;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -161,6 +161,8 @@ int main(int argc, char** argv) {
       import_frames = std::stoll(next());
     else if (a == "--no-import")
       do_import = false;
+    else if (a == "--no-stage")
+      do_stage = false;
     else if (a == "--threads")
       threads = std::stoi(next());
     else if (a == "--dir")
@@ -229,6 +231,11 @@ int main(int argc, char** argv) {
     }
   }
 
+  if (!do_stage) {
+    if (!json_path.empty()) std::ofstream(json_path) << out.dump(2) << "\n";
+    return 0;
+  }
+
   // 2. The stage on a catalogue.
   const fs::path work = fs::path(dir) / fmt::format("bench_triangulation_{}", frames);
   fs::remove_all(work);
@@ -293,9 +300,13 @@ int main(int argc, char** argv) {
     const nlohmann::json summary = TriangulateSession(catalog, o);
     const double s = Seconds(t0, Clock::now());
     const double cpu = row("handrig-triangulate stage (robust, I/O incl.)", frames * kFrameJoints / s, "joints/s", s);
+    const nlohmann::json& steps = summary["sequences"][0]["cpu_seconds"];
+    std::printf("  stage CPU seconds: read 2D %.2f, triangulate %.2f, write 3D + scores %.2f\n",
+                steps["read"].get<double>(), steps["triangulate"].get<double>(), steps["write"].get<double>());
     out["stage"] = {{"joints_per_s", frames * kFrameJoints / s},
                     {"seconds", s},
                     {"cpu_seconds", cpu},
+                    {"step_cpu_seconds", steps},
                     {"joints_measured", summary["joints_measured"]},
                     {"swapped_views", summary["swapped_views"]},
                     {"median_error_px", summary["sequences"][0]["error_px"]["median"]}};
