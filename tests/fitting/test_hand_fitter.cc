@@ -332,3 +332,49 @@ TEST_CASE("refining the shape on the joint residuals keeps the fit within the no
   CHECK(mpjpe < 0.002);
   CHECK(worst < 0.001);
 }
+
+TEST_CASE("a cold-started frame with a 2-4 cm outlier along the palm normal rarely pulls its finger",
+          "[fitting][robust]") {
+  const HandModel model = MakeStandinModel(Hand::kRight);
+  const CompressedEvaluator eval(model);
+  const auto betas = TrueBetas();
+  std::mt19937 rng(5);
+  const FitOptions options;
+  int pulled = 0, converged = 0;
+  const int trials = 200;
+  for (int trial = 0; trial < trials; ++trial) {
+    const auto truth = test::MakeTruth(model, betas, trial * 0.37, trial * 0.11);
+    HandObservation obs = test::Observe(truth, 0.002, 0.0, rng);
+    // Palm normal from the true wrist and index / pinky MCPs.
+    const double* w = &truth.joints[Index(Joint::kWrist) * 3];
+    const double* im = &truth.joints[Index(Joint::kIndexMcp) * 3];
+    const double* pm = &truth.joints[Index(Joint::kPinkyMcp) * 3];
+    const double a[3] = {im[0] - w[0], im[1] - w[1], im[2] - w[2]};
+    const double b[3] = {pm[0] - w[0], pm[1] - w[1], pm[2] - w[2]};
+    double n[3] = {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+    const double norm = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    // One finger joint above the MCPs (PIP, DIP or tip of any finger, thumb IP or tip), 2, 3 or 4 cm,
+    // to either side of the palm.
+    int joint = 2 + trial % 19;
+    if (joint == Index(Joint::kIndexMcp) || joint == Index(Joint::kMiddleMcp) || joint == Index(Joint::kRingMcp) ||
+        joint == Index(Joint::kPinkyMcp)) {
+      ++joint;
+    }
+    const double offset = (0.02 + 0.01 * ((trial / 19) % 3)) * (trial % 2 ? 1.0 : -1.0);
+    for (int k = 0; k < 3; ++k) obs.joints[joint * 3 + k] += offset * n[k] / norm;
+    const HandFrameFit fit = FitFrame(eval, betas, obs, nullptr, options);
+    converged += fit.converged;
+    double worst = 0;
+    for (int j = 0; j < kJointsPerHand; ++j) {
+      if (j == joint) continue;
+      double d = 0;
+      for (int k = 0; k < 3; ++k) d += std::pow(fit.joints[j * 3 + k] - truth.joints[j * 3 + k], 2);
+      worst = std::max(worst, std::sqrt(d));
+    }
+    pulled += worst > 0.006;
+  }
+  INFO(pulled << " of " << trials << " frames with a good joint more than 6 mm off (12 before cold fits with a joint "
+              << "beyond 10 mm tried every start)");
+  CHECK(converged >= trials - 2);  // a 4 cm outlier can stop a cold fit at the iteration limit
+  CHECK(pulled <= 4);
+}
