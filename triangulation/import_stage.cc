@@ -1,17 +1,25 @@
 #include "triangulation/import_stage.h"
 
+#include <fcntl.h>
 #include <spdlog/spdlog.h>
+#include <tbb/enumerable_thread_specific.h>
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_pipeline.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <array>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
-#include <fstream>
-#include <future>
+#include <cstring>
 #include <map>
 #include <memory>
+#include <mutex>
+#include <string_view>
 #include <unordered_map>
+#include <utility>
 
 #include "core/catalog_keypoints.h"
 #include "core/cli.h"
@@ -54,13 +62,22 @@ namespace {
 // One detection to parse: a per-frame file, a JSON Lines line, or a CSV frame (already parsed).
 struct Unit {
   int camera = 0;
-  std::string file;         // file name (per-frame) or the path of the JSON Lines / CSV file
+  int source = 0;           // index in the sources
   int line = 0;             // JSON Lines / CSV line (0 for per-frame files)
   int64_t name_frame = -1;  // frame index from the file name
-  std::string text;         // JSON Lines: the line
+  size_t file = 0;          // per-frame files: index in the source's frame_files
+  std::string_view text;    // JSON Lines: the line (in its batch's text block)
   bool parsed = false;      // CSV: `view` is ready
   ParsedView view;
   std::string error;
+};
+
+// A batch in flight through the pipeline: read (in order) -> parsed (in parallel) -> checked and stored (in
+// order). Batches are recycled, so their buffers are allocated once per import, not once per detection.
+struct Batch {
+  std::vector<Unit> units;
+  std::vector<std::string> blocks;       // JSON Lines: the batch's lines of each camera (units point into them)
+  std::vector<std::string> file_errors;  // whole files that could not be read (CSV), counted as malformed
 };
 
 enum class Layout { kFrameFiles, kJsonLines, kCsv };
@@ -86,17 +103,97 @@ bool ParseFrameNumber(const std::string& stem, int64_t* out) {
   return true;
 }
 
+// A file descriptor that closes itself.
+class Fd {
+ public:
+  Fd() = default;
+  explicit Fd(int fd) : fd_(fd) {}
+  ~Fd() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  Fd(Fd&& o) noexcept : fd_(std::exchange(o.fd_, -1)) {}
+  Fd& operator=(Fd&& o) noexcept {
+    std::swap(fd_, o.fd_);
+    return *this;
+  }
+  int get() const { return fd_; }
+
+ private:
+  int fd_ = -1;
+};
+
+// Reads the whole file `name` in the folder `dir` into *out (its capacity is reused: no allocation once warm).
+// Plain POSIX calls relative to the folder: no stream objects, no path lookup from the root per file.
+void ReadFileInto(int dir, const char* name, const fs::path& path_for_errors, std::string* out) {
+  Fd fd(::openat(dir, name, O_RDONLY | O_CLOEXEC));
+  if (fd.get() < 0) ThrowInput("{}: cannot open ({})", path_for_errors.string(), std::strerror(errno));
+  out->clear();
+  size_t size = 0;
+  while (true) {
+    if (out->size() < size + 65536) out->resize(std::max(out->capacity(), size + 65536));
+    const ssize_t n = ::read(fd.get(), out->data() + size, out->size() - size);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      ThrowInput("{}: read failed ({})", path_for_errors.string(), std::strerror(errno));
+    }
+    if (n == 0) break;
+    size += static_cast<size_t>(n);
+  }
+  out->resize(size);
+}
+
 std::string ReadWhole(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) ThrowInput("{}: cannot open", path.string());
   std::string s;
-  in.seekg(0, std::ios::end);
-  s.resize(static_cast<size_t>(in.tellg()));
-  in.seekg(0);
-  in.read(s.data(), static_cast<std::streamsize>(s.size()));
-  if (!in) ThrowInput("{}: read failed", path.string());
+  ReadFileInto(AT_FDCWD, path.c_str(), path, &s);
   return s;
 }
+
+// Reads a JSON Lines file in blocks of whole lines; a line cut by a block boundary moves to the next block.
+class LineBlocks {
+ public:
+  explicit LineBlocks(const fs::path& path) : path_(path), fd_(::open(path.c_str(), O_RDONLY | O_CLOEXEC)) {
+    if (fd_.get() < 0) ThrowInput("{}: cannot open ({})", path.string(), std::strerror(errno));
+    ::posix_fadvise(fd_.get(), 0, 0, POSIX_FADV_SEQUENTIAL);
+  }
+  // Replaces *block with the next `lines` lines (fewer at the end of the file; the last may lack its '\n').
+  // Returns false when the file has nothing left.
+  bool Next(int lines, std::string* block) {
+    block->assign(carry_);
+    carry_.clear();
+    int found = 0;
+    size_t scanned = 0, cut = std::string::npos;
+    while (true) {
+      while (found < lines) {
+        const void* nl = std::memchr(block->data() + scanned, '\n', block->size() - scanned);
+        if (!nl) break;
+        scanned = static_cast<const char*>(nl) - block->data() + 1;
+        if (++found == lines) cut = scanned;
+      }
+      if (found == lines || eof_) break;
+      scanned = block->size();
+      block->resize(scanned + kChunk);
+      ssize_t n;
+      do {
+        n = ::read(fd_.get(), block->data() + scanned, kChunk);
+      } while (n < 0 && errno == EINTR);
+      if (n < 0) ThrowInput("{}: read failed ({})", path_.string(), std::strerror(errno));
+      block->resize(scanned + static_cast<size_t>(n));
+      eof_ = n == 0;
+    }
+    if (cut != std::string::npos && cut < block->size()) {
+      carry_.assign(*block, cut);
+      block->resize(cut);
+    }
+    return !block->empty();
+  }
+
+ private:
+  static constexpr size_t kChunk = 128 * 1024;
+  fs::path path_;
+  Fd fd_;
+  std::string carry_;
+  bool eof_ = false;
+};
 
 struct Context {
   const ImportOptions* options;
@@ -111,10 +208,12 @@ struct Context {
   std::vector<TriangulationCamera> tri_cameras;
 };
 
+constexpr int kFormats = static_cast<int>(KeypointFormat::kCsv) + 1;
+
 struct Stats {
   int64_t units = 0, rows = 0, hands = 0, duplicate_labels = 0, dropped_hands = 0, malformed = 0, out_of_range = 0;
   int64_t duplicates = 0, per_landmark_scores = 0, landmarks = 0, deleted = 0;
-  std::map<std::string, int64_t> formats;
+  std::array<int64_t, kFormats> formats{};
   std::vector<std::string> errors;  // the first 100
   int64_t checked_views = 0, inconsistent_views = 0;
   std::vector<int64_t> checked_per_camera, inconsistent_per_camera;
@@ -124,31 +223,37 @@ struct Stats {
 };
 
 std::string Where(const CameraSource& src, const Unit& u) {
-  if (src.layout == Layout::kFrameFiles) return (src.path / u.file).string();
+  if (src.layout == Layout::kFrameFiles) return (src.path / src.frame_files[u.file].second).string();
   return fmt::format("{}:{}", src.path.string(), u.line);
 }
 
+// What a parsing thread keeps between detections.
+struct Worker {
+  JsonDocument doc;
+  std::string text, error;
+};
+
 // Parses the units in parallel (reading per-frame files on the way).
-void ParseUnits(const Context& ctx, const std::vector<CameraSource>& sources, std::vector<Unit>* units,
-                const std::vector<int>& source_of_unit) {
+void ParseUnits(const Context& ctx, const std::vector<CameraSource>& sources, const std::vector<Fd>& dirs,
+                tbb::enumerable_thread_specific<Worker>& workers, std::vector<Unit>* units) {
   tbb::parallel_for(tbb::blocked_range<size_t>(0, units->size(), 16), [&](const tbb::blocked_range<size_t>& r) {
-    JsonDocument doc;
-    std::string text, error;
+    Worker& w = workers.local();
     for (size_t i = r.begin(); i < r.end(); ++i) {
       Unit& u = (*units)[i];
       if (u.parsed) continue;
-      const CameraSource& src = sources[source_of_unit[i]];
+      const CameraSource& src = sources[u.source];
       try {
-        const std::string* json = &u.text;
+        std::string_view json = u.text;
         if (src.layout == Layout::kFrameFiles) {
-          text = ReadWhole(src.path / u.file);
-          json = &text;
+          const std::string& name = src.frame_files[u.file].second;
+          ReadFileInto(dirs[u.source].get(), name.c_str(), src.path / name, &w.text);
+          json = w.text;
         }
-        if (!doc.Parse(*json, &error)) {
-          u.error = fmt::format("{}: {}", Where(src, u), error);
+        if (!w.doc.Parse(json, &w.error)) {
+          u.error = fmt::format("{}: {}", Where(src, u), w.error);
           continue;
         }
-        u.view = ParseDetectionJson(doc, ctx.parse[u.camera]);
+        u.view = ParseDetectionJson(w.doc, ctx.parse[u.camera]);
         u.parsed = true;
       } catch (const InputError& e) {
         u.error = fmt::format("{}: {}", Where(src, u), e.what());
@@ -286,6 +391,15 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   if (options.threads > 0)
     threads = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, options.threads);
 
+  // Per-frame folders, opened once: files are opened relative to them.
+  std::vector<Fd> dirs(sources.size());
+  for (size_t s = 0; s < sources.size(); ++s)
+    if (sources[s].layout == Layout::kFrameFiles) {
+      dirs[s] = Fd(::open(sources[s].path.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC));
+      if (dirs[s].get() < 0) ThrowInput("{}: cannot open ({})", sources[s].path.string(), std::strerror(errno));
+    }
+  tbb::enumerable_thread_specific<Worker> workers;
+
   // The whole import, as a function of whether it stores: strict mode runs it once without storing first.
   auto run = [&](bool store, Stats* stats) {
     stats->checked_per_camera.assign(ctx.cameras.size(), 0);
@@ -296,17 +410,22 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     std::unique_ptr<Progress> progress;
     if (options.progress && store) progress = std::make_unique<Progress>("import " + sequence->name, total, "views");
     bool deleted = false;
+    std::vector<Keypoints2dRow> rows, sorted;
+    std::vector<size_t> row_frame;  // position in ctx.frames of each row
+    std::vector<int> row_camera;    // camera index of each row
 
-    // Batches are parsed in parallel while the previous batch is checked and stored on its own thread.
-    auto store_batch = [&](std::vector<Unit>& units, const std::vector<int>& source_of_unit) {
-      std::vector<Keypoints2dRow> rows;
-      rows.reserve(units.size());
-      std::vector<size_t> row_frame;  // position in ctx.frames of each row
-      std::vector<int> row_camera;    // camera index of each row
-      for (size_t i = 0; i < units.size(); ++i) {
-        Unit& u = units[i];
+    // Checks a parsed batch (frames, duplicates), tests the handedness across views, stores it: in batch order.
+    auto store_batch = [&](Batch& batch) {
+      rows.clear();
+      row_frame.clear();
+      row_camera.clear();
+      for (const std::string& e : batch.file_errors) {
+        ++stats->malformed;
+        stats->Error(e);
+      }
+      for (Unit& u : batch.units) {
         ++stats->units;
-        const CameraSource& src = sources[source_of_unit[i]];
+        const CameraSource& src = sources[u.source];
         if (!u.error.empty()) {
           ++stats->malformed;
           stats->Error(u.error);
@@ -314,9 +433,9 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         }
         // Which frame: by index (file name, "frame" member, or line order) or by timestamp.
         std::optional<size_t> pos;
-        std::string what;
+        int64_t index = -1;
         if (options.match == FrameMatch::kIndex) {
-          int64_t index = u.view.frame ? *u.view.frame : u.name_frame;
+          index = u.view.frame ? *u.view.frame : u.name_frame;
           if (u.view.frame && u.name_frame >= 0 && *u.view.frame != u.name_frame) {
             ++stats->malformed;
             stats->Error(
@@ -326,7 +445,6 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
           if (index < 0) index = u.line - 1;  // JSON Lines without "frame": line n is frame n-1
           const auto it = ctx.frame_of_index.find(index);
           if (it != ctx.frame_of_index.end()) pos = it->second;
-          what = fmt::format("frame {}", index);
         } else {
           if (!u.view.timestamp_s) {
             ++stats->malformed;
@@ -343,10 +461,12 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
               pos = ctx.time_position[cand - ctx.times.begin()];
             }
           }
-          what = fmt::format("timestamp {:.6f} s", t);
         }
         if (!pos) {
           ++stats->out_of_range;
+          const std::string what = options.match == FrameMatch::kIndex
+                                       ? fmt::format("frame {}", index)
+                                       : fmt::format("timestamp {:.6f} s", *u.view.timestamp_s);
           stats->Error(fmt::format("{}: {} is not in sequence '{}' (frames {}..{})", Where(src, u), what,
                                    sequence->name, ctx.frames.front().index, ctx.frames.back().index));
           continue;
@@ -358,18 +478,17 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
           continue;
         }
         seen[u.camera][*pos] = true;
-        ++stats->formats[FormatName(u.view.format)];
+        ++stats->formats[static_cast<int>(u.view.format)];
         stats->hands += u.view.hands;
         stats->duplicate_labels += u.view.duplicate_labels;
         stats->dropped_hands += u.view.dropped_hands;
         stats->per_landmark_scores += u.view.per_landmark_scores;
         stats->landmarks += u.view.hands * kJointsPerHand;
-        Keypoints2dRow row;
+        Keypoints2dRow& row = rows.emplace_back();
         row.frame = ctx.frames[*pos].id;
         row.camera = ctx.cameras[u.camera].id;
         row.source = KeypointSource::kDetector;
         row.points = u.view.points;
-        rows.push_back(row);
         row_frame.push_back(*pos);
         row_camera.push_back(u.camera);
       }
@@ -404,14 +523,14 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         }
       }
       if (store) {
-        std::vector<size_t> order(rows.size());
-        for (size_t i = 0; i < order.size(); ++i) order[i] = i;
-        std::sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+        // Key order (frame, camera) for the catalogue's b-tree: appends instead of page splits in the middle.
+        std::vector<uint32_t> order(rows.size());
+        for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<uint32_t>(i);
+        std::sort(order.begin(), order.end(), [&](uint32_t a, uint32_t b) {
           return rows[a].frame != rows[b].frame ? rows[a].frame < rows[b].frame : rows[a].camera < rows[b].camera;
         });
-        std::vector<Keypoints2dRow> sorted;
-        sorted.reserve(rows.size());
-        for (size_t i : order) sorted.push_back(rows[i]);
+        sorted.resize(rows.size());
+        for (size_t i = 0; i < order.size(); ++i) sorted[i] = rows[order[i]];
         auto tx = catalog.Begin();
         if (!deleted) {
           // Re-importing replaces the detector's rows of the sequence; manual rows are never touched.
@@ -420,117 +539,144 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         }
         catalog.PutKeypoints2d(sorted);
         tx.Commit();
-        stats->rows += static_cast<int64_t>(sorted.size());
-      } else {
-        stats->rows += static_cast<int64_t>(rows.size());
       }
-      if (progress) progress->Add(units.size());
+      stats->rows += static_cast<int64_t>(rows.size());
+      if (progress) progress->Add(static_cast<int64_t>(batch.units.size()));
     };
 
-    std::future<void> pending;
-    auto process = [&](std::vector<Unit>& units_in, const std::vector<int>& sources_in) {
-      auto units = std::make_shared<std::vector<Unit>>(std::move(units_in));
-      auto source_of_unit = std::make_shared<std::vector<int>>(sources_in);
-      ParseUnits(ctx, sources, units.get(), *source_of_unit);
-      if (pending.valid()) pending.get();  // rethrows what the store of the previous batch threw
-      pending = std::async(std::launch::async,
-                           [&store_batch, units, source_of_unit] { store_batch(*units, *source_of_unit); });
+    // Recycled batches: as many as the pipeline has tokens.
+    std::vector<std::unique_ptr<Batch>> all_batches;
+    std::vector<Batch*> free_batches;
+    std::mutex free_mutex;
+    auto take_batch = [&]() -> Batch* {
+      std::lock_guard lock(free_mutex);
+      if (free_batches.empty()) {
+        all_batches.push_back(std::make_unique<Batch>());
+        free_batches.push_back(all_batches.back().get());
+      }
+      Batch* b = free_batches.back();
+      free_batches.pop_back();
+      b->units.clear();
+      b->file_errors.clear();
+      return b;
     };
-    struct Drain {  // an exception on the way out still waits for the store thread
-      std::future<void>* f;
-      ~Drain() {
-        if (f->valid()) f->wait();
-      }
-    } drain{&pending};
+    auto give_batch = [&](Batch* b) {
+      std::lock_guard lock(free_mutex);
+      free_batches.push_back(b);
+    };
 
-    // Per-frame files: all cameras together, frame-major, in batches of frames.
-    {
-      std::vector<std::pair<int64_t, int>> keys;  // (frame index, source)
-      for (size_t s = 0; s < sources.size(); ++s)
-        if (sources[s].layout == Layout::kFrameFiles)
-          for (const auto& f : sources[s].frame_files) keys.push_back({f.first, static_cast<int>(s)});
-      std::vector<size_t> next(sources.size(), 0);
-      std::sort(keys.begin(), keys.end());
-      size_t k = 0;
-      while (k < keys.size()) {
-        std::vector<Unit> units;
-        std::vector<int> source_of_unit;
-        const size_t limit = static_cast<size_t>(options.batch_frames) * std::max<size_t>(1, sources.size());
-        while (k < keys.size() && units.size() < limit) {
-          const int s = keys[k].second;
-          Unit u;
-          u.camera = sources[s].camera;
-          u.name_frame = keys[k].first;
-          u.file = sources[s].frame_files[next[s]++].second;
-          units.push_back(std::move(u));
-          source_of_unit.push_back(s);
-          ++k;
-        }
-        process(units, source_of_unit);
-      }
-    }
-    // JSON Lines: every camera's file read in lockstep, batch_frames lines from each per batch.
-    {
-      std::vector<int> jsonl;
-      std::vector<std::unique_ptr<std::ifstream>> streams;
-      std::vector<int> line_no;
-      for (size_t s = 0; s < sources.size(); ++s) {
-        if (sources[s].layout != Layout::kJsonLines) continue;
-        jsonl.push_back(static_cast<int>(s));
-        streams.push_back(std::make_unique<std::ifstream>(sources[s].path, std::ios::binary));
-        if (!*streams.back()) ThrowInput("{}: cannot open", sources[s].path.string());
-        line_no.push_back(0);
-      }
-      bool more = !jsonl.empty();
-      while (more) {
-        more = false;
-        std::vector<Unit> units;
-        std::vector<int> source_of_unit;
-        for (size_t i = 0; i < jsonl.size(); ++i) {
-          std::string line;
-          for (int n = 0; n < options.batch_frames && std::getline(*streams[i], line); ++n) {
-            ++line_no[i];
-            if (!line.empty() && line.back() == '\r') line.pop_back();
-            if (line.find_first_not_of(" \t") == std::string::npos) continue;
-            Unit u;
-            u.camera = sources[jsonl[i]].camera;
-            u.line = line_no[i];
-            u.text = std::move(line);
-            units.push_back(std::move(u));
-            source_of_unit.push_back(jsonl[i]);
-          }
-          if (*streams[i]) more = true;
-        }
-        if (!units.empty()) process(units, source_of_unit);
-      }
-    }
-    // CSV: one camera at a time (a CSV frame is many lines), in batches of frames.
+    // The input, batch by batch: per-frame files (all cameras together, frame-major), then the JSON Lines files
+    // (in lockstep, batch_frames lines of each), then the CSV files (one at a time).
+    std::vector<std::pair<int64_t, int>> keys;  // per-frame files: (frame index, source)
+    for (size_t s = 0; s < sources.size(); ++s)
+      if (sources[s].layout == Layout::kFrameFiles)
+        for (const auto& f : sources[s].frame_files) keys.push_back({f.first, static_cast<int>(s)});
+    std::sort(keys.begin(), keys.end());
+    std::vector<size_t> next_file(sources.size(), 0);
+    size_t next_key = 0;
+    std::vector<int> jsonl;  // JSON Lines sources
+    std::vector<std::unique_ptr<LineBlocks>> line_blocks;
+    std::vector<int> line_no;
     for (size_t s = 0; s < sources.size(); ++s) {
-      if (sources[s].layout != Layout::kCsv) continue;
-      std::vector<CsvFrame> frames;
-      try {
-        frames = ParseDetectionCsv(ReadWhole(sources[s].path), ctx.parse[sources[s].camera]);
-      } catch (const InputError& e) {
-        ++stats->malformed;
-        stats->Error(fmt::format("{}: {}", sources[s].path.string(), e.what()));
-        continue;
-      }
-      for (size_t b = 0; b < frames.size(); b += options.batch_frames) {
-        std::vector<Unit> units;
-        std::vector<int> source_of_unit;
-        for (size_t f = b; f < std::min(frames.size(), b + options.batch_frames); ++f) {
-          Unit u;
-          u.camera = sources[s].camera;
-          u.line = frames[f].line;
-          u.view = frames[f].view;
-          u.parsed = true;
-          units.push_back(std::move(u));
-          source_of_unit.push_back(static_cast<int>(s));
-        }
-        process(units, source_of_unit);
-      }
+      if (sources[s].layout != Layout::kJsonLines) continue;
+      jsonl.push_back(static_cast<int>(s));
+      line_blocks.push_back(std::make_unique<LineBlocks>(sources[s].path));
+      line_no.push_back(0);
     }
-    if (pending.valid()) pending.get();
+    bool jsonl_more = !jsonl.empty();
+    size_t csv_source = 0;
+    std::vector<CsvFrame> csv_frames;
+    size_t csv_next = 0;
+    const size_t frame_batch = static_cast<size_t>(options.batch_frames) * std::max<size_t>(1, sources.size());
+
+    auto fill = [&](Batch* b) -> bool {
+      if (next_key < keys.size()) {
+        while (next_key < keys.size() && b->units.size() < frame_batch) {
+          const int s = keys[next_key].second;
+          Unit& u = b->units.emplace_back();
+          u.camera = sources[s].camera;
+          u.source = s;
+          u.name_frame = keys[next_key].first;
+          u.file = next_file[s]++;
+          ++next_key;
+        }
+        return true;
+      }
+      while (jsonl_more) {
+        jsonl_more = false;
+        b->blocks.resize(jsonl.size());
+        for (size_t i = 0; i < jsonl.size(); ++i) {
+          std::string& block = b->blocks[i];
+          if (!line_blocks[i]->Next(options.batch_frames, &block)) continue;
+          jsonl_more = true;
+          size_t pos = 0;
+          while (pos < block.size()) {
+            const void* nl = std::memchr(block.data() + pos, '\n', block.size() - pos);
+            const size_t end = nl ? static_cast<const char*>(nl) - block.data() : block.size();
+            std::string_view line(block.data() + pos, end - pos);
+            pos = end + 1;
+            ++line_no[i];
+            if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+            if (line.find_first_not_of(" \t") == std::string_view::npos) continue;
+            Unit& u = b->units.emplace_back();
+            u.camera = sources[jsonl[i]].camera;
+            u.source = jsonl[i];
+            u.line = line_no[i];
+            u.text = line;
+          }
+        }
+        if (!b->units.empty()) return true;
+      }
+      while (csv_source < sources.size()) {
+        const CameraSource& src = sources[csv_source];
+        if (src.layout != Layout::kCsv) {
+          ++csv_source;
+          continue;
+        }
+        if (csv_next == 0 && csv_frames.empty()) {
+          try {
+            csv_frames = ParseDetectionCsv(ReadWhole(src.path), ctx.parse[src.camera]);
+          } catch (const InputError& e) {
+            b->file_errors.push_back(fmt::format("{}: {}", src.path.string(), e.what()));
+            ++csv_source;
+            return true;
+          }
+        }
+        if (csv_next >= csv_frames.size()) {
+          csv_frames.clear();
+          csv_next = 0;
+          ++csv_source;
+          continue;
+        }
+        for (; csv_next < csv_frames.size() && b->units.size() < static_cast<size_t>(options.batch_frames);
+             ++csv_next) {
+          Unit& u = b->units.emplace_back();
+          u.camera = src.camera;
+          u.source = static_cast<int>(csv_source);
+          u.line = csv_frames[csv_next].line;
+          u.view = csv_frames[csv_next].view;
+          u.parsed = true;
+        }
+        return true;
+      }
+      return false;
+    };
+
+    // Reading, parsing (in parallel, several batches at once) and storing (one thread at a time) overlap.
+    tbb::parallel_pipeline(
+        4, tbb::make_filter<void, Batch*>(tbb::filter_mode::serial_in_order, [&](tbb::flow_control& fc) -> Batch* {
+             Batch* b = take_batch();
+             if (fill(b)) return b;
+             give_batch(b);
+             fc.stop();
+             return nullptr;
+           }) & tbb::make_filter<Batch*, Batch*>(tbb::filter_mode::parallel, [&](Batch* b) {
+             ParseUnits(ctx, sources, dirs, workers, &b->units);
+             return b;
+           }) & tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* b) {
+             store_batch(*b);
+             give_batch(b);
+           }));
     if (store && !deleted) {
       auto tx = catalog.Begin();
       stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
@@ -583,6 +729,9 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     confidence_source = stats.per_landmark_scores == 0                 ? "hand score"
                         : stats.per_landmark_scores >= stats.landmarks ? "per-landmark"
                                                                        : "mixed";
+  std::map<std::string, int64_t> formats;
+  for (int f = 0; f < kFormats; ++f)
+    if (stats.formats[f] > 0) formats[FormatName(static_cast<KeypointFormat>(f))] = stats.formats[f];
   std::vector<std::string> layouts;
   for (const auto& s : sources)
     if (std::find(layouts.begin(), layouts.end(), LayoutName(s.layout)) == layouts.end())
@@ -591,7 +740,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
                             {"sequence", sequence->name},
                             {"root", root.string()},
                             {"layouts", layouts},
-                            {"formats", stats.formats},
+                            {"formats", formats},
                             {"cameras_with_detections", sources.size()},
                             {"cameras", ctx.cameras.size()},
                             {"frames", ctx.frames.size()},

@@ -11,7 +11,69 @@ namespace handrig {
 
 namespace {
 constexpr int kMaxDepth = 64;
+
+// Exact powers of ten (every one up to 1e22 is a double).
+constexpr double kPow10[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
+                             1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+
+// A JSON number -?(0|[1-9][0-9]*)(.[0-9]+)?([eE][+-]?[0-9]+)? whose digits make an integer m < 2^53 and whose
+// decimal exponent e has |e| <= 22: then m and 10^|e| are exact doubles and one IEEE multiplication or division
+// gives the correctly rounded value, the same as std::from_chars (Clinger's fast path). That covers what
+// detectors write (7 to 16 significant digits) at a fraction of from_chars' cost. Returns the end of the number,
+// or nullptr for anything else (the caller falls back to from_chars).
+const char* FastNumber(const char* p, const char* end, double* out) {
+  const bool negative = p < end && *p == '-';
+  if (negative) ++p;
+  uint64_t m = 0;
+  int digits = 0, exponent = 0;
+  auto digit = [&](const char* q) { return q < end && *q >= '0' && *q <= '9'; };
+  if (!digit(p)) return nullptr;
+  if (*p == '0') {
+    ++p;
+    if (digit(p)) return nullptr;  // a leading zero: not JSON; from_chars decides what it is
+  } else {
+    while (digit(p)) {
+      if (++digits > 19) return nullptr;
+      m = m * 10 + static_cast<uint64_t>(*p++ - '0');
+    }
+  }
+  if (p < end && *p == '.') {
+    ++p;
+    if (!digit(p)) return nullptr;
+    while (digit(p)) {
+      if (m == 0 && *p == '0') {  // leading zeros of the fraction add no significant digit
+        --exponent;
+        ++p;
+        continue;
+      }
+      if (++digits > 19) return nullptr;
+      m = m * 10 + static_cast<uint64_t>(*p++ - '0');
+      --exponent;
+    }
+  }
+  if (p < end && (*p == 'e' || *p == 'E')) {
+    ++p;
+    const bool minus = p < end && *p == '-';
+    if (p < end && (*p == '-' || *p == '+')) ++p;
+    if (!digit(p)) return nullptr;
+    int e = 0;
+    while (digit(p)) {
+      if (e > 10000) return nullptr;
+      e = e * 10 + (*p++ - '0');
+    }
+    exponent += minus ? -e : e;
+  }
+  if (m > (uint64_t(1) << 53)) return nullptr;
+  double v = static_cast<double>(m);
+  if (m != 0) {
+    if (exponent < -22 || exponent > 22) return nullptr;
+    v = exponent < 0 ? v / kPow10[-exponent] : v * kPow10[exponent];
+  }
+  *out = negative ? -v : v;
+  return p;
 }
+
+}  // namespace
 
 const char* JsonKindName(JsonNode::Kind kind) {
   switch (kind) {
@@ -67,32 +129,35 @@ bool JsonDocument::Parse(std::string_view text, std::string* error) {
 }
 
 bool JsonDocument::StringToken(uint32_t* offset, uint32_t* length) {
-  // At the opening quote.
+  // At the opening quote. Member names and labels are short: a byte loop beats memchr's call overhead.
   ++pos_;
   const size_t start = pos_;
+  const char* data = text_.data();
+  const size_t size = text_.size();
+  size_t i = pos_;
   while (true) {
-    const void* hit = std::memchr(text_.data() + pos_, '"', text_.size() - pos_);
-    if (!hit) {
-      pos_ = text_.size();
+    while (i < size) {
+      const unsigned char ch = static_cast<unsigned char>(data[i]);
+      if (ch == '"' || ch == '\\' || ch < 0x20) break;
+      ++i;
+    }
+    if (i >= size) {
+      pos_ = size;
       return Fail("unterminated string");
     }
-    const size_t quote = static_cast<const char*>(hit) - text_.data();
-    // Count the backslashes before the quote: an odd number escapes it.
-    size_t backslashes = 0;
-    while (quote - backslashes > start && text_[quote - backslashes - 1] == '\\') ++backslashes;
-    if (backslashes % 2 == 0) {
-      for (size_t i = start; i < quote; ++i)
-        if (static_cast<unsigned char>(text_[i]) < 0x20) {
-          pos_ = i;
-          return Fail("control character inside a string");
-        }
-      *offset = static_cast<uint32_t>(start);
-      *length = static_cast<uint32_t>(quote - start);
-      pos_ = quote + 1;
-      return true;
+    const char ch = data[i];
+    if (ch == '"') break;
+    if (ch == '\\') {
+      i += 2;  // the escaped character, whatever it is, is part of the string
+      continue;
     }
-    pos_ = quote + 1;
+    pos_ = i;
+    return Fail("control character inside a string");
   }
+  *offset = static_cast<uint32_t>(start);
+  *length = static_cast<uint32_t>(i - start);
+  pos_ = i + 1;
+  return true;
 }
 
 bool JsonDocument::Value(uint32_t* index, int depth) {
@@ -185,8 +250,12 @@ bool JsonDocument::Value(uint32_t* index, int depth) {
       if (c != '-' && (c < '0' || c > '9')) return Fail("unexpected character");
       double v = 0;
       const char* begin = text_.data() + pos_;
-      const auto [end, ec] = std::from_chars(begin, text_.data() + text_.size(), v);
-      if (ec != std::errc() && ec != std::errc::result_out_of_range) return Fail("invalid number");
+      const char* end = FastNumber(begin, text_.data() + text_.size(), &v);
+      if (!end) {
+        const auto r = std::from_chars(begin, text_.data() + text_.size(), v);
+        if (r.ec != std::errc() && r.ec != std::errc::result_out_of_range) return Fail("invalid number");
+        end = r.ptr;
+      }
       nodes_[*index].kind = JsonNode::kNumber;
       nodes_[*index].number = v;
       nodes_[*index].length = static_cast<uint32_t>(end - begin);

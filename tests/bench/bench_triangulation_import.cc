@@ -5,12 +5,14 @@
 // user and system CPU seconds, the load average, and checks the stored rows against the generated ones.
 //   bench_triangulation_import [--frames N] [--cameras C] [--layouts files,jsonl] [--checks 10,0]
 //                              [--threads T] [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse]
+//                              [--no-parse-only]
 // The full HandDiffuse12.5M scale is `--frames 250000` (JSON Lines only by default: 12.5M per-frame files are
 // not a layout anyone keeps; about 38 GB of JSON plus a 7 GB catalogue; the free space is checked first).
 #include <fmt/format.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
+#include <time.h>
 
 #include <chrono>
 #include <cmath>
@@ -27,6 +29,8 @@
 #include "core/catalog.h"
 #include "core/catalog_keypoints.h"
 #include "triangulation/import_stage.h"
+#include "triangulation/json_scan.h"
+#include "triangulation/keypoint_formats.h"
 
 using namespace handrig;
 namespace fs = std::filesystem;
@@ -46,6 +50,12 @@ CpuTimes Cpu() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
   return {u.ru_utime.tv_sec + 1e-6 * u.ru_utime.tv_usec, u.ru_stime.tv_sec + 1e-6 * u.ru_stime.tv_usec};
+}
+
+double ThreadCpu() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec + 1e-9 * t.tv_nsec;
 }
 
 std::string LoadAverage() {
@@ -113,7 +123,8 @@ std::vector<Keypoints2d> MakeViews(const Rig& rig, int64_t index) {
     for (int h = 0; h < kHands; ++h) {
       if (h == missed) continue;
       bool in_front = true;
-      for (int j = 0; j < kJointsPerHand; ++j) in_front &= cam.ProjectIfInFront(truth[h * kJointsPerHand + j]).has_value();
+      for (int j = 0; j < kJointsPerHand; ++j)
+        in_front &= cam.ProjectIfInFront(truth[h * kJointsPerHand + j]).has_value();
       if (!in_front) continue;
       for (int j = 0; j < kJointsPerHand; ++j) {
         const int joint = h * kJointsPerHand + j;
@@ -143,8 +154,9 @@ void AppendMediapipe(std::string* out, const Keypoints2d& p, const std::string& 
     out->append(first ? "{\"landmark\": [" : ", {\"landmark\": [");
     for (int j = 0; j < kJointsPerHand; ++j) {
       const float* q = &p[(hand * kJointsPerHand + j) * 3];
-      fmt::format_to(std::back_inserter(*out), "{}{{\"x\": {:.7f}, \"y\": {:.7f}, \"z\": -0.0123, \"visibility\": {:.4f}}}",
-                     j ? ", " : "", (q[0] + 0.5) / kWidth, (q[1] + 0.5) / kHeight, q[2]);
+      fmt::format_to(std::back_inserter(*out),
+                     "{}{{\"x\": {:.7f}, \"y\": {:.7f}, \"z\": -0.0123, \"visibility\": {:.4f}}}", j ? ", " : "",
+                     (q[0] + 0.5) / kWidth, (q[1] + 0.5) / kHeight, q[2]);
     }
     out->append("]}");
     first = false;
@@ -153,7 +165,8 @@ void AppendMediapipe(std::string* out, const Keypoints2d& p, const std::string& 
   first = true;
   for (int hand = 0; hand < kHands; ++hand) {
     if (!std::isfinite(p[hand * kJointsPerHand * 3])) continue;
-    fmt::format_to(std::back_inserter(*out), "{}{{\"classification\": [{{\"index\": {}, \"score\": 0.97, \"label\": \"{}\"}}]}}",
+    fmt::format_to(std::back_inserter(*out),
+                   "{}{{\"classification\": [{{\"index\": {}, \"score\": 0.97, \"label\": \"{}\"}}]}}",
                    first ? "" : ", ", hand, hand == 0 ? "Left" : "Right");
     first = false;
   }
@@ -175,7 +188,7 @@ Keypoints2d Expected(const Keypoints2d& p) {
 void Usage(const char* argv0) {
   std::fprintf(stderr,
                "usage: %s [--frames N] [--cameras C] [--layouts files,jsonl] [--checks 10,0] [--threads T]\n"
-               "          [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse]\n",
+               "          [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse] [--no-parse-only]\n",
                argv0);
 }
 
@@ -193,7 +206,7 @@ int main(int argc, char** argv) {
   int64_t frames = 2000;
   int cameras = 50, threads = 0, batch_frames = 0;
   std::string dir = fs::temp_directory_path().string(), json_path, layouts_arg, checks_arg = "10,0";
-  bool keep = false, reuse = false;
+  bool keep = false, reuse = false, parse_only = true;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -219,6 +232,8 @@ int main(int argc, char** argv) {
       dir = next();
     else if (a == "--json")
       json_path = next();
+    else if (a == "--no-parse-only")
+      parse_only = false;
     else if (a == "--keep")
       keep = true;
     else if (a == "--reuse")
@@ -338,7 +353,32 @@ int main(int argc, char** argv) {
   }
   out["mb_per_layout"] = bytes / 1e6;
 
-  // 2. Import into a fresh catalogue (session, calibrated cameras, one sequence) each time.
+  // 2. The parser alone, on one thread, in memory: the first camera's lines, parsed over and over for ~1 s.
+  if (parse_only && fs::exists(lines / (rig.cameras[0].name + ".jsonl"))) {
+    std::ifstream in(lines / (rig.cameras[0].name + ".jsonl"), std::ios::binary);
+    std::vector<std::string> text;
+    for (std::string l; std::getline(in, l) && text.size() < 2000;) text.push_back(l);
+    ParseContext pc;
+    pc.width = kWidth;
+    pc.height = kHeight;
+    JsonDocument doc;
+    std::string error;
+    int64_t parsed = 0;
+    double sum = 0;
+    const double t0 = ThreadCpu();
+    while (ThreadCpu() - t0 < 1.0)
+      for (const auto& l : text) {
+        if (!doc.Parse(l, &error)) throw std::runtime_error(error);
+        sum += ParseDetectionJson(doc, pc).points[0];
+        ++parsed;
+      }
+    const double s = ThreadCpu() - t0;
+    std::printf("%-34s %11.0f views/cpu-s on one thread (%.0f MB/cpu-s)%s\n", "parse only (JSON -> 42x3)", parsed / s,
+                parsed / s * bytes / views / 1e6, std::isnan(sum) ? "" : " ");
+    out["parse_only_views_per_cpu_s"] = parsed / s;
+  }
+
+  // 3. Import into a fresh catalogue (session, calibrated cameras, one sequence) each time.
   std::printf("%-34s %11s %8s %8s %8s %12s  %s\n", "import (Mediapipe JSON)", "views/s", "wall s", "user s", "sys s",
               "views/cpu-s", "load (1/5/15 min)");
   bool all_ok = true;
@@ -414,11 +454,16 @@ int main(int argc, char** argv) {
       std::printf("%-34s %11.0f %8.2f %8.2f %8.2f %12.0f  %s%s\n", label.c_str(), rate, s, user, sys,
                   rows / (user + sys), load.c_str(), ok ? "" : "  ROWS DIFFER FROM THE GENERATED ONES");
       std::fflush(stdout);
-      out[fmt::format("{}{}", layout, check ? "_checked" : "")] = {
-          {"frame_views_per_s", rate}, {"seconds", s},         {"user_s", user},
-          {"sys_s", sys},              {"rows", rows},         {"rows_match", ok},
-          {"load_before", load},       {"check_every", check}, {"batch_frames", o.batch_frames},
-          {"handedness_check", summary["handedness_check"]}};
+      out[fmt::format("{}{}", layout, check ? "_checked" : "")] = {{"frame_views_per_s", rate},
+                                                                   {"seconds", s},
+                                                                   {"user_s", user},
+                                                                   {"sys_s", sys},
+                                                                   {"rows", rows},
+                                                                   {"rows_match", ok},
+                                                                   {"load_before", load},
+                                                                   {"check_every", check},
+                                                                   {"batch_frames", o.batch_frames},
+                                                                   {"handedness_check", summary["handedness_check"]}};
     }
   }
   out["load_end"] = LoadAverage();
