@@ -157,10 +157,6 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   }
   RigCalibrationOptions rig_options = options.rig;
   rig_options.intrinsics.model = ParseLensModel(options.model, "--model");
-  if (rig_options.intrinsics.model != LensModel::kOpenCV5)
-    spdlog::warn("--model {}: stored with its model name, but core's Rig (Catalog::LoadRig) holds only opencv5 "
-                 "cameras; use the exported file with tools that read this model",
-                 options.model);
   const RigCalibration rig = CalibrateRig(board, detections, rig_options);
   std::cout << FormatReport(rig);
 

@@ -4,34 +4,6 @@
 
 namespace handrig {
 
-int NumDistortion(LensModel model) {
-  switch (model) {
-    case LensModel::kOpenCV5: return 5;
-    case LensModel::kRational8: return 8;
-    case LensModel::kFisheye4: return 4;
-  }
-  HR_CHECK(false, "unknown lens model {}", static_cast<int>(model));
-  return 0;
-}
-
-std::string LensModelName(LensModel model) {
-  switch (model) {
-    case LensModel::kOpenCV5: return "opencv5";
-    case LensModel::kRational8: return "opencv8";
-    case LensModel::kFisheye4: return "fisheye4";
-  }
-  HR_CHECK(false, "unknown lens model {}", static_cast<int>(model));
-  return "";
-}
-
-LensModel ParseLensModel(const std::string& name, const std::string& where) {
-  if (name == "opencv5" || name == "pinhole") return LensModel::kOpenCV5;
-  if (name == "opencv8" || name == "rational") return LensModel::kRational8;
-  if (name == "fisheye4" || name == "fisheye") return LensModel::kFisheye4;
-  ThrowInput("{}: lens model '{}' is not one of opencv5 (pinhole), opencv8 (rational), fisheye4 (fisheye)", where,
-             name);
-}
-
 Eigen::Vector2d CalibratedCamera::ProjectInCam(const Eigen::Vector3d& point_in_cam) const {
   HR_CHECK(static_cast<int>(distortion.size()) == NumDistortion(model), "camera {}: {} distortion values for {}",
            name, distortion.size(), LensModelName(model));
@@ -57,15 +29,15 @@ void CalibratedCamera::Check(const std::string& where) const {
 }
 
 Camera ToCoreCamera(const CalibratedCamera& c) {
-  if (c.model != LensModel::kOpenCV5)
-    ThrowInput("camera '{}': model {} cannot be held by the opencv5 camera of core/camera.h", c.name,
-               LensModelName(c.model));
+  HR_CHECK(static_cast<int>(c.distortion.size()) == NumDistortion(c.model), "camera {}: {} distortion values for {}",
+           c.name, c.distortion.size(), LensModelName(c.model));
   Camera out;
   out.name = c.name;
   out.width = c.width;
   out.height = c.height;
   out.intrinsics = c.intrinsics;
-  for (int i = 0; i < 5; ++i) out.distortion[i] = c.distortion[i];
+  out.model = c.model;
+  for (size_t i = 0; i < c.distortion.size(); ++i) out.distortion[i] = c.distortion[i];
   out.cam_from_world = c.cam_from_world;
   return out;
 }
@@ -75,9 +47,9 @@ CalibratedCamera FromCoreCamera(const Camera& c) {
   out.name = c.name;
   out.width = c.width;
   out.height = c.height;
-  out.model = LensModel::kOpenCV5;
+  out.model = c.model;
   out.intrinsics = c.intrinsics;
-  out.distortion.assign(c.distortion.begin(), c.distortion.end());
+  out.distortion.assign(c.distortion.begin(), c.distortion.begin() + NumDistortion(c.model));
   out.cam_from_world = c.cam_from_world;
   return out;
 }

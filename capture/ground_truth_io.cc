@@ -99,7 +99,8 @@ void RegisterGroundTruth(Catalog& catalog, session_id_t session, const fs::path&
     const auto dist = Get<std::vector<double>>(c, "distortion", cameras_path);
     const auto q = Get<std::vector<double>>(c, "cam_from_world_quaternion", cameras_path);
     const auto t = Get<std::vector<double>>(c, "cam_from_world_translation", cameras_path);
-    if (intr.size() != 4 || dist.size() != 5 || q.size() != 4 || t.size() != 3)
+    const int num_dist = NumDistortion(ParseLensModel(p.model, cameras_path.string() + ": camera '" + name + "'"));
+    if (intr.size() != 4 || dist.size() != static_cast<size_t>(num_dist) || q.size() != 4 || t.size() != 3)
       ThrowInput("{}: camera '{}' has parameters of the wrong length", cameras_path.string(), name);
     for (int i = 0; i < 4; ++i) p.intrinsics[i] = intr[i];
     p.distortion = dist;

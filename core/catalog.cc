@@ -364,6 +364,11 @@ void CheckParameters(const CameraParameters& c, const fs::path& path) {
     if (!std::isfinite(v)) ThrowInput("{}: camera {}: distortion is not finite", path.string(), c.camera.value);
   if (!c.cam_from_world.translation.allFinite() || !c.cam_from_world.rotation.coeffs().allFinite())
     ThrowInput("{}: camera {}: pose is not finite", path.string(), c.camera.value);
+  const std::string where = fmt::format("{}: camera {}", path.string(), c.camera.value);
+  const size_t n = static_cast<size_t>(NumDistortion(ParseLensModel(c.model, where)));
+  for (size_t i = n; i < c.distortion.size(); ++i)
+    if (c.distortion[i] != 0.0)
+      ThrowInput("{}: {} distortion values for model {} (it has {})", where, c.distortion.size(), c.model, n);
 }
 }  // namespace
 
@@ -444,6 +449,16 @@ std::vector<CameraParameters> Catalog::CalibrationCameras(calibration_id_t calib
   return out;
 }
 
+CameraParameters ParametersOf(camera_id_t camera, const Camera& c) {
+  CameraParameters p;
+  p.camera = camera;
+  p.model = LensModelName(c.model);
+  p.intrinsics = c.intrinsics;
+  p.distortion.assign(c.distortion.begin(), c.distortion.begin() + NumDistortion(c.model));
+  p.cam_from_world = c.cam_from_world;
+  return p;
+}
+
 Rig Catalog::LoadRig(session_id_t session, std::optional<calibration_id_t> calibration) const {
   if (!calibration) {
     const auto latest = LatestCalibration(session);
@@ -463,7 +478,19 @@ Rig Catalog::LoadRig(session_id_t session, std::optional<calibration_id_t> calib
     c.width = cam.width;
     c.height = cam.height;
     c.intrinsics = it->intrinsics;
-    for (size_t i = 0; i < std::min<size_t>(5, it->distortion.size()); ++i) c.distortion[i] = it->distortion[i];
+    const std::string where = fmt::format("{}: calibration {}, camera '{}'", path_.string(), calibration->value, cam.name);
+    c.model = ParseLensModel(it->model, where);
+    // Trailing zeros beyond the model's count are no distortion (fixed-size arrays written whole); anything
+    // else means the row does not match its model.
+    const size_t n = static_cast<size_t>(NumDistortion(c.model));
+    for (size_t i = 0; i < it->distortion.size(); ++i) {
+      if (i < n) {
+        c.distortion[i] = it->distortion[i];
+      } else if (it->distortion[i] != 0.0) {
+        ThrowInput("{}: {} distortion values stored for model {} (it has {})", where, it->distortion.size(), it->model,
+                   n);
+      }
+    }
     c.cam_from_world = it->cam_from_world;
     rig.cameras.push_back(c);
   }

@@ -74,6 +74,8 @@ struct CameraParameters {
   Rigid3d cam_from_world;
   std::optional<double> rms_px;
 };
+// The stored parameters of a core camera (its model's distortion values only).
+CameraParameters ParametersOf(camera_id_t camera, const Camera& c);
 
 struct RecordingInfo {
   recording_id_t id;

@@ -122,6 +122,10 @@ NpyArray DecodeNpy(const std::string& bytes, const std::string& what) {
   return a;
 }
 
+namespace {
+constexpr time_t kNpzMemberTime = 946684800;  // 2000-01-01T00:00:00Z
+}  // namespace
+
 void WriteNpz(const std::filesystem::path& path, const std::map<std::string, NpyArray>& arrays) {
   const std::filesystem::path tmp = path.string() + ".partial";
   std::filesystem::remove(tmp);
@@ -141,6 +145,8 @@ void WriteNpz(const std::filesystem::path& path, const std::map<std::string, Npy
       ThrowInput("{}: cannot add {} to archive", path.string(), member);
     }
     zip_set_file_compression(zip, idx, ZIP_CM_STORE, 0);
+    // A fixed member time: the same arrays give the same bytes (exports can be compared and checksummed).
+    zip_file_set_mtime(zip, static_cast<zip_uint64_t>(idx), kNpzMemberTime, 0);
   }
   if (zip_close(zip) != 0) {
     const std::string msg = zip_strerror(zip);

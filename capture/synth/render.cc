@@ -75,7 +75,7 @@ cv::Mat RenderHands(const Camera& camera, const RayGrid& rays, const std::vector
     double u0 = 1e9, v0 = 1e9, u1 = -1e9, v1 = -1e9;
     for (const Eigen::Vector3d* p : {&c.a, &c.b}) {
       double pix[2];
-      ProjectInCamera(camera.intrinsics.data(), camera.distortion.data(), p->data(), pix);
+      ProjectWithModel(camera.model, camera.intrinsics.data(), camera.distortion.data(), p->data(), pix);
       u0 = std::min(u0, pix[0]);
       u1 = std::max(u1, pix[0]);
       v0 = std::min(v0, pix[1]);
@@ -189,7 +189,7 @@ cv::Mat RenderBoard(const Camera& camera, const RayGrid& rays, const CharucoPatt
         break;
       }
       double pix[2];
-      ProjectInCamera(camera.intrinsics.data(), camera.distortion.data(), in_cam.data(), pix);
+      ProjectWithModel(camera.model, camera.intrinsics.data(), camera.distortion.data(), in_cam.data(), pix);
       u0 = std::min(u0, pix[0]);
       u1 = std::max(u1, pix[0]);
       v0 = std::min(v0, pix[1]);

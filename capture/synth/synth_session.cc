@@ -106,9 +106,9 @@ nlohmann::json CameraJson(const Camera& c) {
   return {{"name", c.name},
           {"width", c.width},
           {"height", c.height},
-          {"model", "opencv5"},
+          {"model", LensModelName(c.model)},
           {"intrinsics", {c.intrinsics[0], c.intrinsics[1], c.intrinsics[2], c.intrinsics[3]}},
-          {"distortion", {c.distortion[0], c.distortion[1], c.distortion[2], c.distortion[3], c.distortion[4]}},
+          {"distortion", std::vector<double>(c.distortion.begin(), c.distortion.begin() + NumDistortion(c.model))},
           {"cam_from_world_quaternion", {q.w(), q.x(), q.y(), q.z()}},
           {"cam_from_world_translation", {t.x(), t.y(), t.z()}},
           {"cam_from_world_rotation_vector", {rvec.x(), rvec.y(), rvec.z()}}};

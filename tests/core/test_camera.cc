@@ -77,3 +77,48 @@ TEST_CASE("camera and rig checks name the camera at fault", "[camera]") {
   rig.cameras[1] = TestCamera();
   CHECK_THROWS_WITH(rig.Check(), Catch::Contains("twice"));
 }
+
+TEST_CASE("every lens model projects and undistorts consistently", "[camera]") {
+  struct Case {
+    LensModel model;
+    std::array<double, kMaxDistortion> d;
+  };
+  const Case cases[] = {
+      {LensModel::kOpenCV5, {-0.12, 0.05, 0.0008, -0.0005, -0.01}},
+      {LensModel::kRational8, {0.4, -0.1, 0.0007, -0.0004, 0.02, 0.5, -0.05, 0.01}},
+      {LensModel::kFisheye4, {-0.03, 0.004, -0.001, 0.0002}},
+  };
+  for (const Case& c : cases) {
+    INFO(LensModelName(c.model));
+    Camera cam = TestCamera();
+    cam.model = c.model;
+    cam.distortion = c.d;
+    REQUIRE_NOTHROW(cam.Check());
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> u(-0.3, 0.3);
+    double worst_ray = 0, worst_px = 0;
+    for (int i = 0; i < 300; ++i) {
+      const Eigen::Vector3d in_cam(u(rng), u(rng), 1.0);
+      const Eigen::Vector3d p = cam.cam_from_world.Inverse() * in_cam;
+      const Eigen::Vector2d px = cam.Project(p);
+      worst_ray = std::max(worst_ray, (cam.PixelToNormalized(px) - in_cam.hnormalized()).norm());
+      worst_px = std::max(worst_px, (cam.NormalizedToPixel(in_cam.hnormalized()) - px).norm());
+    }
+    CHECK(worst_ray < 1e-9);
+    CHECK(worst_px < 1e-9);
+    // The model matters: the same values read as another model project elsewhere.
+    Camera other = cam;
+    other.model = c.model == LensModel::kFisheye4 ? LensModel::kOpenCV5 : LensModel::kFisheye4;
+    for (int i = NumDistortion(other.model); i < kMaxDistortion; ++i) other.distortion[i] = 0;
+    const Eigen::Vector3d corner = cam.cam_from_world.Inverse() * Eigen::Vector3d(0.3, 0.25, 1.0);
+    CHECK((other.Project(corner) - cam.Project(corner)).norm() > 1.0);
+  }
+}
+
+TEST_CASE("a distortion value beyond the model's count is refused", "[camera]") {
+  Camera cam = TestCamera();
+  cam.model = LensModel::kFisheye4;
+  cam.distortion = {0.01, 0.0, 0.0, 0.0, 0.02};
+  CHECK_THROWS_WITH(cam.Check(), Catch::Contains("cam00") && Catch::Contains("fisheye4"));
+  CHECK_THROWS_WITH(ParseLensModel("kannala", "rig.toml"), Catch::Contains("rig.toml") && Catch::Contains("kannala"));
+}

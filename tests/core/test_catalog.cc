@@ -151,6 +151,49 @@ TEST_CASE("calibrations are versioned and load as a rig", "[catalog]") {
   CHECK(catalog.Calibrations(small.session).size() == 2);
 }
 
+TEST_CASE("a calibration's lens model reaches the rig, and a mismatched row is refused", "[catalog]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  std::vector<CameraParameters> params;
+  for (size_t i = 0; i < small.cameras.size(); ++i) {
+    Camera c;
+    c.name = "x";
+    c.intrinsics = {500, 501, 320, 240};
+    c.model = i == 0 ? LensModel::kRational8 : i == 1 ? LensModel::kFisheye4 : LensModel::kOpenCV5;
+    c.distortion = {0.1, -0.01, 0.001, 0.002, 0.003, 0.2, -0.02, 0.004};
+    for (int k = NumDistortion(c.model); k < kMaxDistortion; ++k) c.distortion[k] = 0;
+    c.cam_from_world = Rigid3d::FromRotationVector({0.1, 0.2, -0.1}, {0.1, 0.2, 1.0 + i});
+    params.push_back(ParametersOf(small.cameras[i], c));
+  }
+  CHECK(params[0].distortion.size() == 8);
+  CHECK(params[1].distortion.size() == 4);
+  const auto good = catalog.AddCalibration({calibration_id_t(), small.session, 0, "test", 0.3, "", "{}"}, params);
+  const Rig rig = catalog.LoadRig(small.session, good);
+  CHECK(rig.cameras[0].model == LensModel::kRational8);
+  CHECK(rig.cameras[0].distortion[7] == 0.004);
+  CHECK(rig.cameras[1].model == LensModel::kFisheye4);
+  CHECK(rig.cameras[1].distortion[3] == 0.002);
+  CHECK(rig.cameras[1].distortion[4] == 0.0);
+  CHECK(rig.cameras[2].model == LensModel::kOpenCV5);
+  CHECK(rig.cameras[2].distortion[4] == 0.003);
+  // The writer refuses values its model cannot hold, and stores nothing of that calibration.
+  auto bad = params;
+  bad[1].distortion = {0.1, -0.01, 0.001, 0.002, 0.003};  // five values labelled fisheye4
+  CHECK_THROWS_WITH(catalog.AddCalibration({calibration_id_t(), small.session, 0, "test", 0.3, "", "{}"}, bad),
+                    Catch::Contains("c.db") && Catch::Contains("fisheye4") && Catch::Contains("5 distortion values"));
+  bad = params;
+  bad[2].model = "kannala";
+  CHECK_THROWS_WITH(catalog.AddCalibration({calibration_id_t(), small.session, 0, "test", 0.3, "", "{}"}, bad),
+                    Catch::Contains("kannala"));
+  CHECK(catalog.Calibrations(small.session).size() == 1);
+  // A row damaged behind the catalogue's back is refused when loaded, naming the file, calibration and camera.
+  REQUIRE(sqlite3_exec(catalog.handle(), "UPDATE camera_parameters SET model = 'fisheye4' WHERE model = 'opencv8'",
+                       nullptr, nullptr, nullptr) == SQLITE_OK);
+  CHECK_THROWS_WITH(catalog.LoadRig(small.session, good),
+                    Catch::Contains("c.db") && Catch::Contains("fisheye4") && Catch::Contains("8 distortion values"));
+}
+
 TEST_CASE("3D joints, view scores, fits, annotations and ground truth round trip", "[catalog]") {
   test::TempDir dir;
   Catalog catalog(dir / "c.db", OpenMode::kCreate);

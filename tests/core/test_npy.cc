@@ -1,5 +1,9 @@
 #include <catch2/catch.hpp>
 
+#include <chrono>
+#include <fstream>
+#include <thread>
+
 #include "core/error.h"
 #include "core/npy.h"
 #include "tests/test_util.h"
@@ -41,6 +45,23 @@ TEST_CASE("npz archives round trip and load in numpy", "[npy]") {
   INFO(out);
   CHECK(rc == 0);
   CHECK(out.find("10.0 float32 42") != std::string::npos);
+}
+
+TEST_CASE("the same arrays written twice give the same bytes", "[npy]") {
+  test::TempDir dir;
+  const std::map<std::string, NpyArray> arrays = {{"x", NpyArray::Float32({2, 2}, {1, 2, 3, 4})},
+                                                  {"n", NpyArray::Int64({1}, {42})}};
+  WriteNpz(dir / "a.npz", arrays);
+  // Member times are DOS times with a 2-second step: wait long enough to see a clock-stamped one differ.
+  std::this_thread::sleep_for(std::chrono::milliseconds(2100));
+  WriteNpz(dir / "b.npz", arrays);
+  auto slurp = [](const std::filesystem::path& p) {
+    std::ifstream in(p, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  const std::string a = slurp(dir / "a.npz");
+  CHECK(!a.empty());
+  CHECK(a == slurp(dir / "b.npz"));
 }
 
 TEST_CASE("an npz written by numpy reads back", "[npy]") {

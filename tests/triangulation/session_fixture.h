@@ -37,12 +37,7 @@ inline SyntheticSession MakeSyntheticSession(Catalog& catalog, const std::string
     info.height = cam.height;
     info.backend = "synthetic";
     s.cameras.push_back(catalog.AddCamera(info));
-    CameraParameters p;
-    p.camera = s.cameras.back();
-    p.intrinsics = cam.intrinsics;
-    p.distortion.assign(cam.distortion.begin(), cam.distortion.end());
-    p.cam_from_world = cam.cam_from_world;
-    params.push_back(p);
+    params.push_back(ParametersOf(s.cameras.back(), cam));
   }
   CalibrationInfo calib;
   calib.session = s.session;
