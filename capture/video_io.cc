@@ -13,6 +13,7 @@ extern "C" {
 
 #include <opencv2/imgproc.hpp>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -101,7 +102,10 @@ struct VideoWriter::Impl {
       codec->pix_fmt = options.channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_0RGB32;  // 0RGB32 = bgr0 in memory
       codec->level = options.ffv1_level;
       if (options.ffv1_level >= 3) {
-        codec->slices = options.ffv1_slices;
+        // libav's FFV1 splits frames wider than 352 or taller than 288 into at least 2 x 2 slices and refuses
+        // fewer ("Unsupported number 1 of slices"): ask for the smallest count it accepts there.
+        const bool large = options.width > 352 || options.height > 288;
+        codec->slices = large ? std::max(options.ffv1_slices, 4) : options.ffv1_slices;
         av_dict_set(&codec_opts, "slicecrc", options.ffv1_slicecrc ? "1" : "0", 0);
       }
       av_dict_set(&codec_opts, "context", options.ffv1_context ? "1" : "0", 0);
