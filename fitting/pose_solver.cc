@@ -78,8 +78,8 @@ class PoseLinearizer {
     return std::isfinite(total);
   }
 
-  // Cost, gradient g = Jᵀf and H = JᵀJ of the robustified residuals (Ceres' Corrector) at x. `structured`:
-  // H has the block-arrow structure (no joint couples two fingers; full pose, not PCA).
+  // Cost, gradient g = Jᵀf and H = JᵀJ (upper triangle) of the robustified residuals (Ceres' Corrector) at x.
+  // `structured`: H has the block-arrow structure (no joint couples two fingers; full pose, not PCA).
   bool Linearize(const double* x, double* cost, Vec* g, Mat* H, bool* structured) {
     double pose[kPoseParams], joints[kModelCoords];
     ExpandPose(p_, x, pose);
@@ -98,31 +98,37 @@ class PoseLinearizer {
         r[a] = scale * (joints[j * 3 + a] - p_.observed[j * 3 + a]);
         s += r[a] * r[a];
       }
-      // dr/dx (3 x P) in the solver's parameters.
+      // dr/dx (3 x n) over the n columns this joint depends on (θg, its ancestors' rotations and the
+      // translation), found from the Jacobian's non-zeros. Without PCA x and the pose share columns.
       double J[3][kMaxParams];
-      for (int a = 0; a < 3; ++a) {
-        const double* src = d_pose_.data() + static_cast<size_t>(j * 3 + a) * kPoseParams;
-        for (int c = 0; c < 3; ++c) J[a][c] = scale * src[c];
-        for (int c = 0; c < 3; ++c) J[a][3 + L + c] = scale * src[3 + kHandPoseDims + c];
-        if (p_.components == nullptr) {
-          for (int c = 0; c < kHandPoseDims; ++c) J[a][3 + c] = scale * src[3 + c];
-        } else {
-          for (int c = 0; c < L; ++c) {
-            double v = 0;
-            const double* comp = p_.components + c * kHandPoseDims;
-            for (int d = 0; d < kHandPoseDims; ++d) v += src[3 + d] * comp[d];
-            J[a][3 + c] = scale * v;
-          }
-        }
-      }
-      // The columns this joint depends on: θg, its ancestors' rotations and the translation.
       int cols[kMaxParams], n = 0, finger = -1;
-      for (int c = 0; c < P; ++c) {
-        if (J[0][c] == 0.0 && J[1][c] == 0.0 && J[2][c] == 0.0) continue;
+      const double* src[3];
+      for (int a = 0; a < 3; ++a) src[a] = d_pose_.data() + static_cast<size_t>(j * 3 + a) * kPoseParams;
+      auto keep = [&](int c, double v0, double v1, double v2) {
+        if (v0 == 0.0 && v1 == 0.0 && v2 == 0.0) return;
+        J[0][n] = scale * v0;
+        J[1][n] = scale * v1;
+        J[2][n] = scale * v2;
         cols[n++] = c;
         const int f = FingerOfColumn(c);
         if (f >= 0 && finger >= 0 && f != finger) *structured = false;
         if (f >= 0) finger = f;
+      };
+      if (p_.components == nullptr) {
+        for (int c = 0; c < kPoseParams; ++c) keep(c, src[0][c], src[1][c], src[2][c]);
+      } else {
+        for (int c = 0; c < 3; ++c) keep(c, src[0][c], src[1][c], src[2][c]);
+        for (int c = 0; c < L; ++c) {
+          const double* comp = p_.components + c * kHandPoseDims;
+          double v[3] = {0, 0, 0};
+          for (int a = 0; a < 3; ++a) {
+            for (int d = 0; d < kHandPoseDims; ++d) v[a] += src[a][3 + d] * comp[d];
+          }
+          keep(3 + c, v[0], v[1], v[2]);
+        }
+        for (int c = 0; c < 3; ++c) {
+          keep(3 + L + c, src[0][3 + kHandPoseDims + c], src[1][3 + kHandPoseDims + c], src[2][3 + kHandPoseDims + c]);
+        }
       }
       double rho[3];
       EvaluateRobustLoss(p_.loss, p_.loss_scale, s, rho);
@@ -139,9 +145,8 @@ class PoseLinearizer {
       }
       double Jc[3][kMaxParams];
       for (int u = 0; u < n; ++u) {
-        const int c = cols[u];
-        const double rtj = r[0] * J[0][c] + r[1] * J[1][c] + r[2] * J[2][c];
-        for (int a = 0; a < 3; ++a) Jc[a][u] = sqrt_rho1 * (J[a][c] - alpha_sq_norm * r[a] * rtj);
+        const double rtj = r[0] * J[0][u] + r[1] * J[1][u] + r[2] * J[2][u];
+        for (int a = 0; a < 3; ++a) Jc[a][u] = sqrt_rho1 * (J[a][u] - alpha_sq_norm * r[a] * rtj);
       }
       double rc[3];
       for (int a = 0; a < 3; ++a) rc[a] = residual_scaling * r[a];
@@ -175,9 +180,6 @@ class PoseLinearizer {
           }
         }
       }
-    }
-    for (int c = 0; c < P; ++c) {
-      for (int r = c + 1; r < P; ++r) (*H)(r, c) = (*H)(c, r);
     }
     *cost = total;
     return std::isfinite(total) && g->allFinite() && H->allFinite();
@@ -231,8 +233,8 @@ bool SolveSpd(const Mat& lhs, const Vec& rhs, bool structured, Vec* y) {
     for (int v = 0; v < kBorder; ++v) C.col(v) = lhs.block<kFingerCols, 1>(c0, kBorderCols[v]);
     coupling[f] = factors[f].solve(C);
     solved[f] = factors[f].solve(rhs.segment<kFingerCols>(c0));
-    S.noalias() -= C.transpose() * coupling[f];
-    sb.noalias() -= C.transpose() * solved[f];
+    S.noalias() -= C.transpose().lazyProduct(coupling[f]);
+    sb.noalias() -= C.transpose().lazyProduct(solved[f]);
   }
   const Eigen::LLT<M6> border(S);
   if (border.info() != Eigen::Success) return false;
@@ -302,8 +304,11 @@ PoseSolverSummary SolvePose(const PoseProblem& problem, const PoseSolverOptions&
   summary.dense_fallback = problem.components == nullptr && !structured;
   scaling.resize(P);
   for (int c = 0; c < P; ++c) scaling[c] = 1.0 / (1.0 + std::sqrt(H(c, c)));
-  auto scale = [&] {
-    Hs = scaling.asDiagonal() * H * scaling.asDiagonal();
+  auto scale = [&] {  // the normal equations of the column-scaled Jacobian J·diag(scaling), full from H's upper
+    Hs.resize(P, P);
+    for (int c = 0; c < P; ++c) {
+      for (int r = 0; r <= c; ++r) Hs(r, c) = Hs(c, r) = scaling[r] * H(r, c) * scaling[c];
+    }
     gs = scaling.cwiseProduct(g);
   };
   scale();

@@ -1,6 +1,8 @@
 // Fitting speed: per hand-frame fit time, warm-started from the previous frame, one core, compressed
 // model vs the full-mesh reference and their ratio, through the default LM solver and through ceres::Solve.
-// Usage: bench_fitting_speed [--frames N] [--mesh-frames N] [--json PATH]
+// Each row is the best (lowest CPU time) of --repeats runs, the rows interleaved, so that a loaded machine
+// disturbs the ratio less. Usage: bench_fitting_speed [--frames N] [--mesh-frames N] [--repeats N] [--json PATH]
+#include <algorithm>
 #include <chrono>
 #include <ctime>
 #include <cstdio>
@@ -73,10 +75,12 @@ Timing Run(const HandEvaluator& eval, const HandModel& model, const std::vector<
 int main(int argc, char** argv) {
   int frames = 600;
   int mesh_frames = 40;
+  int repeats = 3;
   std::string json_path;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--frames") && i + 1 < argc) frames = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--mesh-frames") && i + 1 < argc) mesh_frames = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--repeats") && i + 1 < argc) repeats = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--json") && i + 1 < argc) json_path = argv[++i];
   }
   const HandModel model = MakeStandinModel(Hand::kRight);
@@ -84,16 +88,22 @@ int main(int argc, char** argv) {
   const MeshEvaluator mesh(MakeStandinMesh(Hand::kRight));
   const std::vector<double> betas = {0.8, -0.5, 0.3, 0.2, -0.4, 0.1, 0.6, -0.2, 0.3, 0.0};
   // Every row through the same solver as its partner: the ratio measures the model evaluation only.
-  const Timing c_warm = Run(compressed, model, betas, frames, true, "lm");
-  const Timing c_cold = Run(compressed, model, betas, frames / 4, false, "lm");
-  const Timing m_warm = Run(mesh, model, betas, mesh_frames, true, "lm");
-  const Timing cc_warm = Run(compressed, model, betas, frames, true, "ceres");
-  const Timing cc_cold = Run(compressed, model, betas, frames / 4, false, "ceres");
-  const Timing mc_warm = Run(mesh, model, betas, mesh_frames, true, "ceres");
-  const Timing t_warm = Run(compressed, model, betas, frames, true, "tiny");
+  Timing c_warm, c_cold, m_warm, cc_warm, cc_cold, mc_warm, t_warm;
+  auto best = [](Timing* kept, const Timing& t) {
+    if (kept->frames == 0 || t.cpu_ms_per_frame < kept->cpu_ms_per_frame) *kept = t;
+  };
+  for (int r = 0; r < repeats; ++r) {
+    best(&c_warm, Run(compressed, model, betas, frames, true, "lm"));
+    best(&c_cold, Run(compressed, model, betas, frames / 4, false, "lm"));
+    best(&m_warm, Run(mesh, model, betas, mesh_frames, true, "lm"));
+    best(&cc_warm, Run(compressed, model, betas, frames, true, "ceres"));
+    best(&cc_cold, Run(compressed, model, betas, frames / 4, false, "ceres"));
+    best(&mc_warm, Run(mesh, model, betas, mesh_frames, true, "ceres"));
+    best(&t_warm, Run(compressed, model, betas, frames, true, "tiny"));
+  }
   const double ratio = m_warm.cpu_ms_per_frame / c_warm.cpu_ms_per_frame;
   const double ratio_ceres = mc_warm.cpu_ms_per_frame / cc_warm.cpu_ms_per_frame;
-  std::printf("fitting speed (one core, 2 mm noise, 21 joints, beta fixed, stand-in model)\n");
+  std::printf("fitting speed (one core, 2 mm noise, 21 joints, beta fixed, stand-in model; best of %d)\n", repeats);
   std::printf("%-34s %8s %10s %10s %8s %10s %9s\n", "fitter", "frames", "cpu ms/hf", "wall ms/hf", "iters", "converged",
               "mpjpe mm");
   auto row = [](const char* name, const Timing& t) {
@@ -121,6 +131,7 @@ int main(int argc, char** argv) {
     };
     const nlohmann::json j = {{"benchmark", "fitting_speed"},
                               {"solver", "lm"},
+                              {"repeats", repeats},
                               {"compressed_warm", to_json(c_warm)},
                               {"compressed_cold", to_json(c_cold)},
                               {"mesh_warm", to_json(m_warm)},
