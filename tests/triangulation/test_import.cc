@@ -1,8 +1,10 @@
 #include <catch2/catch.hpp>
+#include <charconv>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <random>
 
 #include "core/catalog.h"
 #include "core/catalog_keypoints.h"
@@ -10,6 +12,7 @@
 #include "tests/triangulation/detection_writers.h"
 #include "tests/triangulation/session_fixture.h"
 #include "triangulation/import_stage.h"
+#include "triangulation/json_scan.h"
 
 namespace handrig {
 namespace {
@@ -123,6 +126,83 @@ TEST_CASE("import: Mediapipe legacy, Tasks, OpenPose, CSV and JSON Lines give id
   int imports = 0;
   for (const auto& r : catalog.Runs()) imports += r.stage == "import";
   CHECK(imports == 5);
+}
+
+TEST_CASE("import: JSON numbers are read exactly as std::from_chars reads them", "[import]") {
+  // The fast path (short mantissas, small exponents) and the fallback must agree bit for bit.
+  std::vector<std::string> numbers = {"0",
+                                      "-0",
+                                      "1",
+                                      "-1",
+                                      "0.5",
+                                      "0.4567891",
+                                      "1920",
+                                      "1e3",
+                                      "1E-3",
+                                      "2.5e+2",
+                                      "0.0000001",
+                                      "123456789012345678",
+                                      "9007199254740993",
+                                      "0.30000000000000004",
+                                      "1.7976931348623157e308",
+                                      "4.9e-324",
+                                      "1e23",
+                                      "1e-23",
+                                      "0.1234567890123456789",
+                                      "-12.75e-5",
+                                      "0.00"};
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<double> u(-2, 2);
+  for (int i = 0; i < 2000; ++i) {
+    numbers.push_back(fmt::format("{:.7f}", u(rng)));
+    numbers.push_back(fmt::format("{:.17g}", u(rng)));
+    numbers.push_back(fmt::format("{:.4e}", u(rng) * 1e6));
+  }
+  JsonDocument doc;
+  std::string error;
+  for (const auto& n : numbers) {
+    INFO(n);
+    const std::string text = "[" + n + "]";
+    REQUIRE(doc.Parse(text, &error));
+    double want = 0;
+    std::from_chars(n.data(), n.data() + n.size(), want);
+    const double got = doc.node(doc.root().first).number;
+    CHECK(std::memcmp(&got, &want, sizeof(double)) == 0);
+  }
+  for (const char* bad : {"[-]", "[1e]", "[.5]", "[1.5e+]", "[--1]"}) {
+    INFO(bad);
+    CHECK_FALSE(doc.Parse(bad, &error));
+  }
+}
+
+TEST_CASE("import: JSON Lines blocks: lines longer than a read, CRLF, blank lines, no final newline", "[import]") {
+  Fixture fx(4, 8);
+  const auto& s = fx.s;
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  fs::create_directories(fx.dir / "jsonl");
+  for (size_t c = 0; c < s.cameras.size(); ++c) {
+    std::string jsonl;
+    for (size_t f = 0; f < s.frames.size(); ++f) {
+      std::string line = test::MediapipeJson(s.views[f][c].points, w, h, false, true, fmt::format("\"frame\": {}", f));
+      std::erase(line, '\n');
+      // Whitespace padding of 40 to 300 kB: lines that span several of the reader's blocks.
+      line.insert(1, std::string(40000 + 37000 * ((f + c) % 8), ' '));
+      jsonl += line + (f % 3 == 1 ? "\r\n" : "\n");
+      if (f == 4) jsonl += "\n  \n";
+    }
+    jsonl.pop_back();  // the last line has no newline
+    test::WriteFile(fx.dir / "jsonl" / (fx.cam(c).name + ".jsonl"), jsonl);
+  }
+  for (const char* batch : {"1", "3", "256"}) {
+    INFO(batch);
+    const auto summary = fx.dir / "s.json";
+    REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "jsonl").string(), "--session", "imp",
+                    "--batch-frames", batch, "--summary-json", summary.string()}) == 0);
+    const auto j = ReadJson(summary);
+    CHECK(j["malformed"] == 0);
+    CHECK(j["detections"] == s.frames.size() * s.cameras.size());
+    fx.CheckRowsMatch(fx.Rows());
+  }
 }
 
 TEST_CASE("import: mirrored handedness, hand-score fallback and the cross-view handedness check", "[import]") {
