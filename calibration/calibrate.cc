@@ -72,6 +72,80 @@ CameraParameters ToParameters(const CalibratedCamera& c, camera_id_t id) {
   return p;
 }
 
+// Where a calibration is stored: the session (found or created), the cameras' ids (created for a new session
+// or, with `add_cameras`, for any camera the session lacks) and the new calibration version. Runs inside the
+// caller's transaction.
+struct StoreTarget {
+  std::string session;       // name
+  std::string source;        // SessionInfo::source of a new session
+  std::string backend;       // CameraInfo::backend of a new camera
+  bool add_cameras = false;  // true: a camera the existing session lacks is added; false: refused
+  std::string where;         // what the cameras came from, for messages
+  std::string method;        // CalibrationInfo::method
+  std::string options_json;
+};
+struct StoredCalibration {
+  session_id_t session;
+  calibration_id_t id;
+  int version = 0;
+  size_t cameras = 0;
+};
+
+StoredCalibration StoreCalibration(Catalog& catalog, const StoreTarget& target,
+                                   const std::vector<CalibratedCamera>& cameras, std::optional<double> rms_px) {
+  const auto existing = catalog.FindSession(target.session);
+  StoredCalibration out;
+  if (existing) {
+    out.session = existing->id;
+  } else {
+    SessionInfo s;
+    s.name = target.session;
+    s.source = target.source;
+    s.options_json = target.options_json;
+    out.session = catalog.AddSession(s);
+  }
+  const auto cams = catalog.Cameras(out.session);
+  std::vector<CameraParameters> params;
+  for (const auto& c : cameras) {
+    auto it = std::find_if(cams.begin(), cams.end(), [&](const CameraInfo& x) { return x.name == c.name; });
+    camera_id_t id;
+    if (it == cams.end()) {
+      if (existing && !target.add_cameras)
+        ThrowInput("{}: camera '{}' is not a camera of session '{}'", target.where, c.name, target.session);
+      CheckName(c.name, target.where + ": camera name");
+      CameraInfo info;
+      info.session = out.session;
+      info.name = c.name;
+      info.width = c.width;
+      info.height = c.height;
+      info.backend = target.backend;
+      id = catalog.AddCamera(info);
+    } else {
+      if (it->width != c.width || it->height != c.height)
+        ThrowInput("{}: camera '{}' is {}x{} there, {}x{} in session '{}' of {}", target.where, c.name, c.width,
+                   c.height, it->width, it->height, target.session, catalog.path().string());
+      id = it->id;
+    }
+    params.push_back(ToParameters(c, id));
+  }
+  if (existing) {
+    for (const auto& c : cams)
+      if (std::none_of(cameras.begin(), cameras.end(), [&](const CalibratedCamera& x) { return x.name == c.name; }))
+        spdlog::warn("{}: session camera '{}' is not calibrated there; stages that load the rig will refuse it",
+                     target.where, c.name);
+  }
+  CalibrationInfo info;
+  info.session = out.session;
+  info.method = target.method;
+  info.rms_px = rms_px;
+  info.options_json = target.options_json;
+  out.id = catalog.AddCalibration(info, params);
+  for (const auto& c : catalog.Calibrations(out.session))
+    if (c.id == out.id) out.version = c.version;
+  out.cameras = params.size();
+  return out;
+}
+
 // Sources of a session's calibration footage, in camera order; cameras without footage get none.
 std::vector<CameraSource> SessionSources(const Catalog& catalog, const SessionInfo& session,
                                          std::vector<std::string>* without_footage) {
@@ -170,46 +244,13 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   }
   if (catalog && !options.session.empty()) {
     auto tx = catalog->Begin();
-    session_id_t sid;
-    if (session) {
-      sid = session->id;
-    } else {
-      SessionInfo s;
-      s.name = options.session;
-      s.source = "images";
-      s.options_json = options.ToJson().dump();
-      sid = catalog->AddSession(s);
-    }
-    auto cams = catalog->Cameras(sid);
-    std::vector<CameraParameters> params;
-    for (const auto& c : rig.cameras) {
-      auto it = std::find_if(cams.begin(), cams.end(), [&](const CameraInfo& x) { return x.name == c.name; });
-      camera_id_t id;
-      if (it == cams.end()) {
-        CameraInfo info;
-        info.session = sid;
-        info.name = c.name;
-        info.width = c.width;
-        info.height = c.height;
-        info.backend = "images";
-        id = catalog->AddCamera(info);
-      } else {
-        if (it->width != c.width || it->height != c.height)
-          ThrowInput("{}: camera '{}' is {}x{} in the catalogue, its images are {}x{}", catalog->path().string(),
-                     c.name, it->width, it->height, c.width, c.height);
-        id = it->id;
-      }
-      params.push_back(ToParameters(c, id));
-    }
-    CalibrationInfo info;
-    info.session = sid;
-    info.method = "handrig-calibrate";
-    info.rms_px = rig.rms_px;
-    info.options_json = options.ToJson().dump();
-    const calibration_id_t cid = catalog->AddCalibration(info, params);
-    int version = 0;
-    for (const auto& c : catalog->Calibrations(sid))
-      if (c.id == cid) version = c.version;
+    const StoreTarget target{options.session, "images", "images", true,
+                             options.images.empty() ? "session '" + options.session + "' footage" : "--images",
+                             "handrig-calibrate", options.ToJson().dump()};
+    const StoredCalibration stored = StoreCalibration(*catalog, target, rig.cameras, rig.rms_px);
+    const session_id_t sid = stored.session;
+    const calibration_id_t cid = stored.id;
+    const int version = stored.version;
     summary["calibration_id"] = cid.value;
     summary["calibration_version"] = version;
     summary["session"] = options.session;
@@ -221,7 +262,7 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
     catalog->AddRun(run);
     tx.Commit();
     spdlog::info("stored calibration version {} of session '{}' ({} cameras, RMS {:.3f} px)", version, options.session,
-                 params.size(), rig.rms_px);
+                 stored.cameras, rig.rms_px);
   }
   return summary;
 }
@@ -271,57 +312,14 @@ nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOption
   FormatOptions fo{options.anipose_unit_m, options.camera_name};
   const CalibrationFile file = ReadCalibrationFile(options.file, ParseCalibrationFormat(options.format), fo);
   auto tx = catalog.Begin();
-  auto session = catalog.FindSession(options.session);
-  session_id_t sid;
-  if (session) {
-    sid = session->id;
-  } else {
-    SessionInfo s;
-    s.name = options.session;
-    s.source = "import";
-    s.options_json = options.ToJson().dump();
-    sid = catalog.AddSession(s);
-  }
-  auto cams = catalog.Cameras(sid);
-  std::vector<CameraParameters> params;
-  for (const auto& c : file.cameras) {
-    auto it = std::find_if(cams.begin(), cams.end(), [&](const CameraInfo& x) { return x.name == c.name; });
-    camera_id_t id;
-    if (it == cams.end()) {
-      if (session)
-        ThrowInput("{}: camera '{}' is not a camera of session '{}'", options.file, c.name, options.session);
-      CheckName(c.name, options.file + ": camera name");
-      CameraInfo info;
-      info.session = sid;
-      info.name = c.name;
-      info.width = c.width;
-      info.height = c.height;
-      id = catalog.AddCamera(info);
-    } else {
-      if (it->width != c.width || it->height != c.height)
-        ThrowInput("{}: camera '{}' is {}x{} in the file, {}x{} in session '{}'", options.file, c.name, c.width,
-                   c.height, it->width, it->height, options.session);
-      id = it->id;
-    }
-    params.push_back(ToParameters(c, id));
-  }
-  if (session) {
-    for (const auto& c : cams)
-      if (std::none_of(file.cameras.begin(), file.cameras.end(), [&](const CalibratedCamera& x) { return x.name == c.name; }))
-        spdlog::warn("{}: session camera '{}' is not in the file; stages that load the rig will refuse it",
-                     options.file, c.name);
-  }
-  CalibrationInfo info;
-  info.session = sid;
-  info.method = "import:" + options.format;
-  info.rms_px = file.error_px;
-  info.options_json = options.ToJson().dump();
-  const calibration_id_t cid = catalog.AddCalibration(info, params);
-  int version = 0;
-  for (const auto& c : catalog.Calibrations(sid))
-    if (c.id == cid) version = c.version;
+  const StoreTarget target{options.session, "import", "", false, options.file, "import:" + options.format,
+                           options.ToJson().dump()};
+  const StoredCalibration stored = StoreCalibration(catalog, target, file.cameras, file.error_px);
+  const session_id_t sid = stored.session;
+  const calibration_id_t cid = stored.id;
+  const int version = stored.version;
   nlohmann::json summary = {{"stage", "calibrate import"}, {"session", options.session}, {"file", options.file},
-                            {"format", options.format}, {"cameras", params.size()},
+                            {"format", options.format}, {"cameras", stored.cameras},
                             {"calibration_id", cid.value}, {"calibration_version", version}};
   RunInfo run;
   run.stage = "calibrate import";
@@ -330,7 +328,7 @@ nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOption
   run.summary_json = summary.dump();
   catalog.AddRun(run);
   tx.Commit();
-  spdlog::info("imported {} cameras from {} as calibration version {} of session '{}'", params.size(), options.file,
+  spdlog::info("imported {} cameras from {} as calibration version {} of session '{}'", stored.cameras, options.file,
                version, options.session);
   return summary;
 }
