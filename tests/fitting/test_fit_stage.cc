@@ -141,6 +141,40 @@ TEST_CASE("handrig-fit fits a session end to end and handrig-catalog evaluate me
   CHECK(ReadJson(dir / "eval.json")["hand_fits"]["mpjpe_mm"].get<double>() < 2.0);
 }
 
+TEST_CASE("handrig-fit --solver ceres stores the same fits as the default solver", "[fitting][stage][solver]") {
+  test::TempDir dir;
+  const auto db = dir / "cat.db";
+  {
+    Catalog catalog(db, OpenMode::kCreate);
+    MakeSession(catalog, "s5", 40, 17);
+  }
+  const std::string fit = (test::BinDir() / "handrig-fit").string() + " --catalog " + db.string() + " --session s5";
+  std::string out;
+  std::array<std::vector<HandFitRow>, 2> fits;
+  const std::array<std::string, 2> solvers = {"", " --solver ceres"};
+  for (int s = 0; s < 2; ++s) {
+    REQUIRE(test::Run(fit + solvers[s], &out) == 0);
+    Catalog catalog(db, OpenMode::kReadOnly);
+    fits[s] = catalog.HandFitsOfSequence(catalog.FindSequence("s5_seq")->id);
+    const auto runs = catalog.Runs();
+    REQUIRE_FALSE(runs.empty());
+    const auto options = nlohmann::json::parse(runs.back().options_json);
+    CHECK(options["fit"]["solver"] == (s == 0 ? "lm" : "ceres"));
+  }
+  REQUIRE(fits[0].size() == 80);
+  REQUIRE(fits[1].size() == 80);
+  double worst = 0;
+  int same_iterations = 0;
+  for (size_t i = 0; i < fits[0].size(); ++i) {
+    CHECK(fits[0][i].converged == fits[1][i].converged);
+    same_iterations += fits[0][i].iterations == fits[1][i].iterations;
+    for (int k = 0; k < 63; ++k) worst = std::max(worst, std::abs(double(fits[0][i].joints[k]) - fits[1][i].joints[k]));
+  }
+  INFO("worst joint difference " << worst << " m; same iterations on " << same_iterations << " of 80");
+  CHECK(worst < 1e-6);
+  CHECK(same_iterations >= 78);
+}
+
 TEST_CASE("handrig-fit refuses bad input and stores nothing", "[fitting][stage]") {
   test::TempDir dir;
   const auto db = dir / "cat.db";
@@ -161,6 +195,8 @@ TEST_CASE("handrig-fit refuses bad input and stores nothing", "[fitting][stage]"
   CHECK(out.find("bad.npz") != std::string::npos);
   CHECK(test::Run(fit + " --session s2 --pca 6", &out) == 1);
   CHECK(out.find("PCA") != std::string::npos);
+  CHECK(test::Run(fit + " --session s2 --solver newton", &out) == 1);
+  CHECK(out.find("--solver") != std::string::npos);
   Catalog catalog(db, OpenMode::kReadOnly);
   CHECK(catalog.HandFitsOfSequence(catalog.FindSequence("s2_seq")->id).empty());
   CHECK(catalog.Runs().empty());
