@@ -1,5 +1,6 @@
 #include "core/catalog_triangulation.h"
 
+#include <filesystem>
 #include <string>
 
 #include "core/catalog_internal.h"
@@ -10,6 +11,23 @@ bool ConsecutiveFrameIds(std::span<const FrameInfo> frames) {
   for (size_t i = 1; i < frames.size(); ++i)
     if (frames[i].id.value != frames[i - 1].id.value + 1) return false;
   return true;
+}
+
+std::unique_ptr<Catalog> OpenConcurrentReader(const Catalog& catalog) {
+  if (!sqlite3_get_autocommit(catalog.handle())) return nullptr;
+  const std::string path = catalog.path().string();
+  if (path.empty() || path == ":memory:" || path.rfind("file:", 0) == 0) return nullptr;
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(catalog.path(), ec)) return nullptr;
+  // Only a catalogue in WAL mode lets a reader run beside the writer.
+  sqlite3_stmt* st = nullptr;
+  bool wal = false;
+  if (sqlite3_prepare_v2(catalog.handle(), "PRAGMA journal_mode", -1, &st, nullptr) == SQLITE_OK &&
+      sqlite3_step(st) == SQLITE_ROW)
+    wal = std::string(reinterpret_cast<const char*>(sqlite3_column_text(st, 0))) == "wal";
+  sqlite3_finalize(st);
+  if (!wal) return nullptr;
+  return std::make_unique<Catalog>(catalog.path(), OpenMode::kReadOnly);
 }
 
 void ReadKeypoints2dOfFrames(const Catalog& catalog, std::span<const FrameInfo> frames,

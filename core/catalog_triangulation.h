@@ -2,6 +2,7 @@
 // one range scan, and view scores replaced for a run of frames with one delete and multi-row inserts.
 #pragma once
 
+#include <memory>
 #include <span>
 #include <vector>
 
@@ -19,6 +20,11 @@ void ReadKeypoints2dOfFrames(const Catalog& catalog, std::span<const FrameInfo> 
 // Replaces every view score of `frames` by `scores` (each of them of one of `frames`), in one transaction
 // (joining the caller's when one is open).
 void ReplaceViewScores(Catalog& catalog, std::span<const FrameInfo> frames, std::span<const ViewScore> scores);
+
+// A second, read-only connection to the catalogue's file, so that a reader thread does not wait for the writer
+// (WAL: readers see the last commit while a write transaction runs). Null where it could not see the same data:
+// a transaction is open on `catalog` (its uncommitted rows would be invisible) or the catalogue is not a file.
+std::unique_ptr<Catalog> OpenConcurrentReader(const Catalog& catalog);
 
 // Whether the frames' ids increase by one from each frame to the next.
 bool ConsecutiveFrameIds(std::span<const FrameInfo> frames);

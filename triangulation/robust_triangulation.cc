@@ -148,8 +148,10 @@ Linearisation Linearise(std::span<const TriangulationCamera> cameras, std::span<
   return lin;
 }
 
-// A micrometre is far below any triangulation's noise.
-constexpr double kStepTolerance = 1e-6;
+// Convergence: a Gauss-Newton step below 10 micrometres is taken and ends the iteration. Near the minimum the
+// iteration converges (almost) quadratically, so the point is then within a small fraction of a micrometre
+// of the minimum, far below any triangulation's noise (0.1 mm on the test views).
+constexpr double kStepTolerance = 1e-5;
 
 // Gauss-Newton from *X whose linearisation `first` is already known. A step below kStepTolerance is taken
 // without linearising again (the caller evaluates the errors at the result anyway); returns whether the cost
@@ -182,7 +184,7 @@ bool GaussNewton(std::span<const TriangulationCamera> cameras, std::span<const P
     if (!step.allFinite()) break;
     X += step;
     last_step = step;
-    // Converged: one more linearisation would only confirm a sub-micrometre step.
+    // Converged: one more linearisation would only confirm a tiny step.
     if (step.norm() < kStepTolerance) {
       stale = true;
       break;

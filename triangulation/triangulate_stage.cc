@@ -131,7 +131,10 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
 
   const bool temporal = options.temporal.enabled();
   std::vector<Keypoints3dRow> kept_rows;  // the temporal stage needs the whole sequence
-  std::mutex catalog_mutex;               // the read and write stages share one connection
+  // The read step has a connection of its own where it can (then reads never wait for the writes); else the read
+  // and write steps share the caller's connection, one at a time.
+  const std::unique_ptr<Catalog> reader = OpenConcurrentReader(catalog);
+  std::mutex catalog_mutex;
   size_t next = 0;
   size_t rows_per_batch = 0;
   // CPU seconds of the three steps, summed over threads: on a shared machine they show where the time goes.
@@ -156,8 +159,9 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
             next = end;
             batch->rows.reserve(rows_per_batch);
             {
-              std::lock_guard lock(catalog_mutex);
-              ReadKeypoints2dOfFrames(catalog, batch->frames, &batch->rows);
+              std::unique_lock lock(catalog_mutex, std::defer_lock);
+              if (!reader) lock.lock();
+              ReadKeypoints2dOfFrames(reader ? *reader : catalog, batch->frames, &batch->rows);
             }
             rows_per_batch = std::max(rows_per_batch, batch->rows.size());
             std::unordered_map<int64_t, size_t> position;
