@@ -261,6 +261,7 @@ struct CameraChannel {
   std::thread acquisition;
   bool write_failed = false;  // the sink threw: later frames are counted as write drops (writer pool only)
   std::atomic<int64_t> delivered{0}, written{0}, queue_drops{0}, sync_rejects{0}, write_drops{0}, missing{0};
+  std::atomic<int64_t> beyond_end{0};
   std::atomic<int64_t> last_group{-1};
   std::atomic<int64_t> last_frame_ns{0};  // steady clock of the last delivered frame
   std::atomic<bool> stalled{false};
@@ -395,7 +396,8 @@ nlohmann::json RecordResult::ToJson() const {
   for (const auto& c : final_status.cameras)
     cams.push_back({{"name", c.name}, {"delivered", c.delivered}, {"written", c.written},
                     {"queue_drops", c.queue_drops}, {"missing", c.missing}, {"sync_rejects", c.sync_rejects},
-                    {"write_drops", c.write_drops}, {"failed", c.failed}, {"queue_peak", c.queue_peak},
+                    {"write_drops", c.write_drops}, {"beyond_end", c.beyond_end}, {"failed", c.failed},
+                    {"queue_peak", c.queue_peak},
                     {"stalls", c.stalls}, {"stopped", c.stopped}, {"skipped", c.skipped},
                     {"resyncs", c.resyncs},
                     {"max_trigger_lag_ms", c.max_trigger_lag_ms}, {"driver", c.driver}});
@@ -633,7 +635,10 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
             }
           }
         }
-        if (options.max_groups > 0 && group >= options.max_groups) continue;  // beyond --frames: not stored
+        if (options.max_groups > 0 && group >= options.max_groups) {
+          ++c->beyond_end;  // beyond --frames: not stored
+          continue;
+        }
         if (group > c->last_group + 1) c->skipped += group - c->last_group - 1;  // groups without a frame
         c->last_group = std::max<int64_t>(c->last_group, group);
         SidecarRow row;
@@ -717,6 +722,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
       cs.missing = c->missing;
       cs.sync_rejects = c->sync_rejects;
       cs.write_drops = c->write_drops;
+      cs.beyond_end = c->beyond_end;
       cs.queue_fill = static_cast<int>(c->queue->size());
       cs.queue_peak = static_cast<int>(c->queue->peak());
       cs.stalls = c->stalls;

@@ -43,6 +43,7 @@ struct CameraStatus {
   int64_t missing = 0;       // frame ids the camera or transport skipped
   int64_t sync_rejects = 0;  // free run: frames outside the tolerance of every group; duplicates
   int64_t write_drops = 0;   // frames not stored after this camera's writer failed
+  int64_t beyond_end = 0;    // frames for groups past --frames (made before the stop reached the camera)
   int64_t failed = 0;        // bad buffers reported by the source
   int queue_fill = 0;        // frames waiting now
   int queue_peak = 0;

@@ -9,6 +9,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <thread>
 
 #include "capture/record/recorder.h"
@@ -178,10 +179,17 @@ TEST_CASE("three GigE Vision fake cameras over loopback record in sync", "[recor
   CHECK(r.stop_reason == "frames");
   CHECK(r.spread.groups == 60);
   // UDP over loopback on a loaded machine, and a fake that answers triggers on its own 25 Hz slots, may cost
-  // a few groups; each is an explicit hole.
-  CHECK(r.spread.complete >= 54);
+  // a few groups; each is an explicit hole. A busy machine (load above the core count) costs more, but a
+  // recorder that loses or misgroups frames still fails: at least 3/4 complete, and every delivered frame is
+  // stored, dropped, rejected or past the last group, and counted as such.
+  double load = 0;
+  getloadavg(&load, 1);
+  const bool busy = load >= std::thread::hardware_concurrency();
+  CHECK(r.spread.complete >= (busy ? 45 : 54));
+  if (busy && r.spread.complete < 54) WARN("load average " << load << ": " << r.spread.complete << " of 60 groups complete");
   for (const auto& c : r.final_status.cameras) {
-    CHECK(c.written >= 54);
+    CHECK(c.written >= (busy ? 45 : 54));
+    CHECK(c.written + c.queue_drops + c.write_drops + c.sync_rejects + c.beyond_end == c.delivered);
     CHECK(c.driver.count("n_received_packets") == 1);
     CHECK(c.driver.at("n_received_packets").get<uint64_t>() > 0);
   }

@@ -120,6 +120,8 @@ TEST_CASE("8 in-process fake Aravis cameras, software trigger, 3 s at 30 fps: gr
   for (const auto& c : r.final_status.cameras) {
     CHECK(c.queue_drops == 0);
     CHECK(c.missing == 0);
+    // Every frame the camera delivered is stored, or counted as rejected or past the last group.
+    CHECK(c.written + c.sync_rejects + c.beyond_end == c.delivered);
   }
   double load = 0;
   getloadavg(&load, 1);
