@@ -37,6 +37,28 @@ Agreement Compare(const SequenceFit& a, const SequenceFit& b) {
   return out;
 }
 
+// The compressed model with the index fingertip also moved by the middle finger's first joint: a Jacobian
+// without the kinematic tree's finger-block structure, which the solver must notice (dense fallback).
+class CoupledEvaluator : public HandEvaluator {
+ public:
+  explicit CoupledEvaluator(const HandModel& model) : inner_(model) { SetRelaxedPose(model); }
+  int num_betas() const override { return inner_.num_betas(); }
+  Hand hand() const override { return inner_.hand(); }
+  void Evaluate(const double* betas, const double* pose, double* joints, double* d_pose,
+                double* d_betas) const override {
+    inner_.Evaluate(betas, pose, joints, d_pose, d_betas);
+    const int row = Index(Joint::kIndexTip) * 3 + 1;
+    const int column = 3 + 3 * 3;  // MANO joint 4 (middle1), first component
+    joints[row] += kCoupling * pose[column];
+    if (d_pose != nullptr) d_pose[row * kPoseParams + column] += kCoupling;
+  }
+  void Rest(const double* betas, double* rest, double* d_betas) const override { inner_.Rest(betas, rest, d_betas); }
+
+ private:
+  static constexpr double kCoupling = 0.01;  // metres per radian
+  CompressedEvaluator inner_;
+};
+
 }  // namespace
 
 // (No Ceres header here: glog's CHECK would replace Catch's. The costs are compared with Ceres' own through
@@ -155,6 +177,39 @@ TEST_CASE("the LM solver agrees with ceres::Solve through the full mesh and with
       for (int c = 0; c < 12; ++c) CHECK(lm.frames[f].pca[c] == Approx(ref.frames[f].pca[c]).margin(1e-6));
     }
   }
+}
+
+TEST_CASE("a Jacobian that couples two fingers is solved densely, with the same answer as ceres::Solve",
+          "[fitting][pose_solver]") {
+  const HandModel model = MakeStandinModel(Hand::kRight);
+  const CoupledEvaluator eval(model);
+  const auto betas = TrueBetas();
+  std::mt19937 rng(24);
+  std::vector<HandObservation> obs;
+  for (int f = 0; f < 8; ++f) obs.push_back(test::Observe(test::MakeTruth(model, betas, f * 0.1, 0.4), 0.002, 0.0, rng));
+  FitOptions options;
+  options.threads = 1;
+  const SequenceFit lm = FitSequence(eval, obs, options);
+  options.solver = "ceres";
+  const SequenceFit ref = FitSequence(eval, obs, options);
+  const Agreement d = Compare(lm, ref);
+  INFO("pose " << d.pose << " joints " << d.joints << " compared " << d.compared);
+  CHECK(d.compared == 8);
+  CHECK(d.pose < 1e-6);
+  CHECK(d.joints < 1e-6);
+
+  std::array<double, kHandPoseDims> target{};
+  PoseProblem problem;
+  problem.model = &eval;
+  problem.betas = betas.data();
+  problem.observed = obs[0].joints.data();
+  problem.weights = obs[0].weights.data();
+  problem.prior_weight = 1.0;
+  problem.prior_target = target.data();
+  std::array<double, kPoseParams> x = lm.frames[0].pose;
+  const PoseSolverSummary summary = SolvePose(problem, PoseSolverOptions(), x.data());
+  CHECK(summary.dense_fallback);
+  CHECK(summary.termination == PoseTermination::kConvergence);
 }
 
 TEST_CASE("the LM solver reports its termination and flags what it cannot solve", "[fitting][pose_solver]") {
