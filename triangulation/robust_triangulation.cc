@@ -32,7 +32,11 @@ std::vector<TriangulationCamera> MakeTriangulationCameras(const Rig& rig) {
     for (int i = 0; i < 3; ++i) {
       for (int k = 0; k < 3; ++k) t.r[i * 3 + k] = t.cam_from_world(i, k);
       t.t[i] = t.cam_from_world(i, 3);
+      t.rt[2 * i] = t.cam_from_world(0, i);
+      t.rt[2 * i + 1] = t.cam_from_world(1, i);
     }
+    t.f[0] = t.fx;
+    t.f[1] = t.fy;
     out.push_back(t);
   }
   return out;
@@ -102,34 +106,41 @@ bool WeightedDlt(std::span<const TriangulationCamera> cameras, std::span<const P
 namespace {
 
 // Normal equations of the weighted reprojection error at one point: H (upper triangle 00 01 02 11 12 22),
-// gradient g and the cost, all in pixels.
+// gradient g and the cost, all in pixels. Each entry is kept as two lanes, the x and the y residual's share,
+// so that one observation's update is a handful of two-wide operations; entry() adds the lanes.
 struct Linearisation {
-  double H[6] = {0, 0, 0, 0, 0, 0};
-  double g[3] = {0, 0, 0};
-  double cost = 0;
+  Eigen::Array2d H[6] = {Eigen::Array2d::Zero(), Eigen::Array2d::Zero(), Eigen::Array2d::Zero(),
+                         Eigen::Array2d::Zero(), Eigen::Array2d::Zero(), Eigen::Array2d::Zero()};
+  Eigen::Array2d g[3] = {Eigen::Array2d::Zero(), Eigen::Array2d::Zero(), Eigen::Array2d::Zero()};
+  Eigen::Array2d cost2 = Eigen::Array2d::Zero();
   bool behind = false;  // the point is behind one of the cameras
+
+  double cost() const { return cost2.sum(); }
 };
 
 // Adds one observation's projection (camera coordinates p, in front) to the normal equations.
 inline void Accumulate(const TriangulationCamera& cam, const PointObservation& o, const double* p, Linearisation* lin) {
+  using A = Eigen::Array2d;
   const double inv_z = 1.0 / p[2];
-  const double u = p[0] * inv_z, v = p[1] * inv_z;
-  const double* r = cam.r;
-  const double su = cam.fx * inv_z, sv = cam.fy * inv_z;
-  const double ju[3] = {su * (r[0] - u * r[6]), su * (r[1] - u * r[7]), su * (r[2] - u * r[8])};
-  const double jv[3] = {sv * (r[3] - v * r[6]), sv * (r[4] - v * r[7]), sv * (r[5] - v * r[8])};
-  const double ru = cam.fx * (u - o.x), rv = cam.fy * (v - o.y);
-  const double w = o.weight;
-  lin->cost += w * (ru * ru + rv * rv);
-  lin->H[0] += w * (ju[0] * ju[0] + jv[0] * jv[0]);
-  lin->H[1] += w * (ju[0] * ju[1] + jv[0] * jv[1]);
-  lin->H[2] += w * (ju[0] * ju[2] + jv[0] * jv[2]);
-  lin->H[3] += w * (ju[1] * ju[1] + jv[1] * jv[1]);
-  lin->H[4] += w * (ju[1] * ju[2] + jv[1] * jv[2]);
-  lin->H[5] += w * (ju[2] * ju[2] + jv[2] * jv[2]);
-  lin->g[0] += w * (ju[0] * ru + jv[0] * rv);
-  lin->g[1] += w * (ju[1] * ru + jv[1] * rv);
-  lin->g[2] += w * (ju[2] * ru + jv[2] * rv);
+  const A uv = A(p[0], p[1]) * inv_z;
+  const A f = Eigen::Map<const A>(cam.f);
+  const A s = f * inv_z;
+  // Column k of the 2x3 Jacobian of the pixel residual: s * (R.row(0..1).col(k) - uv * R(2, k)).
+  const A j0 = s * (Eigen::Map<const A>(cam.rt) - uv * cam.r[6]);
+  const A j1 = s * (Eigen::Map<const A>(cam.rt + 2) - uv * cam.r[7]);
+  const A j2 = s * (Eigen::Map<const A>(cam.rt + 4) - uv * cam.r[8]);
+  const A res = f * (uv - A(o.x, o.y));
+  const A wj0 = o.weight * j0, wj1 = o.weight * j1, wj2 = o.weight * j2;
+  lin->cost2 += o.weight * res * res;
+  lin->H[0] += wj0 * j0;
+  lin->H[1] += wj0 * j1;
+  lin->H[2] += wj0 * j2;
+  lin->H[3] += wj1 * j1;
+  lin->H[4] += wj1 * j2;
+  lin->H[5] += wj2 * j2;
+  lin->g[0] += wj0 * res;
+  lin->g[1] += wj1 * res;
+  lin->g[2] += wj2 * res;
 }
 
 Linearisation Linearise(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
@@ -166,21 +177,24 @@ bool GaussNewton(std::span<const TriangulationCamera> cameras, std::span<const P
   for (int iter = 0; iter <= max_iterations; ++iter) {
     // Linearise at X; the cost at X comes out of the same pass.
     const Linearisation lin = iter == 0 ? first : Linearise(cameras, observations, X);
-    if (lin.behind || !(lin.cost <= cost)) {
+    const double lin_cost = lin.cost();
+    if (lin.behind || !(lin_cost <= cost)) {
       // The last step went uphill (or behind a camera): go back half way and try again.
       if (iter == 0 || last_step.norm() < 1e-12) break;
       last_step *= 0.5;
       X -= last_step;
       continue;
     }
-    const double decrease = cost - lin.cost;
-    cost = lin.cost;
+    const double decrease = cost - lin_cost;
+    cost = lin_cost;
     if (iter == max_iterations || (iter > 0 && (last_step.norm() < kStepTolerance || decrease < 1e-8 * cost))) break;
     Eigen::Matrix3d Hm;
-    Hm << lin.H[0], lin.H[1], lin.H[2], lin.H[1], lin.H[3], lin.H[4], lin.H[2], lin.H[4], lin.H[5];
+    double h[6];
+    for (int i = 0; i < 6; ++i) h[i] = lin.H[i].sum();
+    Hm << h[0], h[1], h[2], h[1], h[3], h[4], h[2], h[4], h[5];
     const Eigen::LDLT<Eigen::Matrix3d> ldlt(Hm);
     if (ldlt.info() != Eigen::Success) break;
-    const Eigen::Vector3d step = -ldlt.solve(Eigen::Vector3d(lin.g[0], lin.g[1], lin.g[2]));
+    const Eigen::Vector3d step = -ldlt.solve(Eigen::Vector3d(lin.g[0].sum(), lin.g[1].sum(), lin.g[2].sum()));
     if (!step.allFinite()) break;
     X += step;
     last_step = step;
@@ -204,7 +218,7 @@ double RefinePoint(std::span<const TriangulationCamera> cameras, std::span<const
   if (GaussNewton(cameras, observations, max_iterations, Linearise(cameras, observations, *point_in_world),
                   point_in_world, &cost)) {
     const Linearisation at_end = Linearise(cameras, observations, *point_in_world);
-    if (!at_end.behind) cost = at_end.cost;
+    if (!at_end.behind) cost = at_end.cost();
   }
   return total_weight > 0 && std::isfinite(cost) ? std::sqrt(cost / total_weight)
                                                  : std::numeric_limits<double>::quiet_NaN();

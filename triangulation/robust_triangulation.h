@@ -19,6 +19,8 @@ struct TriangulationCamera {
   Eigen::Vector3d center_in_world;
   double fx = 1, fy = 1;        // pixels per normalised unit: turns normalised residuals into pixels
   double r[9] = {}, t[3] = {};  // R row-major and t, for the hand-written inner loops
+  double rt[6] = {};            // the first two rows of R column by column: (R00 R10) (R01 R11) (R02 R12)
+  double f[2] = {1, 1};         // fx fy
 
   // Point in camera coordinates.
   void ToCamera(const double* X, double* p) const {
