@@ -1,10 +1,15 @@
-// Triangulation and import benchmark: F frames x C views x 42 joints, 1 px noise, 20 % gross outlier views
-// (half of them confident), 5 % swapped views, 5 % missed hands. Measures
-//   - robust and plain weighted-DLT triangulation in memory (joints/s, MPJPE against the truth),
-//   - the whole handrig-triangulate stage on a catalogue (read 2D rows, triangulate, write 3D rows, scores),
-//   - handrig-import of Mediapipe JSON as per-frame files and as JSON Lines (frame-views/s).
-//   bench_triangulation_speed [--frames N] [--cameras C] [--import-frames N] [--no-import] [--threads T]
+// Triangulation benchmark: F frames x C views x 42 joints, 1 px noise, 20 % gross outlier views (half of them
+// confident), 5 % swapped views, 5 % missed hands, lens distortion. Measures
+//   - robust and plain weighted-DLT triangulation in memory (joints/s, MPJPE against the truth), on up to 5,000
+//     frames,
+//   - the whole handrig-triangulate stage on a catalogue (read 2D rows, triangulate, write 3D rows and view
+//     scores): a first run, then a re-run that replaces its rows; with the CPU seconds of each step and the
+//     MPJPE of the stored joints (first 5,000 frames).
+// Every figure comes with the process's CPU seconds and the load average: on a shared machine the wall clock
+// also counts the others' work. The import has its own benchmark (bench_triangulation_import).
+//   bench_triangulation_speed [--frames N] [--cameras C] [--threads T] [--no-memory] [--no-stage] [--no-rerun]
 //                             [--dir DIR] [--json PATH] [--keep]
+// The full HandDiffuse12.5M scale is --frames 250000 (12.5 M rows of 2D keypoints, a catalogue of about 8 GB).
 #include <fmt/format.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>
@@ -22,7 +27,6 @@
 
 #include "core/catalog.h"
 #include "triangulation/frame_triangulation.h"
-#include "triangulation/import_stage.h"
 #include "triangulation/triangulate_stage.h"
 
 using namespace handrig;
@@ -32,6 +36,15 @@ using Clock = std::chrono::steady_clock;
 namespace {
 
 double Seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
+
+double LoadAverage() {
+  double load = 0;
+  if (FILE* f = std::fopen("/proc/loadavg", "r")) {
+    if (std::fscanf(f, "%lf", &load) != 1) load = 0;
+    std::fclose(f);
+  }
+  return load;
+}
 
 // CPU seconds of the whole process (every thread): on a shared machine the wall clock also counts the others.
 double CpuSeconds() {
@@ -119,30 +132,12 @@ Frame MakeFrame(const Rig& rig, int64_t index) {
   return f;
 }
 
-std::string MediapipeLine(const Keypoints2d& p, int w, int h, const std::string& extra) {
-  std::string lms, cls;
-  for (int hand = 0; hand < kHands; ++hand) {
-    if (!std::isfinite(p[hand * kJointsPerHand * 3])) continue;
-    std::string l;
-    for (int j = 0; j < kJointsPerHand; ++j) {
-      const float* q = &p[(hand * kJointsPerHand + j) * 3];
-      if (!std::isfinite(q[0])) continue;
-      l += fmt::format("{}{{\"x\": {:.7f}, \"y\": {:.7f}, \"z\": -0.0123, \"visibility\": {:.4f}}}",
-                       l.empty() ? "" : ", ", (q[0] + 0.5) / w, (q[1] + 0.5) / h, q[2]);
-    }
-    lms += fmt::format("{}{{\"landmark\": [{}]}}", lms.empty() ? "" : ", ", l);
-    cls += fmt::format("{}{{\"classification\": [{{\"index\": {}, \"score\": 0.97, \"label\": \"{}\"}}]}}",
-                       cls.empty() ? "" : ", ", hand, hand == 0 ? "Left" : "Right");
-  }
-  return fmt::format("{{{}\"multi_hand_landmarks\": [{}], \"multi_handedness\": [{}]}}", extra, lms, cls);
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
-  int64_t frames = 5000, import_frames = -1;
+  int64_t frames = 5000;
   int cameras = 50, threads = 0;
-  bool do_import = true, do_stage = true, keep = false;
+  bool do_memory = true, do_stage = true, do_rerun = true, keep = false;
   std::string dir = fs::temp_directory_path().string(), json_path;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -157,12 +152,12 @@ int main(int argc, char** argv) {
       frames = std::stoll(next());
     else if (a == "--cameras")
       cameras = std::stoi(next());
-    else if (a == "--import-frames")
-      import_frames = std::stoll(next());
-    else if (a == "--no-import")
-      do_import = false;
+    else if (a == "--no-memory")
+      do_memory = false;
     else if (a == "--no-stage")
       do_stage = false;
+    else if (a == "--no-rerun")
+      do_rerun = false;
     else if (a == "--threads")
       threads = std::stoi(next());
     else if (a == "--dir")
@@ -173,33 +168,56 @@ int main(int argc, char** argv) {
       keep = true;
     else {
       std::fprintf(stderr,
-                   "usage: %s [--frames N] [--cameras C] [--import-frames N] [--no-import] [--threads T] "
+                   "usage: %s [--frames N] [--cameras C] [--threads T] [--no-memory] [--no-stage] [--no-rerun] "
                    "[--dir DIR] [--json PATH] [--keep]\n",
                    argv[0]);
       return 1;
     }
   }
-  if (import_frames < 0) import_frames = frames;
+  if (frames < 1 || cameras < 2 || cameras > 64) {
+    std::fprintf(stderr, "--frames must be >= 1 and --cameras in 2..64\n");
+    return 1;
+  }
   std::unique_ptr<tbb::global_control> limit;
   if (threads > 0) limit = std::make_unique<tbb::global_control>(tbb::global_control::max_allowed_parallelism, threads);
   const Rig rig = Dome(cameras);
   const auto tri_cameras = MakeTriangulationCameras(rig);
   nlohmann::json out = {{"frames", frames}, {"cameras", cameras}, {"threads", threads}};
-  std::printf("%-50s %12s %10s %9s %9s %14s\n", "measurement", "rate", "unit", "wall s", "cpu s", "rate/cpu-s");
+  std::printf("%-52s %10s %9s %8s %8s %12s %6s\n", "measurement", "rate", "unit", "wall s", "cpu s", "rate/cpu-s",
+              "load");
   double cpu_mark = CpuSeconds();
   auto row = [&](const std::string& what, double rate, const char* unit, double s) {
     const double cpu = CpuSeconds() - cpu_mark;
-    std::printf("%-50s %12.0f %10s %9.2f %9.2f %14.0f\n", what.c_str(), rate, unit, s, cpu, rate * s / cpu);
+    std::printf("%-52s %10.0f %9s %8.2f %8.2f %12.0f %6.2f\n", what.c_str(), rate, unit, s, cpu, rate * s / cpu,
+                LoadAverage());
     std::fflush(stdout);
     return cpu;
   };
   auto mark = [&] { cpu_mark = CpuSeconds(); };
+  // MPJPE (mm) of joints with at least 3 views against the truth of their frames.
+  auto mpjpe = [](const std::vector<Frame>& data, auto joints_of) {
+    double sum = 0;
+    int64_t count = 0;
+    for (size_t i = 0; i < data.size(); ++i) {
+      const float* joints = nullptr;
+      const uint8_t* flags = nullptr;
+      if (!joints_of(i, &joints, &flags)) continue;
+      for (int j = 0; j < kFrameJoints; ++j) {
+        const float* p = &joints[j * 5];
+        if (!(flags[j] & kJointMeasured) || p[4] < 3) continue;
+        sum += 1000 * (Eigen::Vector3d(p[0], p[1], p[2]) - data[i].truth[j]).norm();
+        ++count;
+      }
+    }
+    return count ? sum / count : std::numeric_limits<double>::quiet_NaN();
+  };
+  const int64_t checked = std::min<int64_t>(frames, 5000);
+  std::vector<Frame> data(checked);
+  tbb::parallel_for(int64_t(0), checked, [&](int64_t i) { data[i] = MakeFrame(rig, i); });
 
-  // 1. In memory, on up to 5,000 frames.
-  {
-    const int64_t n = std::min<int64_t>(frames, 5000);
-    std::vector<Frame> data(n);
-    tbb::parallel_for(int64_t(0), n, [&](int64_t i) { data[i] = MakeFrame(rig, i); });
+  // 1. In memory.
+  if (do_memory) {
+    const int64_t n = checked;
     for (auto method : {TriangulationMethod::kRobust, TriangulationMethod::kWeightedDlt}) {
       FrameTriangulationOptions o;
       o.method = method;
@@ -213,24 +231,19 @@ int main(int argc, char** argv) {
         results[i] = TriangulateFrame(rig, tri_cameras, views, i, o);
       });
       const double s = Seconds(t0, Clock::now());
-      double sum = 0;
-      int64_t count = 0;
-      for (int64_t i = 0; i < n; ++i)
-        for (int j = 0; j < kFrameJoints; ++j) {
-          const float* p = &results[i].joints[j * 5];
-          if (!(results[i].flags[j] & kJointMeasured) || p[4] < 3) continue;
-          sum += 1000 * (Eigen::Vector3d(p[0], p[1], p[2]) - data[i].truth[j]).norm();
-          ++count;
-        }
+      const double error = mpjpe(data, [&](size_t i, const float** joints, const uint8_t** flags) {
+        *joints = results[i].joints.data();
+        *flags = results[i].flags.data();
+        return true;
+      });
       const std::string name = method == TriangulationMethod::kRobust ? "robust" : "dlt";
       const double rate = n * kFrameJoints / s;
-      const double cpu = row(fmt::format("in-memory {} (MPJPE {:.3f} mm)", name, sum / count), rate, "joints/s", s);
-      out["memory_" + name] = {{"joints_per_s", rate},    {"seconds", s},
-                               {"cpu_seconds", cpu},      {"joints_per_cpu_s", n * kFrameJoints / cpu},
-                               {"mpjpe_mm", sum / count}, {"frames", n}};
+      const double cpu = row(fmt::format("in-memory {} (MPJPE {:.3f} mm)", name, error), rate, "joints/s", s);
+      out["memory_" + name] = {
+          {"joints_per_s", rate}, {"seconds", s}, {"cpu_seconds", cpu},   {"joints_per_cpu_s", n * kFrameJoints / cpu},
+          {"mpjpe_mm", error},    {"frames", n},  {"load", LoadAverage()}};
     }
   }
-
   if (!do_stage) {
     if (!json_path.empty()) std::ofstream(json_path) << out.dump(2) << "\n";
     return 0;
@@ -279,91 +292,56 @@ int main(int argc, char** argv) {
     const int64_t chunk = 2000;
     for (int64_t f0 = 0; f0 < frames; f0 += chunk) {
       const int64_t n = std::min(chunk, frames - f0);
-      std::vector<Frame> data(n);
-      tbb::parallel_for(int64_t(0), n, [&](int64_t i) { data[i] = MakeFrame(rig, f0 + i); });
+      std::vector<Frame> chunk_data(n);
+      tbb::parallel_for(int64_t(0), n, [&](int64_t i) { chunk_data[i] = MakeFrame(rig, f0 + i); });
       std::vector<Keypoints2dRow> rows;
       for (int64_t i = 0; i < n; ++i)
         for (int c = 0; c < cameras; ++c)
-          rows.push_back({frame_ids[f0 + i], cam_ids[c], KeypointSource::kDetector, data[i].views[c]});
+          rows.push_back({frame_ids[f0 + i], cam_ids[c], KeypointSource::kDetector, chunk_data[i].views[c]});
       const auto t0 = Clock::now();
       catalog.PutKeypoints2d(rows);
       store_s += Seconds(t0, Clock::now());
     }
-    std::printf("%-50s %12.0f %10s %9.2f\n", "catalogue: store 2D rows", frames * cameras / store_s, "rows/s", store_s);
+    std::printf("%-52s %10.0f %9s %8.2f %8s %12s %6.2f\n", "catalogue: store 2D rows (bench setup)",
+                frames * cameras / store_s, "rows/s", store_s, "", "", LoadAverage());
     out["store_rows_per_s"] = frames * cameras / store_s;
     TriangulateOptions o;
     o.session = "bench";
     o.progress = false;
     o.threads = threads;
-    mark();
-    const auto t0 = Clock::now();
-    const nlohmann::json summary = TriangulateSession(catalog, o);
-    const double s = Seconds(t0, Clock::now());
-    const double cpu = row("handrig-triangulate stage (robust, I/O incl.)", frames * kFrameJoints / s, "joints/s", s);
-    const nlohmann::json& steps = summary["sequences"][0]["cpu_seconds"];
-    std::printf("  stage CPU seconds: read 2D %.2f, triangulate %.2f, write 3D + scores %.2f\n",
-                steps["read"].get<double>(), steps["triangulate"].get<double>(), steps["write"].get<double>());
-    out["stage"] = {{"joints_per_s", frames * kFrameJoints / s},
-                    {"seconds", s},
-                    {"cpu_seconds", cpu},
-                    {"step_cpu_seconds", steps},
-                    {"joints_measured", summary["joints_measured"]},
-                    {"swapped_views", summary["swapped_views"]},
-                    {"median_error_px", summary["sequences"][0]["error_px"]["median"]}};
+    for (const bool rerun : {false, true}) {
+      if (rerun && !do_rerun) break;
+      mark();
+      const auto t0 = Clock::now();
+      const nlohmann::json summary = TriangulateSession(catalog, o);
+      const double s = Seconds(t0, Clock::now());
+      std::vector<Keypoints3dRow> stored(checked);
+      for (int64_t i = 0; i < checked; ++i)
+        if (auto r = catalog.Keypoints3dOfFrame(frame_ids[i])) stored[i] = *r;
+      const double error = mpjpe(data, [&](size_t i, const float** joints, const uint8_t** flags) {
+        if (stored[i].frame != frame_ids[i]) return false;
+        *joints = stored[i].joints.data();
+        *flags = stored[i].flags.data();
+        return true;
+      });
+      const double cpu =
+          row(fmt::format("handrig-triangulate stage{} (MPJPE {:.3f} mm)", rerun ? ", re-run" : "", error),
+              frames * kFrameJoints / s, "joints/s", s);
+      const nlohmann::json& steps = summary["sequences"][0]["cpu_seconds"];
+      std::printf("  CPU seconds of its steps: read 2D %.2f, triangulate %.2f, write 3D + view scores %.2f\n",
+                  steps["read"].get<double>(), steps["triangulate"].get<double>(), steps["write"].get<double>());
+      out[rerun ? "stage_rerun" : "stage"] = {{"joints_per_s", frames * kFrameJoints / s},
+                                              {"seconds", s},
+                                              {"cpu_seconds", cpu},
+                                              {"step_cpu_seconds", steps},
+                                              {"load", LoadAverage()},
+                                              {"mpjpe_mm", error},
+                                              {"joints_measured", summary["joints_measured"]},
+                                              {"swapped_views", summary["swapped_views"]},
+                                              {"median_error_px", summary["sequences"][0]["error_px"]["median"]}};
+    }
   }
 
-  // 3. Import: per-frame Mediapipe files, then one JSON Lines file per camera.
-  if (do_import) {
-    const int64_t n = std::min(import_frames, frames);
-    const fs::path files = work / "frames", lines = work / "jsonl";
-    const auto tw = Clock::now();
-    for (int c = 0; c < cameras; ++c) fs::create_directories(files / rig.cameras[c].name);
-    fs::create_directories(lines);
-    std::vector<std::unique_ptr<std::ofstream>> jsonl;
-    for (int c = 0; c < cameras; ++c)
-      jsonl.push_back(std::make_unique<std::ofstream>(lines / (rig.cameras[c].name + ".jsonl")));
-    int64_t bytes = 0;
-    for (int64_t f0 = 0; f0 < n; f0 += 1000) {
-      const int64_t m = std::min<int64_t>(1000, n - f0);
-      std::vector<Frame> data(m);
-      tbb::parallel_for(int64_t(0), m, [&](int64_t i) { data[i] = MakeFrame(rig, f0 + i); });
-      for (int64_t i = 0; i < m; ++i)
-        for (int c = 0; c < cameras; ++c) {
-          const std::string text = MediapipeLine(data[i].views[c], 1920, 1080, "");
-          bytes += text.size();
-          std::ofstream(files / rig.cameras[c].name / fmt::format("{:06d}.json", f0 + i)) << text;
-          *jsonl[c] << MediapipeLine(data[i].views[c], 1920, 1080, fmt::format("\"frame\": {}, ", f0 + i)) << "\n";
-        }
-    }
-    jsonl.clear();
-    std::printf("(wrote %lld frame-views, %.0f MB of JSON per layout, in %.1f s)\n",
-                static_cast<long long>(n * cameras), bytes / 1e6, Seconds(tw, Clock::now()));
-    Catalog catalog(db, OpenMode::kReadWrite);
-    for (const auto& [name, path] :
-         {std::pair<std::string, fs::path>{"per-frame files", files}, {"json lines", lines}}) {
-      for (int check : {10, 0}) {
-        ImportOptions o;
-        o.detections = path.string();
-        o.session = "bench";
-        o.progress = false;
-        o.threads = threads;
-        o.handedness_check_every = check;
-        mark();
-        const auto t0 = Clock::now();
-        const nlohmann::json summary = ImportKeypoints(catalog, o);
-        const double s = Seconds(t0, Clock::now());
-        const double rate = summary["rows_stored"].get<double>() / s;
-        const std::string label = fmt::format("import {}{}", name, check ? " (+handedness check)" : "");
-        const double cpu = row(label, rate, "views/s", s);
-        out["import_" + std::string(name == "json lines" ? "jsonl" : "files") + (check ? "_checked" : "")] = {
-            {"frame_views_per_s", rate},
-            {"seconds", s},
-            {"cpu_seconds", cpu},
-            {"rows", summary["rows_stored"]},
-            {"mb", bytes / 1e6}};
-      }
-    }
-  }
   if (!keep) fs::remove_all(work);
   if (!json_path.empty()) std::ofstream(json_path) << out.dump(2) << "\n";
   return 0;
