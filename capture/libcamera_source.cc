@@ -80,33 +80,34 @@ class LibcameraSource : public FrameSource {
     }
     if (camera_->acquire() < 0) ThrowInput("{}: the camera is in use by another process", where_);
     acquired_ = true;
-    Configure();
-    SetControls();
-    allocator_ = std::make_unique<lc::FrameBufferAllocator>(camera_);
-    if (allocator_->allocate(stream_) < 0) ThrowInput("{}: cannot allocate stream buffers", where_);
-    for (const auto& buffer : allocator_->buffers(stream_)) {
-      MapBuffer(buffer.get());
-      std::unique_ptr<lc::Request> request = camera_->createRequest(requests_.size());
-      if (!request) ThrowInput("{}: cannot create a request", where_);
-      if (request->addBuffer(stream_, buffer.get()) < 0) ThrowInput("{}: cannot add a buffer to a request", where_);
-      requests_.push_back(std::move(request));
+    try {
+      Configure();
+      SetControls();
+      allocator_ = std::make_unique<lc::FrameBufferAllocator>(camera_);
+      if (allocator_->allocate(stream_) < 0) ThrowInput("{}: cannot allocate stream buffers", where_);
+      for (const auto& buffer : allocator_->buffers(stream_)) {
+        MapBuffer(buffer.get());
+        std::unique_ptr<lc::Request> request = camera_->createRequest(requests_.size());
+        if (!request) ThrowInput("{}: cannot create a request", where_);
+        if (request->addBuffer(stream_, buffer.get()) < 0) ThrowInput("{}: cannot add a buffer to a request", where_);
+        requests_.push_back(std::move(request));
+      }
+    } catch (...) {
+      Release();  // a camera refused here is released for the next attempt
+      throw;
     }
     camera_->requestCompleted.connect(this, &LibcameraSource::OnRequestCompleted);
     camera_->disconnected.connect(this, &LibcameraSource::OnDisconnected);
+    connected_ = true;
   }
 
   ~LibcameraSource() override {
     Stop();
-    if (camera_) {
+    if (connected_) {
       camera_->requestCompleted.disconnect(this);
       camera_->disconnected.disconnect(this);
     }
-    requests_.clear();
-    if (allocator_ && stream_) allocator_->free(stream_);
-    allocator_.reset();
-    for (const auto& [base, length] : maps_) munmap(base, length);
-    if (acquired_) camera_->release();
-    camera_.reset();
+    Release();
   }
 
   void Start() override {
@@ -159,16 +160,29 @@ class LibcameraSource : public FrameSource {
   }
 
  private:
+  void Release() {
+    requests_.clear();
+    if (allocator_ && stream_) allocator_->free(stream_);
+    allocator_.reset();
+    for (const auto& [base, length] : maps_) munmap(base, length);
+    maps_.clear();
+    if (acquired_) camera_->release();
+    acquired_ = false;
+  }
+
   struct Format {
     lc::PixelFormat pixel_format;
     bool swap_red_blue;  // memory order R,G,B: swapped into OpenCV's B,G,R
   };
 
   // Size and pixel format through generateConfiguration + validate. DRM fourcc naming: libcamera's RGB888 is
-  // B,G,R in memory (OpenCV's BGR8 as is), BGR888 is R,G,B. 0.0.3 has R8 for 8-bit grey (no Y8).
+  // B,G,R in memory (OpenCV's BGR8 as is), BGR888 is R,G,B. 0.0.3 has R8 for 8-bit grey (no Y8); most cameras
+  // offer only YUV, whose first plane (Y, 8 bit) is the grey image: YUV420 and NV12 are taken for Mono8 too.
   void Configure() {
     const bool mono = settings_.pixel_format == "Mono8";
-    const std::vector<Format> wanted = mono ? std::vector<Format>{{lc::formats::R8, false}}
+    const std::vector<Format> wanted = mono ? std::vector<Format>{{lc::formats::R8, false},
+                                                                  {lc::formats::YUV420, false},
+                                                                  {lc::formats::NV12, false}}
                                             : std::vector<Format>{{lc::formats::RGB888, false},
                                                                   {lc::formats::BGR888, true}};
     std::string tried;
@@ -326,6 +340,7 @@ class LibcameraSource : public FrameSource {
   std::shared_ptr<lc::CameraManager> manager_;
   std::shared_ptr<lc::Camera> camera_;
   bool acquired_ = false;
+  bool connected_ = false;
   std::unique_ptr<lc::CameraConfiguration> config_;
   lc::Stream* stream_ = nullptr;
   Format format_{};

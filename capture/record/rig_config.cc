@@ -21,7 +21,10 @@ int64_t RigConfig::frames_per_segment() const {
 int RigConfig::resolved_writer_threads() const {
   const int cameras_n = std::max<int>(1, static_cast<int>(cameras.size()));
   if (writer_threads > 0) return std::min(writer_threads, cameras_n);
-  return std::min(cameras_n, std::max(2, static_cast<int>(std::thread::hardware_concurrency())));
+  const int cores = std::max(2, static_cast<int>(std::thread::hardware_concurrency()));
+  // Encoders are CPU-bound: one per core. Raw writers mostly wait in write(2) (page cache, dirty-page
+  // throttling): a few per core keep the disk busy while some wait.
+  return std::min(cameras_n, codec == "raw" ? 4 * cores : cores);
 }
 
 void RigConfig::Check() const {

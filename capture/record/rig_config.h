@@ -22,8 +22,9 @@ struct RigConfig {
   int mjpeg_quality = 90;
   double segment_s = 60.0;        // time slice of each file
   int queue_frames = 64;          // per-camera queue between acquisition and writer
-  int writer_threads = 0;         // writer threads shared by all cameras; 0: one per CPU core (at most one per
-                                  // camera). The encoders are CPU-bound: more threads than cores only switch.
+  int writer_threads = 0;         // writer threads shared by all cameras (at most one per camera); 0: one per
+                                  // CPU core for ffv1/mjpeg (CPU-bound encoders), four per core for raw (the
+                                  // writers mostly wait in write(2)).
   double sync_tolerance_ms = -1;  // free run: a frame further than this from its group time is rejected;
                                   // < 0: 0.45 period (nearest group)
   double stall_timeout_s = 2.0;   // a camera silent this long while triggered is marked stopped
