@@ -1,6 +1,7 @@
 // Fits the hand model to triangulated joints (docs/fitting.md): per sequence and hand, the shape from
-// bone lengths; per frame the pose by Levenberg-Marquardt (Ceres) with confidence-weighted, robust joint
-// residuals, a pose prior and a temporal term; palm alignment (Kabsch) to start, warm starts after.
+// bone lengths; per frame the pose by Levenberg-Marquardt (fitting/pose_solver.h, or ceres::Solve) with
+// confidence-weighted, robust joint residuals, a pose prior and a temporal term; palm alignment (Kabsch)
+// to start, warm starts after.
 #pragma once
 
 #include <array>

@@ -186,7 +186,8 @@ TEST_CASE("a Jacobian that couples two fingers is solved densely, with the same 
   const auto betas = TrueBetas();
   std::mt19937 rng(24);
   std::vector<HandObservation> obs;
-  for (int f = 0; f < 8; ++f) obs.push_back(test::Observe(test::MakeTruth(model, betas, f * 0.1, 0.4), 0.002, 0.0, rng));
+  for (int f = 0; f < 8; ++f)
+    obs.push_back(test::Observe(test::MakeTruth(model, betas, f * 0.1, 0.4), 0.002, 0.0, rng));
   FitOptions options;
   options.threads = 1;
   const SequenceFit lm = FitSequence(eval, obs, options);
