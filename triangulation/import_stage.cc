@@ -2,6 +2,8 @@
 
 #include <fcntl.h>
 #include <spdlog/spdlog.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
@@ -21,6 +23,7 @@
 #include <unordered_map>
 #include <utility>
 
+#include "core/catalog_import.h"
 #include "core/catalog_keypoints.h"
 #include "core/cli.h"
 #include "core/error.h"
@@ -75,8 +78,7 @@ struct Unit {
 // A batch in flight through the pipeline: read (in order) -> parsed (in parallel) -> checked and stored (in
 // order). Batches are recycled, so their buffers are allocated once per import, not once per detection.
 struct Batch {
-  std::vector<Unit> units;
-  std::vector<std::string> blocks;       // JSON Lines: the batch's lines of each camera (units point into them)
+  std::vector<Unit> units;               // JSON Lines units point into their file's mapping
   std::vector<std::string> file_errors;  // whole files that could not be read (CSV), counted as malformed
 };
 
@@ -122,16 +124,21 @@ class Fd {
   int fd_ = -1;
 };
 
-// Reads the whole file `name` in the folder `dir` into *out (its capacity is reused: no allocation once warm).
-// Plain POSIX calls relative to the folder: no stream objects, no path lookup from the root per file.
-void ReadFileInto(int dir, const char* name, const fs::path& path_for_errors, std::string* out) {
+// Grows *buffer to at least `size` bytes (doubling), never shrinks it: buffers keep their size as capacity and
+// the bytes in use are counted apart, so nothing is zero-filled twice.
+void Grow(std::string* buffer, size_t size) {
+  if (buffer->size() < size) buffer->resize(std::max(size, 2 * buffer->size()));
+}
+
+// Reads the whole file `name` in the folder `dir` into *buffer (reused: no allocation once warm) and returns
+// the text. Plain POSIX calls relative to the folder: no stream objects, no path lookup from the root per file.
+std::string_view ReadFileInto(int dir, const char* name, const fs::path& path_for_errors, std::string* buffer) {
   Fd fd(::openat(dir, name, O_RDONLY | O_CLOEXEC));
   if (fd.get() < 0) ThrowInput("{}: cannot open ({})", path_for_errors.string(), std::strerror(errno));
-  out->clear();
   size_t size = 0;
   while (true) {
-    if (out->size() < size + 65536) out->resize(std::max(out->capacity(), size + 65536));
-    const ssize_t n = ::read(fd.get(), out->data() + size, out->size() - size);
+    Grow(buffer, size + 16384);
+    const ssize_t n = ::read(fd.get(), buffer->data() + size, buffer->size() - size);
     if (n < 0) {
       if (errno == EINTR) continue;
       ThrowInput("{}: read failed ({})", path_for_errors.string(), std::strerror(errno));
@@ -139,60 +146,51 @@ void ReadFileInto(int dir, const char* name, const fs::path& path_for_errors, st
     if (n == 0) break;
     size += static_cast<size_t>(n);
   }
-  out->resize(size);
+  return {buffer->data(), size};
 }
 
 std::string ReadWhole(const fs::path& path) {
   std::string s;
-  ReadFileInto(AT_FDCWD, path.c_str(), path, &s);
+  s.resize(ReadFileInto(AT_FDCWD, path.c_str(), path, &s).size());
   return s;
 }
 
-// Reads a JSON Lines file in blocks of whole lines; a line cut by a block boundary moves to the next block.
+// A JSON Lines file, mapped into memory and handed out in blocks of whole lines: no copy of the text, no
+// buffers to allocate (the pages are the kernel's page cache), and the blocks stay valid until the object goes.
 class LineBlocks {
  public:
-  explicit LineBlocks(const fs::path& path) : path_(path), fd_(::open(path.c_str(), O_RDONLY | O_CLOEXEC)) {
-    if (fd_.get() < 0) ThrowInput("{}: cannot open ({})", path.string(), std::strerror(errno));
-    ::posix_fadvise(fd_.get(), 0, 0, POSIX_FADV_SEQUENTIAL);
+  explicit LineBlocks(const fs::path& path) : path_(path) {
+    Fd fd(::open(path.c_str(), O_RDONLY | O_CLOEXEC));
+    if (fd.get() < 0) ThrowInput("{}: cannot open ({})", path.string(), std::strerror(errno));
+    struct stat st {};
+    if (::fstat(fd.get(), &st) != 0) ThrowInput("{}: cannot stat ({})", path.string(), std::strerror(errno));
+    size_ = static_cast<size_t>(st.st_size);
+    if (size_ == 0) return;
+    void* map = ::mmap(nullptr, size_, PROT_READ, MAP_PRIVATE, fd.get(), 0);
+    if (map == MAP_FAILED) ThrowInput("{}: cannot map ({})", path.string(), std::strerror(errno));
+    data_ = static_cast<const char*>(map);
+    ::madvise(map, size_, MADV_SEQUENTIAL);
   }
-  // Replaces *block with the next `lines` lines (fewer at the end of the file; the last may lack its '\n').
-  // Returns false when the file has nothing left.
-  bool Next(int lines, std::string* block) {
-    block->assign(carry_);
-    carry_.clear();
-    int found = 0;
-    size_t scanned = 0, cut = std::string::npos;
-    while (true) {
-      while (found < lines) {
-        const void* nl = std::memchr(block->data() + scanned, '\n', block->size() - scanned);
-        if (!nl) break;
-        scanned = static_cast<const char*>(nl) - block->data() + 1;
-        if (++found == lines) cut = scanned;
-      }
-      if (found == lines || eof_) break;
-      scanned = block->size();
-      block->resize(scanned + kChunk);
-      ssize_t n;
-      do {
-        n = ::read(fd_.get(), block->data() + scanned, kChunk);
-      } while (n < 0 && errno == EINTR);
-      if (n < 0) ThrowInput("{}: read failed ({})", path_.string(), std::strerror(errno));
-      block->resize(scanned + static_cast<size_t>(n));
-      eof_ = n == 0;
+  ~LineBlocks() {
+    if (data_) ::munmap(const_cast<char*>(data_), size_);
+  }
+  LineBlocks(const LineBlocks&) = delete;
+  LineBlocks& operator=(const LineBlocks&) = delete;
+
+  // The next `lines` lines (fewer at the end of the file; the last may lack its '\n'); empty at the end.
+  std::string_view Next(int lines) {
+    const size_t begin = pos_;
+    for (int found = 0; found < lines && pos_ < size_; ++found) {
+      const void* nl = std::memchr(data_ + pos_, '\n', size_ - pos_);
+      pos_ = nl ? static_cast<const char*>(nl) - data_ + 1 : size_;
     }
-    if (cut != std::string::npos && cut < block->size()) {
-      carry_.assign(*block, cut);
-      block->resize(cut);
-    }
-    return !block->empty();
+    return {data_ + begin, pos_ - begin};
   }
 
  private:
-  static constexpr size_t kChunk = 128 * 1024;
   fs::path path_;
-  Fd fd_;
-  std::string carry_;
-  bool eof_ = false;
+  const char* data_ = nullptr;
+  size_t size_ = 0, pos_ = 0;
 };
 
 struct Context {
@@ -246,8 +244,7 @@ void ParseUnits(const Context& ctx, const std::vector<CameraSource>& sources, co
         std::string_view json = u.text;
         if (src.layout == Layout::kFrameFiles) {
           const std::string& name = src.frame_files[u.file].second;
-          ReadFileInto(dirs[u.source].get(), name.c_str(), src.path / name, &w.text);
-          json = w.text;
+          json = ReadFileInto(dirs[u.source].get(), name.c_str(), src.path / name, &w.text);
         }
         if (!w.doc.Parse(json, &w.error)) {
           u.error = fmt::format("{}: {}", Where(src, u), w.error);
@@ -531,14 +528,12 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         });
         sorted.resize(rows.size());
         for (size_t i = 0; i < order.size(); ++i) sorted[i] = rows[order[i]];
-        auto tx = catalog.Begin();
-        if (!deleted) {
-          // Re-importing replaces the detector's rows of the sequence; manual rows are never touched.
-          stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
-          deleted = true;
-        }
-        catalog.PutKeypoints2d(sorted);
-        tx.Commit();
+        // Re-importing replaces the detector's rows of the sequence (in the first batch's transaction); manual
+        // rows are never touched. The ids are the catalogue's own (ctx.frames, ctx.cameras): bulk path.
+        const int64_t removed = BulkPutKeypoints2d(
+            catalog, sorted, deleted ? std::nullopt : std::optional(sequence->id), KeypointSource::kDetector);
+        if (!deleted) stats->deleted = removed;
+        deleted = true;
       }
       stats->rows += static_cast<int64_t>(rows.size());
       if (progress) progress->Add(static_cast<int64_t>(batch.units.size()));
@@ -604,10 +599,9 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       }
       while (jsonl_more) {
         jsonl_more = false;
-        b->blocks.resize(jsonl.size());
         for (size_t i = 0; i < jsonl.size(); ++i) {
-          std::string& block = b->blocks[i];
-          if (!line_blocks[i]->Next(options.batch_frames, &block)) continue;
+          const std::string_view block = line_blocks[i]->Next(options.batch_frames);
+          if (block.empty()) continue;
           jsonl_more = true;
           size_t pos = 0;
           while (pos < block.size()) {

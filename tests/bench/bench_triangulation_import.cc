@@ -5,7 +5,7 @@
 // user and system CPU seconds, the load average, and checks the stored rows against the generated ones.
 //   bench_triangulation_import [--frames N] [--cameras C] [--layouts files,jsonl] [--checks 10,0]
 //                              [--threads T] [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse]
-//                              [--no-parse-only]
+//                              [--no-parse-only] [--no-store-only]
 // The full HandDiffuse12.5M scale is `--frames 250000` (JSON Lines only by default: 12.5M per-frame files are
 // not a layout anyone keeps; about 38 GB of JSON plus a 7 GB catalogue; the free space is checked first).
 #include <fmt/format.h>
@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "core/catalog.h"
+#include "core/catalog_import.h"
 #include "core/catalog_keypoints.h"
 #include "triangulation/import_stage.h"
 #include "triangulation/json_scan.h"
@@ -188,7 +189,8 @@ Keypoints2d Expected(const Keypoints2d& p) {
 void Usage(const char* argv0) {
   std::fprintf(stderr,
                "usage: %s [--frames N] [--cameras C] [--layouts files,jsonl] [--checks 10,0] [--threads T]\n"
-               "          [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse] [--no-parse-only]\n",
+               "          [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse] [--no-parse-only]\n          "
+               "[--no-store-only]\n",
                argv0);
 }
 
@@ -206,7 +208,7 @@ int main(int argc, char** argv) {
   int64_t frames = 2000;
   int cameras = 50, threads = 0, batch_frames = 0;
   std::string dir = fs::temp_directory_path().string(), json_path, layouts_arg, checks_arg = "10,0";
-  bool keep = false, reuse = false, parse_only = true;
+  bool keep = false, reuse = false, parse_only = true, store_only = true;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -234,6 +236,8 @@ int main(int argc, char** argv) {
       json_path = next();
     else if (a == "--no-parse-only")
       parse_only = false;
+    else if (a == "--no-store-only")
+      store_only = false;
     else if (a == "--keep")
       keep = true;
     else if (a == "--reuse")
@@ -378,6 +382,72 @@ int main(int argc, char** argv) {
     out["parse_only_views_per_cpu_s"] = parsed / s;
   }
 
+  // A fresh catalogue: session, calibrated cameras, one sequence of `frames` frames.
+  auto MakeCatalogue = [&](const fs::path& db) {
+    for (const char* suffix : {"", "-wal", "-shm"}) fs::remove(db.string() + suffix);
+    {
+      Catalog catalog(db, OpenMode::kCreate);
+      auto tx = catalog.Begin();
+      const session_id_t session = catalog.AddSession({session_id_t(), "bench", "", "synth", "", "{}"});
+      std::vector<CameraParameters> params;
+      for (const Camera& c : rig.cameras) {
+        CameraInfo info;
+        info.session = session;
+        info.name = c.name;
+        info.width = c.width;
+        info.height = c.height;
+        CameraParameters p;
+        p.camera = catalog.AddCamera(info);
+        p.intrinsics = c.intrinsics;
+        p.distortion.assign(c.distortion.begin(), c.distortion.end());
+        p.cam_from_world = c.cam_from_world;
+        params.push_back(p);
+      }
+      CalibrationInfo calib;
+      calib.session = session;
+      calib.method = "synthetic";
+      catalog.AddCalibration(calib, params);
+      const sequence_id_t seq = catalog.AddSequence({sequence_id_t(), session, "bench_seq", "random", 30.0, 0});
+      std::vector<FrameInfo> fr;
+      for (int64_t i = 0; i < frames; ++i) fr.push_back({frame_id_t(), seq, i, i / 30.0, false});
+      catalog.AddFrames(fr);
+      tx.Commit();
+    }
+  };
+
+  // 2b. The catalogue's store alone (one thread): PutKeypoints2d and the importer's bulk path.
+  if (store_only) {
+    const int64_t n = std::min<int64_t>(frames, 2000);
+    std::vector<std::vector<Keypoints2d>> data(n);
+    tbb::parallel_for(int64_t(0), n, [&](int64_t i) { data[i] = MakeViews(rig, i); });
+    for (int bulk : {0, 1}) {
+      const fs::path db = work / "store.db";
+      MakeCatalogue(db);
+      Catalog catalog(db, OpenMode::kReadWrite);
+      const auto cams = catalog.Cameras(catalog.FindSession("bench")->id);
+      const auto fr = catalog.Frames(catalog.Sequences(catalog.FindSession("bench")->id)[0].id);
+      std::vector<Keypoints2dRow> rows;
+      double cpu = 0;
+      for (int64_t f0 = 0; f0 < n; f0 += 256) {
+        rows.clear();
+        for (int64_t i = f0; i < std::min(n, f0 + 256); ++i)
+          for (int c = 0; c < cameras; ++c)
+            rows.push_back({fr[i].id, cams[c].id, KeypointSource::kDetector, data[i][c]});
+        const double t0 = ThreadCpu();
+        if (bulk)
+          BulkPutKeypoints2d(catalog, rows, std::nullopt, KeypointSource::kDetector);
+        else
+          catalog.PutKeypoints2d(rows);
+        cpu += ThreadCpu() - t0;
+      }
+      std::printf("%-34s %11.0f rows/cpu-s on one thread (%lld rows)\n",
+                  bulk ? "store only: importer's bulk path" : "store only: Catalog::PutKeypoints2d", n * cameras / cpu,
+                  static_cast<long long>(n * cameras));
+      out[bulk ? "store_bulk_rows_per_cpu_s" : "store_rows_per_cpu_s"] = n * cameras / cpu;
+    }
+    for (const char* suffix : {"", "-wal", "-shm"}) fs::remove(work / (std::string("store.db") + suffix));
+  }
+
   // 3. Import into a fresh catalogue (session, calibrated cameras, one sequence) each time.
   std::printf("%-34s %11s %8s %8s %8s %12s  %s\n", "import (Mediapipe JSON)", "views/s", "wall s", "user s", "sys s",
               "views/cpu-s", "load (1/5/15 min)");
@@ -385,35 +455,7 @@ int main(int argc, char** argv) {
   for (const auto& layout : layouts) {
     for (int check : checks) {
       const fs::path db = work / "c.db";
-      for (const char* suffix : {"", "-wal", "-shm"}) fs::remove(db.string() + suffix);
-      {
-        Catalog catalog(db, OpenMode::kCreate);
-        auto tx = catalog.Begin();
-        const session_id_t session = catalog.AddSession({session_id_t(), "bench", "", "synth", "", "{}"});
-        std::vector<CameraParameters> params;
-        for (const Camera& c : rig.cameras) {
-          CameraInfo info;
-          info.session = session;
-          info.name = c.name;
-          info.width = c.width;
-          info.height = c.height;
-          CameraParameters p;
-          p.camera = catalog.AddCamera(info);
-          p.intrinsics = c.intrinsics;
-          p.distortion.assign(c.distortion.begin(), c.distortion.end());
-          p.cam_from_world = c.cam_from_world;
-          params.push_back(p);
-        }
-        CalibrationInfo calib;
-        calib.session = session;
-        calib.method = "synthetic";
-        catalog.AddCalibration(calib, params);
-        const sequence_id_t seq = catalog.AddSequence({sequence_id_t(), session, "bench_seq", "random", 30.0, 0});
-        std::vector<FrameInfo> fr;
-        for (int64_t i = 0; i < frames; ++i) fr.push_back({frame_id_t(), seq, i, i / 30.0, false});
-        catalog.AddFrames(fr);
-        tx.Commit();
-      }
+      MakeCatalogue(db);
       Catalog catalog(db, OpenMode::kReadWrite);
       ImportOptions o;
       o.detections = (layout == "files" ? files : lines).string();

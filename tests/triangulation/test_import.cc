@@ -7,7 +7,9 @@
 #include <random>
 
 #include "core/catalog.h"
+#include "core/catalog_import.h"
 #include "core/catalog_keypoints.h"
+#include "core/error.h"
 #include "tests/test_util.h"
 #include "tests/triangulation/detection_writers.h"
 #include "tests/triangulation/session_fixture.h"
@@ -258,6 +260,28 @@ TEST_CASE("import: re-import replaces the detector's rows and never touches manu
   const auto manual = fx.Rows(KeypointSource::kManual);
   REQUIRE(manual.size() == 1u);
   CHECK(manual[0].points[0] == 1.5f);
+}
+
+TEST_CASE("import: the bulk store is one transaction and leaves the foreign-key checks on", "[import]") {
+  Fixture fx;
+  Catalog catalog(fx.db, OpenMode::kReadWrite);
+  Keypoints2d p;
+  p.fill(2.5f);
+  const std::vector<Keypoints2dRow> good = {{fx.s.frames[0], fx.s.cameras[0], KeypointSource::kDetector, p},
+                                            {fx.s.frames[1], fx.s.cameras[1], KeypointSource::kDetector, p}};
+  CHECK(BulkPutKeypoints2d(catalog, good, std::nullopt, KeypointSource::kDetector) == 0);
+  CHECK(CountKeypoints2d(catalog, fx.s.sequence, KeypointSource::kDetector) == 2);
+  // A row that breaks a constraint: the whole call is rolled back, the earlier rows stay, nothing new is stored.
+  std::vector<Keypoints2dRow> bad = {{fx.s.frames[2], fx.s.cameras[0], KeypointSource::kDetector, p},
+                                     {fx.s.frames[3], fx.s.cameras[0], static_cast<KeypointSource>(7), p}};
+  CHECK_THROWS(BulkPutKeypoints2d(catalog, bad, fx.s.sequence, KeypointSource::kDetector));
+  CHECK(CountKeypoints2d(catalog, fx.s.sequence, KeypointSource::kDetector) == 2);
+  // Replacing deletes the sequence's detector rows in the same transaction.
+  CHECK(BulkPutKeypoints2d(catalog, std::span(good).first(1), fx.s.sequence, KeypointSource::kDetector) == 2);
+  CHECK(CountKeypoints2d(catalog, fx.s.sequence, KeypointSource::kDetector) == 1);
+  // The foreign keys are checked again afterwards: a row for a frame that does not exist is refused.
+  const std::vector<Keypoints2dRow> orphan = {{frame_id_t(987654), fx.s.cameras[0], KeypointSource::kDetector, p}};
+  CHECK_THROWS_AS(catalog.PutKeypoints2d(orphan), InputError);
 }
 
 TEST_CASE("import: a session folder as handrig-synth writes it, frames matched by timestamp", "[import]") {
