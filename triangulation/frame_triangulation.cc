@@ -43,32 +43,42 @@ struct ViewData {
   }
 };
 
-// Pixel -> undistorted normalised coordinates: Newton on the distortion, stopped at 1e-12 (about 1e-8 px),
-// a few iterations for the mild lenses of a capture rig.
+// Pixel -> undistorted normalised coordinates. OpenCV's five-parameter model (the common case) by Newton on the
+// distortion with the analytic Jacobian: it stops on a residual below 1e-12 or once a step falls below 1e-7
+// (Newton converges quadratically there, so what is left is far below 1e-12, about 1e-9 px). Every other lens
+// model goes through the camera's own inversion (core/camera.h).
 inline bool Undistort(const Camera& cam, double px, double py, double* nx, double* ny) {
   const double xd = (px - cam.cx()) / cam.fx(), yd = (py - cam.cy()) / cam.fy();
   const double* d = cam.distortion.data();
-  if (d[0] == 0 && d[1] == 0 && d[2] == 0 && d[3] == 0 && d[4] == 0) {
+  if (cam.model != LensModel::kOpenCV5) {
+    const Eigen::Vector2d n = cam.UndistortNormalized(Eigen::Vector2d(xd, yd));
+    *nx = n.x();
+    *ny = n.y();
+    return n.allFinite();
+  }
+  const double k1 = d[0], k2 = d[1], p1 = d[2], p2 = d[3], k3 = d[4];
+  if (k1 == 0 && k2 == 0 && p1 == 0 && p2 == 0 && k3 == 0) {
     *nx = xd;
     *ny = yd;
     return true;
   }
   double x = xd, y = yd;
   for (int iter = 0; iter < 20; ++iter) {
-    const double r2 = x * x + y * y;
-    const double radial = 1 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]));
-    const double dradial = d[0] + r2 * (2 * d[1] + 3 * r2 * d[4]);
-    const double fx = x * radial + 2 * d[2] * x * y + d[3] * (r2 + 2 * x * x) - xd;
-    const double fy = y * radial + d[2] * (r2 + 2 * y * y) + 2 * d[3] * x * y - yd;
+    const double xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;
+    const double radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    const double dradial = k1 + r2 * (2 * k2 + 3 * r2 * k3);
+    const double fx = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - xd;
+    const double fy = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - yd;
     if (fx * fx + fy * fy < 1e-24) break;
-    const double a = radial + 2 * x * x * dradial + 2 * d[2] * y + 6 * d[3] * x;
-    const double b = 2 * x * y * dradial + 2 * d[2] * x + 2 * d[3] * y;
-    const double c = 2 * x * y * dradial + 2 * d[2] * x + 2 * d[3] * y;
-    const double e = radial + 2 * y * y * dradial + 6 * d[2] * y + 2 * d[3] * x;
-    const double det = a * e - b * c;
+    const double a = radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x;
+    const double b = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y;  // the Jacobian is symmetric
+    const double e = radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x;
+    const double det = a * e - b * b;
     if (std::abs(det) < 1e-12) return false;
-    x -= (e * fx - b * fy) / det;
-    y -= (a * fy - c * fx) / det;
+    const double sx = (e * fx - b * fy) / det, sy = (a * fy - b * fx) / det;
+    x -= sx;
+    y -= sy;
+    if (sx * sx + sy * sy < 1e-14) break;
   }
   *nx = x;
   *ny = y;

@@ -198,5 +198,44 @@ TEST_CASE("joints seen by too few views are flagged for review and view scores r
   CHECK(r.view_scores[7].occlusion > 0.3);
 }
 
+TEST_CASE("every lens model's distortion is undone before triangulating", "[triangulation]") {
+  Rig rig = TestRig(12);
+  for (int c = 0; c < rig.size(); ++c) {
+    Camera& cam = rig.cameras[c];
+    cam.distortion.fill(0.0);
+    if (c % 3 == 0) {
+      cam.model = LensModel::kOpenCV5;
+      cam.distortion = {-0.12 + 0.02 * c, 0.05, 0.001, -0.0008, -0.01};
+    } else if (c % 3 == 1) {
+      cam.model = LensModel::kRational8;
+      cam.distortion = {-0.2, 0.04, 0.0005, 0.0004, 0.002, 0.05, -0.01, 0.003};
+    } else {
+      cam.model = LensModel::kFisheye4;
+      cam.distortion = {0.05 - 0.01 * c, 0.01, -0.002, 0.0005};
+    }
+  }
+  rig.Check();
+  const auto cams = MakeTriangulationCameras(rig);
+  NoiseModel clean;
+  clean.noise_px = 0;
+  clean.outlier_view_rate = clean.swap_rate = clean.miss_rate = clean.low_conf_joint_rate = 0;
+  std::mt19937_64 rng(13);
+  const auto truth = RandomTwoHands(rng, Eigen::Vector3d(0, 0, 1));
+  std::vector<test::SyntheticView> views;
+  for (const Camera& cam : rig.cameras) views.push_back(MakeView(cam, truth, clean, rng));
+  for (auto method : {TriangulationMethod::kRobust, TriangulationMethod::kWeightedDlt}) {
+    FrameTriangulationOptions o;
+    o.method = method;
+    const FrameTriangulation r = TriangulateFrame(rig, cams, Views(views), 0, o);
+    for (int j = 0; j < kFrameJoints; ++j) {
+      REQUIRE((r.flags[j] & kJointMeasured));
+      const Eigen::Vector3d p(r.joints[j * 5], r.joints[j * 5 + 1], r.joints[j * 5 + 2]);
+      CHECK((p - truth[j]).norm() < 20e-6);  // the pixels are floats: about 1e-4 px of rounding
+      CHECK(r.joints[j * 5 + 3] < 0.01);     // RMS reprojection error, px
+    }
+    for (const auto& s : r.view_scores) CHECK(*s.agreement_px < 0.01);
+  }
+}
+
 }  // namespace
 }  // namespace handrig
