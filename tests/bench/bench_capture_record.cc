@@ -20,6 +20,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -243,8 +244,25 @@ nlohmann::json EncoderSweep(const fs::path& dir) {
         best[k][i] = std::max(best[k][i], frames / (ThreadCpuSeconds() - t0));
         fs::remove(file);
       }
+  // The recorder's case: one thread writing many cameras' files in turn (each encoder's state leaves the cache
+  // before its next frame), default setting, synthetic content, after each file's first frame.
+  const int files = 50;
+  double rotating = 0;
+  for (int round = 0; round < 3; ++round) {
+    std::vector<std::unique_ptr<VideoWriter>> writers;
+    for (int f = 0; f < files; ++f)
+      writers.push_back(std::make_unique<VideoWriter>(dir / ("rot" + std::to_string(f) + ".mkv"), settings[1].options));
+    for (auto& w : writers) w->Write(content[0][0]);  // each encoder's first frame allocates its state: not timed
+    const double t0 = ThreadCpuSeconds();
+    for (int i = 0; i < frames; ++i) writers[i % files]->Write(content[0][(i / files) % content[0].size()]);
+    rotating = std::max(rotating, frames / (ThreadCpuSeconds() - t0));
+    writers.clear();
+    for (int f = 0; f < files; ++f) fs::remove(dir / ("rot" + std::to_string(f) + ".mkv"));
+  }
   nlohmann::json out = nlohmann::json::array();
   std::printf("FFV1 320x240 Mono8, one encoder thread, best of 3 (load %.1f):\n", Load1());
+  std::printf("  synthetic %-36s %6.0f frames per CPU-s\n", "default, 50 files written in turn", rotating);
+  out.push_back({{"content", "synthetic"}, {"setting", "default, 50 files written in turn"}, {"frames_per_cpu_s", rotating}});
   for (int k = 0; k < 2; ++k)
     for (size_t i = 0; i < settings.size(); ++i) {
       std::printf("  %-9s %-36s %6.0f frames per CPU-s  %5.1f KB/frame\n", content_names[k], settings[i].name.c_str(),
