@@ -43,52 +43,74 @@ struct ViewData {
   }
 };
 
-// Pixel -> undistorted normalised coordinates. OpenCV's five-parameter model (the common case) by Newton on the
-// distortion with the analytic Jacobian: it stops on a residual below 1e-12 or once a step falls below 1e-7
-// (Newton converges quadratically there, so what is left is far below 1e-12, about 1e-9 px). Every other lens
-// model goes through the camera's own inversion (core/camera.h).
-inline bool Undistort(const Camera& cam, double px, double py, double* nx, double* ny) {
-  const double xd = (px - cam.cx()) / cam.fx(), yd = (py - cam.cy()) / cam.fy();
-  const double* d = cam.distortion.data();
-  if (cam.model != LensModel::kOpenCV5) {
-    const Eigen::Vector2d n = cam.UndistortNormalized(Eigen::Vector2d(xd, yd));
-    *nx = n.x();
-    *ny = n.y();
-    return n.allFinite();
-  }
-  const double k1 = d[0], k2 = d[1], p1 = d[2], p2 = d[3], k3 = d[4];
-  if (k1 == 0 && k2 == 0 && p1 == 0 && p2 == 0 && k3 == 0) {
-    *nx = xd;
-    *ny = yd;
-    return true;
-  }
-  double x = xd, y = yd;
-  for (int iter = 0; iter < 20; ++iter) {
-    const double xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;
-    const double radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
-    const double dradial = k1 + r2 * (2 * k2 + 3 * r2 * k3);
-    const double fx = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - xd;
-    const double fy = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - yd;
-    if (fx * fx + fy * fy < 1e-24) break;
-    const double a = radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x;
-    const double b = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y;  // the Jacobian is symmetric
-    const double e = radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x;
-    const double det = a * e - b * b;
-    if (std::abs(det) < 1e-12) return false;
-    const double sx = (e * fx - b * fy) / det, sy = (a * fy - b * fx) / det;
-    x -= sx;
-    y -= sy;
-    if (sx * sx + sy * sy < 1e-14) break;
-  }
-  *nx = x;
-  *ny = y;
-  return std::isfinite(x) && std::isfinite(y);
-}
+// Pixel -> undistorted normalised coordinates for one camera. OpenCV's five-parameter model (the common case) by
+// Newton on the distortion with the analytic Jacobian: it stops on a residual below 1e-12 or once a step falls
+// below 1e-7 (Newton converges quadratically there, so what is left is far below 1e-12, about 1e-9 px). Every
+// other lens model goes through the camera's own inversion (core/camera.h).
+class Undistorter {
+ public:
+  explicit Undistorter(const Camera& cam)
+      : cam_(cam),
+        cx_(cam.cx()),
+        cy_(cam.cy()),
+        inv_fx_(1.0 / cam.fx()),
+        inv_fy_(1.0 / cam.fy()),
+        k1_(cam.distortion[0]),
+        k2_(cam.distortion[1]),
+        p1_(cam.distortion[2]),
+        p2_(cam.distortion[3]),
+        k3_(cam.distortion[4]),
+        general_(cam.model != LensModel::kOpenCV5 && !cam.Undistorted()),
+        pinhole_(cam.Undistorted()) {}
 
-ViewData PrepareView(const Rig& rig, const ViewKeypoints& vk, bool use_manual) {
-  ViewData d;
+  bool operator()(double px, double py, double* nx, double* ny) const {
+    const double xd = (px - cx_) * inv_fx_, yd = (py - cy_) * inv_fy_;
+    if (pinhole_) {
+      *nx = xd;
+      *ny = yd;
+      return true;
+    }
+    if (general_) {
+      const Eigen::Vector2d n = cam_.UndistortNormalized(Eigen::Vector2d(xd, yd));
+      *nx = n.x();
+      *ny = n.y();
+      return n.allFinite();
+    }
+    const double k1 = k1_, k2 = k2_, p1 = p1_, p2 = p2_, k3 = k3_;
+    double x = xd, y = yd;
+    for (int iter = 0; iter < 20; ++iter) {
+      const double xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;
+      const double radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+      const double dradial = k1 + r2 * (2 * k2 + 3 * r2 * k3);
+      const double fx = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx) - xd;
+      const double fy = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy - yd;
+      if (fx * fx + fy * fy < 1e-24) break;
+      const double a = radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x;
+      const double b = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y;  // the Jacobian is symmetric
+      const double e = radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x;
+      const double det = a * e - b * b;
+      if (std::abs(det) < 1e-12) return false;
+      const double inv_det = 1.0 / det;
+      const double sx = (e * fx - b * fy) * inv_det, sy = (a * fy - b * fx) * inv_det;
+      x -= sx;
+      y -= sy;
+      if (sx * sx + sy * sy < 1e-14) break;
+    }
+    *nx = x;
+    *ny = y;
+    return std::isfinite(x) && std::isfinite(y);
+  }
+
+ private:
+  const Camera& cam_;
+  double cx_, cy_, inv_fx_, inv_fy_, k1_, k2_, p1_, p2_, k3_;
+  bool general_, pinhole_;
+};
+
+void PrepareView(const Rig& rig, const ViewKeypoints& vk, bool use_manual, ViewData* out) {
+  ViewData& d = *out;
   d.view = vk.view;
-  const Camera& cam = rig.cameras[vk.view];
+  const Undistorter undistort(rig.cameras[vk.view]);
   for (int j = 0; j < kFrameJoints; ++j) {
     float x = kNaN, y = kNaN, c = kNaN;
     if (vk.detector) {
@@ -107,9 +129,8 @@ ViewData PrepareView(const Rig& rig, const ViewKeypoints& vk, bool use_manual) {
     d.px[j] = x;
     d.py[j] = y;
     d.conf[j] = d.valid[j] && std::isfinite(c) ? c : 0.0f;
-    if (d.valid[j]) d.valid[j] = Undistort(cam, x, y, &d.nx[j], &d.ny[j]);
+    if (d.valid[j]) d.valid[j] = undistort(x, y, &d.nx[j], &d.ny[j]);
   }
-  return d;
 }
 
 struct JointResult {
@@ -206,11 +227,10 @@ FrameTriangulation TriangulateFrame(const Rig& rig, const std::vector<Triangulat
                                     const FrameTriangulationOptions& options) {
   HR_CHECK(rig.size() == static_cast<int>(cameras.size()), "rig and triangulation cameras differ");
   HR_CHECK(rig.size() <= 64, "a session holds at most 64 cameras");
-  std::vector<ViewData> data;
-  data.reserve(views.size());
-  for (const ViewKeypoints& vk : views) {
-    HR_CHECK(vk.view >= 0 && vk.view < rig.size(), "view {} outside the rig", vk.view);
-    data.push_back(PrepareView(rig, vk, options.use_manual));
+  std::vector<ViewData> data(views.size());
+  for (size_t i = 0; i < views.size(); ++i) {
+    HR_CHECK(views[i].view >= 0 && views[i].view < rig.size(), "view {} outside the rig", views[i].view);
+    PrepareView(rig, views[i], options.use_manual, &data[i]);
   }
 
   FrameTriangulation out;
