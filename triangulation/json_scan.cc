@@ -267,8 +267,14 @@ bool JsonDocument::Value(uint32_t* index, int depth) {
 
 const JsonNode* JsonDocument::Find(const JsonNode& object, std::string_view key) const {
   if (object.kind != JsonNode::kObject) return nullptr;
-  for (uint32_t i = object.first; i; i = nodes_[i].next)
-    if (Key(nodes_[i]) == key) return &nodes_[i];
+  for (uint32_t i = object.first; i; i = nodes_[i].next) {
+    const JsonNode& n = nodes_[i];
+    if (n.key_length != key.size()) continue;
+    const char* k = text_.data() + n.key_offset;
+    size_t c = 0;
+    while (c < key.size() && k[c] == key[c]) ++c;  // short keys: no memcmp call
+    if (c == key.size()) return &n;
+  }
   return nullptr;
 }
 

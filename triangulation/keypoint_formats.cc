@@ -45,16 +45,38 @@ struct HandIn {
   std::array<float, kJointsPerHand * 3> xyc;
   double score = 1;
   int label = -1;  // as written in the file: 0 "Left", 1 "Right"
-  std::string field;
 };
 
-int LabelOf(std::string_view label, const std::string& field) {
+// A field name for error messages, built on the stack: the hot path allocates nothing (names past 150
+// characters are cut, which no detector's field names reach).
+class Field {
+ public:
+  template <typename... Args>
+  explicit Field(fmt::format_string<Args...> format, Args&&... args) {
+    size_ = std::min(sizeof(text_), fmt::format_to_n(text_, sizeof(text_), format, std::forward<Args>(args)...).size);
+  }
+  operator std::string_view() const { return {text_, size_}; }
+
+ private:
+  char text_[150];
+  size_t size_ = 0;
+};
+
+// Short keys compared without a memcmp call.
+inline bool KeyIs(std::string_view key, std::string_view want) {
+  if (key.size() != want.size()) return false;
+  for (size_t i = 0; i < key.size(); ++i)
+    if (key[i] != want[i]) return false;
+  return true;
+}
+
+int LabelOf(std::string_view label, std::string_view field) {
   if (label == "Left" || label == "left" || label == "LEFT") return 0;
   if (label == "Right" || label == "right" || label == "RIGHT") return 1;
   ThrowInput("{}: label '{}' is neither Left nor Right", field, label);
 }
 
-double NumberOf(const JsonDocument& doc, const JsonNode& n, const std::string& field) {
+double NumberOf(const JsonDocument& doc, const JsonNode& n, std::string_view field) {
   if (n.kind != JsonNode::kNumber) ThrowInput("{}: expected a number, found {}", field, JsonKindName(n.kind));
   if (!std::isfinite(n.number)) ThrowInput("{}: {} is not a finite number", field, doc.String(n));
   return n.number;
@@ -68,7 +90,7 @@ inline double NumberAt(const JsonDocument& doc, const JsonNode& n, Name&& name) 
   return NumberOf(doc, n, name());
 }
 
-const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key, const std::string& field,
+const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key, std::string_view field,
                        JsonNode::Kind kind) {
   const JsonNode* n = doc.Find(object, key);
   if (!n) ThrowInput("{}: member '{}' is missing", field, key);
@@ -77,13 +99,13 @@ const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::str
   return *n;
 }
 
-double Confidence(double c, const std::string& field) {
+double Confidence(double c, std::string_view field) {
   if (!(c >= 0 && c <= 1)) ThrowInput("{}: confidence {} is outside [0, 1]", field, c);
   return c;
 }
 
 // 21 landmark objects {x, y[, z][, score|visibility|presence]} in normalised coordinates.
-void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseContext& ctx, const std::string& field,
+void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseContext& ctx, std::string_view field,
                    HandIn* hand, int* per_landmark) {
   if (array.kind != JsonNode::kArray) ThrowInput("{}: expected an array of landmarks", field);
   if (array.count != kJointsPerHand) ThrowInput("{}: {} landmarks, expected {}", field, array.count, kJointsPerHand);
@@ -98,15 +120,15 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
     for (uint32_t m = lm.first; m; m = doc.node(m).next) {
       const JsonNode& member = doc.node(m);
       const std::string_view key = doc.Key(member);
-      if (key == "x")
+      if (KeyIs(key, "x"))
         x = &member;
-      else if (key == "y")
+      else if (KeyIs(key, "y"))
         y = &member;
-      else if (key == "score" && score_rank > 1)
+      else if (KeyIs(key, "score") && score_rank > 1)
         score = &member, score_rank = 1, score_key = ".score";
-      else if (key == "visibility" && score_rank > 2)
+      else if (KeyIs(key, "visibility") && score_rank > 2)
         score = &member, score_rank = 2, score_key = ".visibility";
-      else if (key == "presence" && score_rank > 3)
+      else if (KeyIs(key, "presence") && score_rank > 3)
         score = &member, score_rank = 3, score_key = ".presence";
     }
     if (!x || !y) ThrowInput("{}: x or y is missing", name(""));
@@ -125,13 +147,14 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
 }
 
 // {index, score, label | category_name | categoryName | display_name | displayName}
-void ReadCategory(const JsonDocument& doc, const JsonNode& cat, const std::string& field, HandIn* hand) {
+void ReadCategory(const JsonDocument& doc, const JsonNode& cat, std::string_view field, HandIn* hand) {
   if (cat.kind != JsonNode::kObject) ThrowInput("{}: expected a classification object", field);
-  if (const JsonNode* s = doc.Find(cat, "score")) hand->score = Confidence(NumberOf(doc, *s, field + ".score"), field);
+  if (const JsonNode* s = doc.Find(cat, "score"))
+    hand->score = Confidence(NumberOf(doc, *s, Field("{}.score", field)), field);
   for (const char* key : {"label", "category_name", "categoryName", "display_name", "displayName"}) {
     if (const JsonNode* l = doc.Find(cat, key)) {
       if (l->kind != JsonNode::kString) ThrowInput("{}.{}: expected a string", field, key);
-      hand->label = LabelOf(doc.String(*l), field + "." + key);
+      hand->label = LabelOf(doc.String(*l), Field("{}.{}", field, key));
       return;
     }
   }
@@ -188,15 +211,15 @@ void ParseMediapipe(const JsonDocument& doc, const JsonNode& root, const ParseCo
     const auto cls = doc.Children(*labels);
     for (size_t h = 0; h < lms.size(); ++h) {
       HandIn hand;
-      hand.field = fmt::format("multi_hand_landmarks[{}]", h);
-      if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", hand.field);
-      ReadLandmarks(doc, Member(doc, *lms[h], "landmark", hand.field, JsonNode::kArray), ctx, hand.field + ".landmark",
-                    &hand, &out->per_landmark_scores);
-      const std::string cf = fmt::format("multi_handedness[{}]", h);
-      if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", cf);
+      const Field hf("multi_hand_landmarks[{}]", h);
+      if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", std::string_view(hf));
+      ReadLandmarks(doc, Member(doc, *lms[h], "landmark", hf, JsonNode::kArray), ctx,
+                    Field("multi_hand_landmarks[{}].landmark", h), &hand, &out->per_landmark_scores);
+      const Field cf("multi_handedness[{}]", h);
+      if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", std::string_view(cf));
       const JsonNode& classification = Member(doc, *cls[h], "classification", cf, JsonNode::kArray);
-      if (classification.count < 1) ThrowInput("{}.classification: empty", cf);
-      ReadCategory(doc, doc.node(classification.first), cf + ".classification[0]", &hand);
+      if (classification.count < 1) ThrowInput("{}.classification: empty", std::string_view(cf));
+      ReadCategory(doc, doc.node(classification.first), Field("multi_handedness[{}].classification[0]", h), &hand);
       hands.push_back(hand);
     }
   }
@@ -218,11 +241,11 @@ void ParseTasks(const JsonDocument& doc, const JsonNode& root, const ParseContex
     const auto cls = doc.Children(*labels);
     for (size_t h = 0; h < lms.size(); ++h) {
       HandIn hand;
-      hand.field = fmt::format("{}[{}]", lm_key, h);
-      ReadLandmarks(doc, *lms[h], ctx, hand.field, &hand, &out->per_landmark_scores);
-      const std::string cf = fmt::format("{}[{}]", hd_key, h);
-      if (cls[h]->kind != JsonNode::kArray || cls[h]->count < 1) ThrowInput("{}: expected a non-empty array", cf);
-      ReadCategory(doc, doc.node(cls[h]->first), cf + "[0]", &hand);
+      ReadLandmarks(doc, *lms[h], ctx, Field("{}[{}]", lm_key, h), &hand, &out->per_landmark_scores);
+      const Field cf("{}[{}]", hd_key, h);
+      if (cls[h]->kind != JsonNode::kArray || cls[h]->count < 1)
+        ThrowInput("{}: expected a non-empty array", std::string_view(cf));
+      ReadCategory(doc, doc.node(cls[h]->first), Field("{}[{}][0]", hd_key, h), &hand);
       hands.push_back(hand);
     }
   }
@@ -249,7 +272,6 @@ void ParseOpenPose(const JsonDocument& doc, const JsonNode& root, const ParseCon
       if (arr->count != kJointsPerHand * 3) ThrowInput("{}: {} values, expected {}", f, arr->count, kJointsPerHand * 3);
       HandIn hand;
       hand.label = label;
-      hand.field = f;
       int k = 0, present = 0;
       double sum = 0;
       for (uint32_t v = arr->first; v; v = doc.node(v).next, ++k)
