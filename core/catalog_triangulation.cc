@@ -27,7 +27,11 @@ std::unique_ptr<Catalog> OpenConcurrentReader(const Catalog& catalog) {
     wal = std::string(reinterpret_cast<const char*>(sqlite3_column_text(st, 0))) == "wal";
   sqlite3_finalize(st);
   if (!wal) return nullptr;
-  return std::make_unique<Catalog>(catalog.path(), OpenMode::kReadOnly);
+  auto reader = std::make_unique<Catalog>(catalog.path(), OpenMode::kReadOnly);
+  // Pages straight from the mapped file: no copy into the page cache of the connection (the 2D rows are the
+  // bulk of a catalogue and are read once).
+  sqlite3_exec(reader->handle(), "PRAGMA mmap_size=1099511627776", nullptr, nullptr, nullptr);
+  return reader;
 }
 
 void ReadKeypoints2dOfFrames(const Catalog& catalog, std::span<const FrameInfo> frames,
