@@ -79,6 +79,7 @@ struct Unit {
 // order). Batches are recycled, so their buffers are allocated once per import, not once per detection.
 struct Batch {
   std::vector<Unit> units;               // JSON Lines units point into their file's mapping
+  std::vector<size_t> jsonl_end;         // JSON Lines: where each file's block of this batch ends
   std::vector<std::string> file_errors;  // whole files that could not be read (CSV), counted as malformed
 };
 
@@ -143,8 +144,9 @@ std::string_view ReadFileInto(int dir, const char* name, const fs::path& path_fo
       if (errno == EINTR) continue;
       ThrowInput("{}: read failed ({})", path_for_errors.string(), std::strerror(errno));
     }
-    if (n == 0) break;
     size += static_cast<size_t>(n);
+    // A regular file returns what was asked unless it ends: a short read is the end (one syscall saved).
+    if (n == 0 || size < buffer->size()) break;
   }
   return {buffer->data(), size};
 }
@@ -177,6 +179,17 @@ class LineBlocks {
   LineBlocks(const LineBlocks&) = delete;
   LineBlocks& operator=(const LineBlocks&) = delete;
 
+  // Unmaps (MADV_DONTNEED) the whole pages before `offset`, text that has been parsed: at the full scale the
+  // files are far larger than memory, and pages this process no longer maps are the cheapest to reclaim.
+  void Release(size_t offset) {
+    const size_t page = static_cast<size_t>(::sysconf(_SC_PAGESIZE));
+    const size_t end = std::min(offset, size_) / page * page;
+    if (!data_ || end <= released_) return;
+    ::madvise(const_cast<char*>(data_) + released_, end - released_, MADV_DONTNEED);
+    released_ = end;
+  }
+  size_t position() const { return pos_; }
+
   // The next `lines` lines (fewer at the end of the file; the last may lack its '\n'); empty at the end.
   std::string_view Next(int lines) {
     const size_t begin = pos_;
@@ -190,7 +203,7 @@ class LineBlocks {
  private:
   fs::path path_;
   const char* data_ = nullptr;
-  size_t size_ = 0, pos_ = 0;
+  size_t size_ = 0, pos_ = 0, released_ = 0;
 };
 
 struct Context {
@@ -553,6 +566,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       free_batches.pop_back();
       b->units.clear();
       b->file_errors.clear();
+      b->jsonl_end.clear();
       return b;
     };
     auto give_batch = [&](Batch* b) {
@@ -601,6 +615,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         jsonl_more = false;
         for (size_t i = 0; i < jsonl.size(); ++i) {
           const std::string_view block = line_blocks[i]->Next(options.batch_frames);
+          b->jsonl_end.resize(jsonl.size(), 0);
+          b->jsonl_end[i] = line_blocks[i]->position();
           if (block.empty()) continue;
           jsonl_more = true;
           size_t pos = 0;
@@ -669,6 +685,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
              return b;
            }) & tbb::make_filter<Batch*, void>(tbb::filter_mode::serial_in_order, [&](Batch* b) {
              store_batch(*b);
+             for (size_t i = 0; i < b->jsonl_end.size(); ++i) line_blocks[i]->Release(b->jsonl_end[i]);
              give_batch(b);
            }));
     if (store && !deleted) {
