@@ -118,10 +118,16 @@ class LibcameraSource : public FrameSource {
       running_ = true;
     }
     const int rc = camera_->start(&start_controls_);
-    if (rc < 0) ThrowInput("{}: cannot start: {}", where_, std::strerror(-rc));
+    if (rc < 0) {
+      std::lock_guard lock(mutex_);
+      running_ = false;
+      ThrowInput("{}: cannot start: {}", where_, std::strerror(-rc));
+    }
     started_ = true;
-    for (auto& request : requests_)
+    for (auto& request : requests_) {
+      request->reuse(lc::Request::ReuseBuffers);  // a request cancelled by an earlier Stop is pending again
       if (camera_->queueRequest(request.get()) < 0) ThrowInput("{}: cannot queue a request", where_);
+    }
   }
 
   void Stop() override {
