@@ -39,8 +39,8 @@ class BufferBook {
   std::optional<BookedFrame> Complete(const BufferMetadata& m, int64_t realtime_minus_monotonic_ns);
 
   int64_t delivered() const { return delivered_; }
-  int64_t failed() const { return failed_; }        // error status or short buffer: a frame lost by the driver
-  int64_t cancelled() const { return cancelled_; }  // returned unfilled at stop: no frame was made
+  int64_t failed() const { return failed_; }                // error status or short buffer: a frame lost by the driver
+  int64_t cancelled() const { return cancelled_; }          // returned unfilled at stop: no frame was made
   int64_t missing() const { return ids_.missing(); }        // sequences never reported: frames lost upstream
   int64_t duplicates() const { return ids_.duplicates(); }  // a sequence at or behind one already seen
   int64_t wraps() const { return wraps_; }                  // times the 32-bit sequence wrapped

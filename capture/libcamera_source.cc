@@ -4,11 +4,10 @@
 // FrameDurationLimits / ExposureTime / AnalogueGain controls, FrameMetadata sequence and timestamp and the
 // request's SensorTimestamp through BufferBook (capture/buffer_book.h). libcamera has no trigger input: free
 // run only (rig_config checks it).
-#include <sys/mman.h>
-#include <unistd.h>
-
 #include <libcamera/libcamera.h>
 #include <spdlog/spdlog.h>
+#include <sys/mman.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <condition_variable>
@@ -50,10 +49,14 @@ std::shared_ptr<lc::CameraManager> SharedCameraManager() {
 std::optional<double> Number(const lc::ControlValue& v) {
   if (v.isArray() || v.isNone()) return std::nullopt;
   switch (v.type()) {
-    case lc::ControlTypeInteger32: return v.get<int32_t>();
-    case lc::ControlTypeInteger64: return static_cast<double>(v.get<int64_t>());
-    case lc::ControlTypeFloat: return v.get<float>();
-    default: return std::nullopt;
+    case lc::ControlTypeInteger32:
+      return v.get<int32_t>();
+    case lc::ControlTypeInteger64:
+      return static_cast<double>(v.get<int64_t>());
+    case lc::ControlTypeFloat:
+      return v.get<float>();
+    default:
+      return std::nullopt;
   }
 }
 
@@ -186,11 +189,9 @@ class LibcameraSource : public FrameSource {
   // offer only YUV, whose first plane (Y, 8 bit) is the grey image: YUV420 and NV12 are taken for Mono8 too.
   void Configure() {
     const bool mono = settings_.pixel_format == "Mono8";
-    const std::vector<Format> wanted = mono ? std::vector<Format>{{lc::formats::R8, false},
-                                                                  {lc::formats::YUV420, false},
-                                                                  {lc::formats::NV12, false}}
-                                            : std::vector<Format>{{lc::formats::RGB888, false},
-                                                                  {lc::formats::BGR888, true}};
+    const std::vector<Format> wanted =
+        mono ? std::vector<Format>{{lc::formats::R8, false}, {lc::formats::YUV420, false}, {lc::formats::NV12, false}}
+             : std::vector<Format>{{lc::formats::RGB888, false}, {lc::formats::BGR888, true}};
     std::string tried;
     for (const Format& f : wanted) {
       config_ = camera_->generateConfiguration({lc::StreamRole::VideoRecording});
@@ -207,8 +208,7 @@ class LibcameraSource : public FrameSource {
       }
       if (status == lc::CameraConfiguration::Adjusted)
         tried += asked + " adjusted to " + sc.toString() + " x" + std::to_string(sc.bufferCount) + "; ";
-      if (sc.pixelFormat != f.pixel_format ||
-          sc.size != lc::Size(settings_.width, settings_.height))
+      if (sc.pixelFormat != f.pixel_format || sc.size != lc::Size(settings_.width, settings_.height))
         continue;  // the recorder stores what was asked for: another format, or none
       if (status == lc::CameraConfiguration::Adjusted)
         spdlog::info("{}: libcamera adjusted the configuration: {}", where_, tried);
@@ -246,8 +246,10 @@ class LibcameraSource : public FrameSource {
                    lo.value_or(0), hi.value_or(0));
     };
     if (controls.find(&lc::controls::FrameDurationLimits) == controls.end()) {
-      spdlog::warn("{}: the camera has no FrameDurationLimits control: it runs at its own frame rate, not {} fps "
-                   "(free-run grouping by timestamp still applies)", where_, settings_.fps);
+      spdlog::warn(
+          "{}: the camera has no FrameDurationLimits control: it runs at its own frame rate, not {} fps "
+          "(free-run grouping by timestamp still applies)",
+          where_, settings_.fps);
     } else {
       const int64_t duration_us = static_cast<int64_t>(1e6 / settings_.fps + 0.5);
       range(lc::controls::FrameDurationLimits, static_cast<double>(duration_us), "fps (frame duration in us)");
@@ -292,8 +294,8 @@ class LibcameraSource : public FrameSource {
     BufferMetadata m;
     m.status = request->status() == lc::Request::RequestCancelled || fm.status == lc::FrameMetadata::FrameCancelled
                    ? BufferMetadata::Status::kCancelled
-                   : fm.status == lc::FrameMetadata::FrameError ? BufferMetadata::Status::kError
-                                                                : BufferMetadata::Status::kSuccess;
+               : fm.status == lc::FrameMetadata::FrameError ? BufferMetadata::Status::kError
+                                                            : BufferMetadata::Status::kSuccess;
     m.sequence = fm.sequence;
     m.timestamp_ns = static_cast<int64_t>(fm.timestamp);
     if (const auto sensor = request->metadata().get(lc::controls::SensorTimestamp)) m.sensor_timestamp_ns = *sensor;
@@ -357,7 +359,7 @@ class LibcameraSource : public FrameSource {
   std::vector<std::pair<void*, size_t>> maps_;
   std::map<int, size_t> fd_maps_;
   std::map<const lc::FrameBuffer*, std::pair<const uint8_t*, size_t>> planes_;
-  std::mutex control_;  // Start/Stop
+  std::mutex control_;        // Start/Stop
   mutable std::mutex mutex_;  // queue, book, running
   std::condition_variable ready_;
   std::deque<SourceFrame> queue_;
