@@ -14,6 +14,7 @@
 #include <ctime>
 #include <vector>
 
+#include "capture/buffer_book.h"
 #include "capture/frame_source.h"
 #include "core/error.h"
 
@@ -119,10 +120,7 @@ class V4l2Source : public FrameSource {
       frame->device_timestamp_ns = device_ns;
       // Monotonic driver timestamps are mapped onto the wall clock so they compare across cameras and hosts.
       if ((buf.flags & V4L2_BUF_FLAG_TIMESTAMP_MASK) == V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC) {
-        timespec mono;
-        clock_gettime(CLOCK_MONOTONIC, &mono);
-        const int64_t mono_now = static_cast<int64_t>(mono.tv_sec) * 1'000'000'000 + mono.tv_nsec;
-        frame->host_timestamp_ns = HostNowNs() - (mono_now - device_ns);
+        frame->host_timestamp_ns = device_ns + RealtimeMinusMonotonicNs();
       } else {
         frame->host_timestamp_ns = HostNowNs();
       }

@@ -182,6 +182,33 @@ TEST_CASE("a writer that falls behind drops frames, counts them and leaves expli
   CHECK(reg.holes == slow.queue_drops);
 }
 
+TEST_CASE("one writer thread serves many cameras: every frame stored once, in order", "[recorder]") {
+  test::TempDir dir;
+  RigConfig rig = SyntheticRig(6, "ffv1");
+  rig.writer_threads = 1;
+  rig.queue_frames = 64;
+  RecordOptions o = Options(dir / "s");
+  o.max_groups = 30;
+  const RecordResult r = Record(rig, o);
+  INFO(r.ToJson().dump(1));
+  CHECK(r.writer_threads == 1);
+  CHECK(r.spread.complete == 30);
+  CHECK(r.thread_cpu.writers_s > 0);
+  for (const auto& cam : rig.cameras) {
+    const auto rows = Rows(dir / "s", cam.name);
+    REQUIRE(rows.size() == 30u);
+    VideoReader reader(dir / "s" / VideoPath(cam.name, "motion", 0, "ffv1"));
+    cv::Mat frame;
+    for (size_t i = 0; i < rows.size(); ++i) {
+      CHECK(rows[i].group_index == static_cast<int64_t>(i));
+      CHECK(rows[i].position == static_cast<int64_t>(i));
+      REQUIRE(reader.Read(&frame));
+      CHECK(SyntheticFrameId(frame) == rows[i].camera_frame_id);
+    }
+    CHECK_FALSE(reader.Read(&frame));
+  }
+}
+
 TEST_CASE("a camera that stops delivering is marked and reported, the others go on", "[recorder]") {
   test::TempDir dir;
   RigConfig rig = SyntheticRig(4);
