@@ -50,6 +50,12 @@ void VideoWriterOptions::Check() const {
   if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("mjpeg_quality: {} must be in 1..100", mjpeg_quality);
   if (ffv1_level != 1 && ffv1_level != 3) ThrowInput("ffv1_level: {} must be 1 or 3", ffv1_level);
   if (ffv1_slices < 1 || ffv1_slices > 64) ThrowInput("ffv1_slices: {} must be within 1..64", ffv1_slices);
+  // libav's FFV1 cuts a frame into h x v slices with v <= h < 2v (1, 4, 6, 9, 12, 16, 20, ...) and refuses
+  // other counts.
+  bool grid = false;
+  for (int v = 1; v * v <= ffv1_slices; ++v)
+    grid = grid || (ffv1_slices % v == 0 && ffv1_slices / v >= v && ffv1_slices / v < 2 * v);
+  if (!grid) ThrowInput("ffv1_slices: {} is not h x v slices with v <= h < 2v (1, 4, 6, 9, 12, 16, ...)", ffv1_slices);
   if (ffv1_level == 1 && ffv1_slices != 1) ThrowInput("ffv1_slices: {} needs ffv1_level 3", ffv1_slices);
   if (ffv1_coder != "rice" && ffv1_coder != "range") ThrowInput("ffv1_coder: '{}' is not rice or range", ffv1_coder);
   if (ffv1_context != 0 && ffv1_context != 1) ThrowInput("ffv1_context: {} must be 0 or 1", ffv1_context);

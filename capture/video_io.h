@@ -21,7 +21,8 @@ struct VideoWriterOptions {
   // FFV1 encoder settings. The defaults are the cheapest lossless setting measured with one encoder thread
   // per file (bench_capture_record --encoders; docs/recording.md, "FFV1 settings").
   int ffv1_level = 3;              // 1 or 3 (3 carries slice CRCs)
-  int ffv1_slices = 1;             // level 3: slices per frame (more cost more with one thread per encoder)
+  int ffv1_slices = 1;             // level 3: slices per frame (more cost more with one thread per encoder);
+                                   // frames over 352x288 take at least 4 (libav's minimum there)
   bool ffv1_slicecrc = true;       // level 3: a damaged frame is detected, never shown
   std::string ffv1_coder = "rice"; // rice (Golomb-Rice) | range (range coder: smaller on clean images, slower)
   int ffv1_context = 0;            // 0 small, 1 large context model

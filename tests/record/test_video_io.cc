@@ -71,7 +71,8 @@ TEST_CASE("every FFV1 setting is lossless, also from images that are views into 
     int context;
   };
   for (const Setting& st : {Setting{1, 1, false, "rice", 0}, Setting{1, 1, false, "range", 1},
-                            Setting{3, 4, true, "rice", 0}, Setting{3, 1, false, "range", 0}}) {
+                            Setting{3, 4, true, "rice", 0}, Setting{3, 6, true, "rice", 0},
+                            Setting{3, 1, false, "range", 0}}) {
     VideoWriterOptions o;
     o.width = 96;
     o.height = 64;
@@ -107,8 +108,27 @@ TEST_CASE("every FFV1 setting is lossless, also from images that are views into 
     CHECK(n == 6);
     fs::remove(path);
   }
+  // Frames over 352x288 (handrig-synth's 480x270): libav needs at least 2 x 2 slices there.
+  {
+    VideoWriterOptions large;
+    large.width = 480;
+    large.height = 270;
+    const fs::path path = dir / "large.mkv";
+    WriteFrames(path, large, 3);
+    VideoReader reader(path);
+    cv::Mat frame;
+    for (int i = 0; i < 3; ++i) {
+      REQUIRE(reader.Read(&frame));
+      CHECK(Same(frame, TestFrame(i, 480, 270, 1)));
+    }
+  }
   VideoWriterOptions bad;
   bad.width = bad.height = 32;
+  bad.ffv1_slices = 2;  // no 2-slice grid in libav's FFV1
+  CHECK_THROWS_WITH(bad.Check(), Catch::Contains("ffv1_slices"));
+  bad.ffv1_slices = 6;
+  CHECK_NOTHROW(bad.Check());
+  bad.ffv1_slices = 1;
   bad.ffv1_level = 2;
   CHECK_THROWS_WITH(bad.Check(), Catch::Contains("ffv1_level"));
   bad.ffv1_level = 1;
