@@ -44,6 +44,7 @@ void ImportOptions::Check() const {
   if (batch_frames < 1) ThrowInput("--batch-frames must be at least 1");
   if (threads < 0) ThrowInput("--threads must not be negative");
   if (handedness_check_every < 0) ThrowInput("--handedness-check-every must not be negative");
+  if (handedness_check_frames < 0) ThrowInput("--handedness-check-frames must not be negative");
 }
 
 nlohmann::json ImportOptions::ToJson() const {
@@ -57,7 +58,8 @@ nlohmann::json ImportOptions::ToJson() const {
           {"strict", strict},
           {"batch_frames", batch_frames},
           {"threads", threads},
-          {"handedness_check_every", handedness_check_every}};
+          {"handedness_check_every", handedness_check_every},
+          {"handedness_check_frames", handedness_check_frames}};
 }
 
 namespace {
@@ -336,6 +338,13 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     }
     ctx.tolerance_s = 0.5 / (sequence->fps > 0 ? sequence->fps : 30.0);
   }
+  // The check's stride: every N-th frame, widened on long sequences so that about handedness_check_frames are
+  // triangulated (a 250,000-frame take: every 125th, 2,000 frames, plenty for a per-camera share).
+  int64_t check_every = options.handedness_check_every;
+  if (check_every > 0 && options.handedness_check_frames > 0)
+    check_every =
+        std::max<int64_t>(check_every, (static_cast<int64_t>(ctx.frames.size()) + options.handedness_check_frames - 1) /
+                                           options.handedness_check_frames);
   if (options.handedness_check_every > 0 && catalog.LatestCalibration(session->id)) {
     ctx.rig = catalog.LoadRig(session->id);
     ctx.tri_cameras = MakeTriangulationCameras(*ctx.rig);
@@ -506,7 +515,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       if (ctx.rig && store) {  // the strict mode's checking pass leaves it to the storing pass
         std::map<size_t, std::vector<ViewKeypoints>> by_frame;
         for (size_t r = 0; r < rows.size(); ++r) {
-          if (ctx.frames[row_frame[r]].index % options.handedness_check_every != 0) continue;
+          if (ctx.frames[row_frame[r]].index % check_every != 0) continue;
           by_frame[row_frame[r]].push_back({row_camera[r], &rows[r].points, nullptr});
         }
         std::vector<std::pair<size_t, std::vector<ViewKeypoints>>> work(by_frame.begin(), by_frame.end());
@@ -729,7 +738,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   }
   nlohmann::json handedness_check = nullptr;
   if (ctx.rig) {
-    handedness_check = {{"every_nth_frame", options.handedness_check_every},
+    handedness_check = {{"every_nth_frame", check_every},
                         {"checked_views", stats.checked_views},
                         {"inconsistent_views", stats.inconsistent_views},
                         {"inconsistent_share_per_camera", cameras_json},
@@ -802,6 +811,9 @@ int RunImport(int argc, char** argv) {
   app.add_option("--threads", o.threads, "Worker threads (0: every core)")->capture_default_str();
   app.add_option("--handedness-check-every", o.handedness_check_every,
                  "Test the labels across views on every N-th frame (needs a calibration; 0: off)")
+      ->capture_default_str();
+  app.add_option("--handedness-check-frames", o.handedness_check_frames,
+                 "At most about this many frames checked, spread over the sequence (0: no limit)")
       ->capture_default_str();
   app.add_flag("--quiet", quiet, "No progress bar");
   return RunStage(app, argc, argv, common, [&] {

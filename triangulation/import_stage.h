@@ -20,10 +20,11 @@ struct ImportOptions {
   KeypointFormat format = KeypointFormat::kAuto;
   Handedness handedness = Handedness::kSubject;
   FrameMatch match = FrameMatch::kIndex;
-  bool strict = false;              // any malformed input: exit 1, nothing stored
-  int batch_frames = 256;           // frames per batch (per camera for JSON Lines and CSV) and transaction
-  int threads = 0;                  // 0: every core
-  int handedness_check_every = 10;  // triangulate every N-th frame to test the labels across views (0: off)
+  bool strict = false;                 // any malformed input: exit 1, nothing stored
+  int batch_frames = 256;              // frames per batch (per camera for JSON Lines and CSV) and transaction
+  int threads = 0;                     // 0: every core
+  int handedness_check_every = 10;     // triangulate every N-th frame to test the labels across views (0: off)
+  int handedness_check_frames = 2000;  // ... but at most about this many frames, spread evenly (0: no limit)
   bool progress = true;
   void Check() const;
   nlohmann::json ToJson() const;

@@ -227,6 +227,17 @@ TEST_CASE("import: mirrored handedness, hand-score fallback and the cross-view h
   INFO(j.dump(1));
   CHECK(j["handedness_check"]["cameras_mostly_swapped"] == nlohmann::json::array({"cam02"}));
   CHECK(j["handedness_check"]["inconsistent_views"].get<int>() >= 8);
+  CHECK(j["handedness_check"]["every_nth_frame"] == 1);
+  const int64_t all_checked = j["handedness_check"]["checked_views"].get<int64_t>();
+  // A cap on the checked frames widens the stride (10 frames, at most 5 checked: every 2nd) and still finds it.
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "one").string(), "--session", "imp",
+                  "--handedness-check-every", "1", "--handedness-check-frames", "5", "--summary-json",
+                  summary.string()}) == 0);
+  const auto capped = ReadJson(summary)["handedness_check"];
+  CHECK(capped["every_nth_frame"] == 2);
+  CHECK(capped["checked_views"].get<int64_t>() < all_checked);
+  CHECK(capped["checked_views"].get<int64_t>() > 0);
+  CHECK(capped["cameras_mostly_swapped"] == nlohmann::json::array({"cam02"}));
 
   // No per-landmark visibility: every landmark takes the hand's score.
   fx.WriteFrameFiles(fx.dir / "score",
