@@ -81,7 +81,8 @@ TEST_CASE("kill -9 during a recording: recover registers all but the last partia
   o.session_name = "crashed";
   o.duration_s = 30;
   o.on_status = [](const RecordStatus&) {};
-  // The recorder runs in a child process, killed with SIGKILL while it writes its fifth segment.
+  // The recorder runs in a child process, killed with SIGKILL while it writes its fifth segment (waited for on
+  // disk: on a busy machine the writers lag the cameras, a fixed delay would kill it earlier).
   const pid_t pid = fork();
   REQUIRE(pid >= 0);
   if (pid == 0) {
@@ -92,7 +93,16 @@ TEST_CASE("kill -9 during a recording: recover registers all but the last partia
     _exit(0);
   }
   ChildGuard child(pid);
-  std::this_thread::sleep_for(std::chrono::milliseconds(2300));
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  auto fifth_segment_started = [&] {
+    for (const auto& cam : rig.cameras)
+      if (!fs::exists(dir / "s" / SidecarPath(cam.name, "motion", 4))) return false;
+    return true;
+  };
+  while (!fifth_segment_started() && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  REQUIRE(fifth_segment_started());
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));  // a few frames into it
   child.Kill(SIGKILL);
   REQUIRE(fs::exists(dir / "s" / "session.toml"));
   CHECK_FALSE(fs::exists(dir / "s" / "recording.json"));
