@@ -135,16 +135,17 @@ void Grow(std::string* buffer, size_t size) {
 
 // Reads the whole file `name` in the folder `dir` into *buffer (reused: no allocation once warm) and returns
 // the text. Plain POSIX calls relative to the folder: no stream objects, no path lookup from the root per file.
-std::string_view ReadFileInto(int dir, const char* name, const fs::path& path_for_errors, std::string* buffer) {
+// `folder` names `dir` in error messages (the path is only built then).
+std::string_view ReadFileInto(int dir, const char* name, const fs::path& folder, std::string* buffer) {
   Fd fd(::openat(dir, name, O_RDONLY | O_CLOEXEC));
-  if (fd.get() < 0) ThrowInput("{}: cannot open ({})", path_for_errors.string(), std::strerror(errno));
+  if (fd.get() < 0) ThrowInput("{}: cannot open ({})", (folder / name).string(), std::strerror(errno));
   size_t size = 0;
   while (true) {
     Grow(buffer, size + 16384);
     const ssize_t n = ::read(fd.get(), buffer->data() + size, buffer->size() - size);
     if (n < 0) {
       if (errno == EINTR) continue;
-      ThrowInput("{}: read failed ({})", path_for_errors.string(), std::strerror(errno));
+      ThrowInput("{}: read failed ({})", (folder / name).string(), std::strerror(errno));
     }
     size += static_cast<size_t>(n);
     // A regular file returns what was asked unless it ends: a short read is the end (one syscall saved).
@@ -155,7 +156,7 @@ std::string_view ReadFileInto(int dir, const char* name, const fs::path& path_fo
 
 std::string ReadWhole(const fs::path& path) {
   std::string s;
-  s.resize(ReadFileInto(AT_FDCWD, path.c_str(), path, &s).size());
+  s.resize(ReadFileInto(AT_FDCWD, path.c_str(), fs::path(), &s).size());
   return s;
 }
 
@@ -259,7 +260,7 @@ void ParseUnits(const Context& ctx, const std::vector<CameraSource>& sources, co
         std::string_view json = u.text;
         if (src.layout == Layout::kFrameFiles) {
           const std::string& name = src.frame_files[u.file].second;
-          json = ReadFileInto(dirs[u.source].get(), name.c_str(), src.path / name, &w.text);
+          json = ReadFileInto(dirs[u.source].get(), name.c_str(), src.path, &w.text);
         }
         if (!w.doc.Parse(json, &w.error)) {
           u.error = fmt::format("{}: {}", Where(src, u), w.error);

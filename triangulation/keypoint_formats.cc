@@ -47,20 +47,14 @@ struct HandIn {
   int label = -1;  // as written in the file: 0 "Left", 1 "Right"
 };
 
-// A field name for error messages, built on the stack: the hot path allocates nothing (names past 150
-// characters are cut, which no detector's field names reach).
-class Field {
- public:
-  template <typename... Args>
-  explicit Field(fmt::format_string<Args...> format, Args&&... args) {
-    size_ = std::min(sizeof(text_), fmt::format_to_n(text_, sizeof(text_), format, std::forward<Args>(args)...).size);
-  }
-  operator std::string_view() const { return {text_, size_}; }
-
- private:
-  char text_[150];
-  size_t size_ = 0;
+// A field name for error messages, formatted only when there is an error: "<array>[<index>]<suffix>".
+struct FieldRef {
+  const char* array;
+  size_t index;
+  const char* suffix;
 };
+inline std::string Str(const FieldRef& f) { return fmt::format("{}[{}]{}", f.array, f.index, f.suffix); }
+inline std::string Str(std::string_view s) { return std::string(s); }
 
 // Short keys compared without a memcmp call.
 inline bool KeyIs(std::string_view key, std::string_view want) {
@@ -70,10 +64,11 @@ inline bool KeyIs(std::string_view key, std::string_view want) {
   return true;
 }
 
-int LabelOf(std::string_view label, std::string_view field) {
+template <typename Name>
+int LabelOf(std::string_view label, Name&& name) {
   if (label == "Left" || label == "left" || label == "LEFT") return 0;
   if (label == "Right" || label == "right" || label == "RIGHT") return 1;
-  ThrowInput("{}: label '{}' is neither Left nor Right", field, label);
+  ThrowInput("{}: label '{}' is neither Left nor Right", name(), label);
 }
 
 double NumberOf(const JsonDocument& doc, const JsonNode& n, std::string_view field) {
@@ -90,29 +85,33 @@ inline double NumberAt(const JsonDocument& doc, const JsonNode& n, Name&& name) 
   return NumberOf(doc, n, name());
 }
 
-const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key, std::string_view field,
+template <typename F>
+const JsonNode& Member(const JsonDocument& doc, const JsonNode& object, std::string_view key, const F& field,
                        JsonNode::Kind kind) {
   const JsonNode* n = doc.Find(object, key);
-  if (!n) ThrowInput("{}: member '{}' is missing", field, key);
+  if (!n) ThrowInput("{}: member '{}' is missing", Str(field), key);
   if (n->kind != kind)
-    ThrowInput("{}.{}: expected {}, found {}", field, key, JsonKindName(kind), JsonKindName(n->kind));
+    ThrowInput("{}.{}: expected {}, found {}", Str(field), key, JsonKindName(kind), JsonKindName(n->kind));
   return *n;
 }
 
-double Confidence(double c, std::string_view field) {
-  if (!(c >= 0 && c <= 1)) ThrowInput("{}: confidence {} is outside [0, 1]", field, c);
+template <typename F>
+double Confidence(double c, const F& field) {
+  if (!(c >= 0 && c <= 1)) ThrowInput("{}: confidence {} is outside [0, 1]", Str(field), c);
   return c;
 }
 
 // 21 landmark objects {x, y[, z][, score|visibility|presence]} in normalised coordinates.
-void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseContext& ctx, std::string_view field,
+template <typename F>
+void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseContext& ctx, const F& field,
                    HandIn* hand, int* per_landmark) {
-  if (array.kind != JsonNode::kArray) ThrowInput("{}: expected an array of landmarks", field);
-  if (array.count != kJointsPerHand) ThrowInput("{}: {} landmarks, expected {}", field, array.count, kJointsPerHand);
+  if (array.kind != JsonNode::kArray) ThrowInput("{}: expected an array of landmarks", Str(field));
+  if (array.count != kJointsPerHand)
+    ThrowInput("{}: {} landmarks, expected {}", Str(field), array.count, kJointsPerHand);
   int j = 0;
   for (uint32_t i = array.first; i; i = doc.node(i).next, ++j) {
     const JsonNode& lm = doc.node(i);
-    auto name = [&](const char* member) { return fmt::format("{}[{}]{}", field, j, member); };
+    auto name = [&](const char* member) { return fmt::format("{}[{}]{}", Str(field), j, member); };
     if (lm.kind != JsonNode::kObject) ThrowInput("{}: expected a landmark object", name(""));
     const JsonNode *x = nullptr, *y = nullptr, *score = nullptr;
     const char* score_key = nullptr;
@@ -147,18 +146,19 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
 }
 
 // {index, score, label | category_name | categoryName | display_name | displayName}
-void ReadCategory(const JsonDocument& doc, const JsonNode& cat, std::string_view field, HandIn* hand) {
-  if (cat.kind != JsonNode::kObject) ThrowInput("{}: expected a classification object", field);
+template <typename F>
+void ReadCategory(const JsonDocument& doc, const JsonNode& cat, const F& field, HandIn* hand) {
+  if (cat.kind != JsonNode::kObject) ThrowInput("{}: expected a classification object", Str(field));
   if (const JsonNode* s = doc.Find(cat, "score"))
-    hand->score = Confidence(NumberOf(doc, *s, Field("{}.score", field)), field);
+    hand->score = Confidence(NumberAt(doc, *s, [&] { return Str(field) + ".score"; }), field);
   for (const char* key : {"label", "category_name", "categoryName", "display_name", "displayName"}) {
     if (const JsonNode* l = doc.Find(cat, key)) {
-      if (l->kind != JsonNode::kString) ThrowInput("{}.{}: expected a string", field, key);
-      hand->label = LabelOf(doc.String(*l), Field("{}.{}", field, key));
+      if (l->kind != JsonNode::kString) ThrowInput("{}.{}: expected a string", Str(field), key);
+      hand->label = LabelOf(doc.String(*l), [&] { return Str(field) + "." + key; });
       return;
     }
   }
-  ThrowInput("{}: no label (label, category_name or categoryName)", field);
+  ThrowInput("{}: no label (label, category_name or categoryName)", Str(field));
 }
 
 // Puts the hands into the two slots by label (after the convention), the higher score first.
@@ -211,15 +211,15 @@ void ParseMediapipe(const JsonDocument& doc, const JsonNode& root, const ParseCo
     const auto cls = doc.Children(*labels);
     for (size_t h = 0; h < lms.size(); ++h) {
       HandIn hand;
-      const Field hf("multi_hand_landmarks[{}]", h);
-      if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", std::string_view(hf));
+      const FieldRef hf{"multi_hand_landmarks", h, ""};
+      if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", Str(hf));
       ReadLandmarks(doc, Member(doc, *lms[h], "landmark", hf, JsonNode::kArray), ctx,
-                    Field("multi_hand_landmarks[{}].landmark", h), &hand, &out->per_landmark_scores);
-      const Field cf("multi_handedness[{}]", h);
-      if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", std::string_view(cf));
+                    FieldRef{"multi_hand_landmarks", h, ".landmark"}, &hand, &out->per_landmark_scores);
+      const FieldRef cf{"multi_handedness", h, ""};
+      if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", Str(cf));
       const JsonNode& classification = Member(doc, *cls[h], "classification", cf, JsonNode::kArray);
-      if (classification.count < 1) ThrowInput("{}.classification: empty", std::string_view(cf));
-      ReadCategory(doc, doc.node(classification.first), Field("multi_handedness[{}].classification[0]", h), &hand);
+      if (classification.count < 1) ThrowInput("{}.classification: empty", Str(cf));
+      ReadCategory(doc, doc.node(classification.first), FieldRef{"multi_handedness", h, ".classification[0]"}, &hand);
       hands.push_back(hand);
     }
   }
@@ -241,11 +241,10 @@ void ParseTasks(const JsonDocument& doc, const JsonNode& root, const ParseContex
     const auto cls = doc.Children(*labels);
     for (size_t h = 0; h < lms.size(); ++h) {
       HandIn hand;
-      ReadLandmarks(doc, *lms[h], ctx, Field("{}[{}]", lm_key, h), &hand, &out->per_landmark_scores);
-      const Field cf("{}[{}]", hd_key, h);
-      if (cls[h]->kind != JsonNode::kArray || cls[h]->count < 1)
-        ThrowInput("{}: expected a non-empty array", std::string_view(cf));
-      ReadCategory(doc, doc.node(cls[h]->first), Field("{}[{}][0]", hd_key, h), &hand);
+      ReadLandmarks(doc, *lms[h], ctx, FieldRef{lm_key, h, ""}, &hand, &out->per_landmark_scores);
+      const FieldRef cf{hd_key, h, ""};
+      if (cls[h]->kind != JsonNode::kArray || cls[h]->count < 1) ThrowInput("{}: expected a non-empty array", Str(cf));
+      ReadCategory(doc, doc.node(cls[h]->first), FieldRef{hd_key, h, "[0]"}, &hand);
       hands.push_back(hand);
     }
   }
