@@ -1,5 +1,6 @@
 #include "triangulation/import_stage.h"
 
+#include <dirent.h>
 #include <fcntl.h>
 #include <spdlog/spdlog.h>
 #include <sys/mman.h>
@@ -387,12 +388,22 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     }
     src.camera = it->second;
     if (src.layout == Layout::kFrameFiles) {
-      for (const auto& f : fs::directory_iterator(src.path)) {
-        if (!f.is_regular_file() || f.path().extension() != ".json") continue;
+      // readdir rather than directory_iterator: no path objects for each of a camera's ~10^5 files.
+      std::unique_ptr<DIR, int (*)(DIR*)> dir(::opendir(src.path.c_str()), &::closedir);
+      if (!dir) ThrowInput("{}: cannot open ({})", src.path.string(), std::strerror(errno));
+      while (const dirent* d = ::readdir(dir.get())) {
+        const std::string_view name = d->d_name;
+        if (name.size() <= 5 || name.substr(name.size() - 5) != ".json") continue;
+        bool regular = d->d_type == DT_REG;
+        if (d->d_type == DT_LNK || d->d_type == DT_UNKNOWN) {  // follows links, as a directory listing does
+          struct stat st {};
+          regular = ::fstatat(::dirfd(dir.get()), d->d_name, &st, 0) == 0 && S_ISREG(st.st_mode);
+        }
+        if (!regular) continue;
         int64_t index = -1;
-        if (!ParseFrameNumber(f.path().stem().string(), &index))
-          ThrowInput("{}: the file name is not a frame number (expected NNNNNN.json)", f.path().string());
-        src.frame_files.push_back({index, f.path().filename().string()});
+        if (!ParseFrameNumber(std::string(name.substr(0, name.size() - 5)), &index))
+          ThrowInput("{}: the file name is not a frame number (expected NNNNNN.json)", (src.path / name).string());
+        src.frame_files.push_back({index, std::string(name)});
       }
       std::sort(src.frame_files.begin(), src.frame_files.end());
     }

@@ -326,6 +326,29 @@ TEST_CASE("import: a session folder as handrig-synth writes it, frames matched b
   fx.CheckRowsMatch(fx.Rows());
 }
 
+TEST_CASE("import: per-frame folders: other files ignored, links followed, a name that is not a frame refused",
+          "[import]") {
+  Fixture fx(3, 4);
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  const fs::path dir = fx.dir / "det";
+  fx.WriteFrameFiles(dir, [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeJson(p, w, h); });
+  test::WriteFile(dir / "cam00" / "notes.txt", "not a detection");
+  test::WriteFile(dir / "cam00" / ".json", "{");       // no stem: not a frame file
+  fs::create_directories(dir / "cam00" / "old.json");  // a folder, not a file
+  // A frame file that is a link to one elsewhere.
+  fs::rename(dir / "cam01" / "000003.json", fx.dir / "elsewhere.json");
+  fs::create_symlink(fx.dir / "elsewhere.json", dir / "cam01" / "000003.json");
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", dir.string(), "--session", "imp"}) == 0);
+  fx.CheckRowsMatch(fx.Rows());
+  test::WriteFile(dir / "cam02" / "frame7.json", "{}");
+  std::string out;
+  CHECK(test::Run((test::BinDir() / "handrig-import").string() + " --quiet --catalog " + fx.db.string() +
+                      " --session imp --detections " + dir.string(),
+                  &out) == 1);
+  INFO(out);
+  CHECK(out.find("frame7.json: the file name is not a frame number") != std::string::npos);
+}
+
 TEST_CASE("import: truncated JSON, NaN, unknown camera, frames out of range: clear errors, nothing half-stored",
           "[import]") {
   Fixture fx(3, 4);
