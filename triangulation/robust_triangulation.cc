@@ -164,10 +164,9 @@ Linearisation Linearise(std::span<const TriangulationCamera> cameras, std::span<
 // of the minimum, far below any triangulation's noise (0.1 mm on the test views).
 constexpr double kStepTolerance = 1e-5;
 
-// Gauss-Newton from *X whose linearisation `first` is already known. A step below kStepTolerance is taken
-// without linearising again (the caller evaluates the errors at the result anyway); returns whether the cost
-// held by the caller's last linearisation is stale in that sense (the returned cost is then the one before the
-// final step). *cost: weighted squared error at the returned point (or just before its last tiny step).
+// Gauss-Newton from *X whose linearisation `first` is already known; *cost_out: the weighted squared error at
+// the returned point. A last step below kStepTolerance is taken without linearising again (callers evaluate the
+// errors at the result anyway): then it returns true and *cost_out is the cost just before that step.
 bool GaussNewton(std::span<const TriangulationCamera> cameras, std::span<const PointObservation> observations,
                  int max_iterations, Linearisation first, Eigen::Vector3d* point_in_world, double* cost_out) {
   Eigen::Vector3d& X = *point_in_world;
