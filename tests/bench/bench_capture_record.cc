@@ -16,6 +16,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -332,20 +333,38 @@ int main(int argc, char** argv) {
   nlohmann::json sweep = nlohmann::json::array();
   double best_rate = 0;
   int best_w = 0, best_h = 0;
-  for (const auto& [w, h] : std::vector<std::pair<int, int>>{{320, 240}, {480, 360}, {640, 480}, {800, 600},
-                                                              {1024, 768}, {1280, 960}, {1600, 1200}, {1920, 1440}}) {
+  // Drop-free means every frame of every group written: no drops and no holes (a hole is a frame a starved
+  // source never delivered, lost all the same). Coarse steps first, then halving the pixel count between the
+  // last clean size and the first failing one (4:3, widths a multiple of 32).
+  auto clean = [&](int w, int h) {
     const Row r = RunOne("synthetic", "raw", w, h, cameras, seconds, out);
     Print(r);
     sweep.push_back(ToJson(r));
-    if (r.drops > 0 || r.holes > r.groups * cameras / 100) break;  // drops, or holes from a late camera
-    best_rate = r.write_mb_s;
-    best_w = w;
-    best_h = h;
+    const bool ok = r.drops == 0 && r.holes == 0;
+    if (ok && r.write_mb_s > best_rate) {
+      best_rate = r.write_mb_s;
+      best_w = w;
+      best_h = h;
+    }
+    return ok;
+  };
+  int good = 0, bad = 0;  // widths
+  for (int w : {320, 480, 640, 800, 1024, 1280, 1600, 1920}) {
+    if (!clean(w, w * 3 / 4)) {
+      bad = w;
+      break;
+    }
+    good = w;
+  }
+  for (int step = 0; step < 3 && good > 0 && bad > 0; ++step) {
+    const int w = static_cast<int>(std::lround(std::sqrt((double(good) * good + double(bad) * bad) / 2) / 32)) * 32;
+    if (w <= good || w >= bad) break;
+    (clean(w, w * 3 / 4) ? good : bad) = w;
   }
   const double dd_after = DdRate(out.parent_path(), 1024, true);
   std::printf("dd again: %.1f MB/s\n", dd_after);
   const double dd_mean = (dd + dd_after) / 2;
-  std::printf("highest drop-free raw write rate: %.1f MB/s at %dx%d = %.2f x dd (%.1f MB/s, fdatasync), %.2f x dd "
+  std::printf("highest drop-free raw write rate (no drops, no holes): %.1f MB/s at %dx%d = %.2f x dd (%.1f MB/s, fdatasync), %.2f x dd "
               "without fdatasync\n", best_rate, best_w, best_h, dd_mean > 0 ? best_rate / dd_mean : 0.0, dd_mean,
               dd_cached > 0 ? best_rate / dd_cached : 0.0);
   json["raw_sweep"] = sweep;
