@@ -3,7 +3,9 @@
 #include <opencv2/imgproc.hpp>
 
 #include <chrono>
+#include <algorithm>
 #include <condition_variable>
+#include <deque>
 #include <cstring>
 #include <ctime>
 #include <functional>
@@ -128,10 +130,12 @@ class SyntheticSource : public FrameSource {
     std::lock_guard lock(mutex_);
     if (!running_) return;
     ++pending_triggers_;
+    trigger_ns_.push_back(HostNowNs());
     cv_.notify_all();
   }
   bool Next(SourceFrame* frame, int timeout_ms) override {
     std::unique_lock lock(mutex_);
+    int64_t exposure_ns = 0;
     const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
     if (settings_.trigger == "off") {
       // Free run: one frame per period.
@@ -143,10 +147,15 @@ class SyntheticSource : public FrameSource {
       cv_.wait_until(lock, due, [&] { return !running_; });
       if (!running_ || disconnected_) return false;
       next_due_ = due + std::chrono::nanoseconds(static_cast<int64_t>(1e9 / settings_.fps));
+      // Stamped at its exposure (the due time), as a camera stamps a frame, not when the reader came for it.
+      const auto late = std::chrono::steady_clock::now() - due;
+      exposure_ns = HostNowNs() - std::max<int64_t>(0, std::chrono::duration_cast<std::chrono::nanoseconds>(late).count());
     } else {
       if (!cv_.wait_until(lock, deadline, [&] { return !running_ || pending_triggers_ > 0; })) return false;
       if (!running_) return false;
       --pending_triggers_;
+      exposure_ns = trigger_ns_.front();  // exposed when triggered, however late the reader comes
+      trigger_ns_.pop_front();
       if (disconnected_) return false;
     }
     const int64_t id = 1 + (next_id_++ % 65535);  // GigE-like 16-bit ids so the wrap path runs here too
@@ -156,8 +165,8 @@ class SyntheticSource : public FrameSource {
     for (int i = 0; i < 8 && i < frame->image.cols; ++i)
       for (int c = 0; c < ch; ++c) first[i * ch + c] = static_cast<uint8_t>((id >> (8 * i)) & 0xff);
     frame->frame_id = id;
-    frame->host_timestamp_ns = HostNowNs();
-    frame->device_timestamp_ns = frame->host_timestamp_ns;
+    frame->host_timestamp_ns = exposure_ns;
+    frame->device_timestamp_ns = exposure_ns;
     ++delivered_;
     return true;
   }
@@ -170,6 +179,7 @@ class SyntheticSource : public FrameSource {
   std::condition_variable cv_;
   bool running_ = false;
   int pending_triggers_ = 0;
+  std::deque<int64_t> trigger_ns_;  // host time of each pending trigger
   int64_t next_id_ = 0;
   std::chrono::steady_clock::time_point next_due_;
 };

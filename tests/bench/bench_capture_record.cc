@@ -326,10 +326,13 @@ int main(int argc, char** argv) {
   }
 
   // Growing raw frames (synthetic cameras: the source costs least) until the recorder drops.
-  const double dd = DdRate(out.parent_path(), 1024, true);
-  const double dd_cached = DdRate(out.parent_path(), 1024, false);
-  std::printf("dd to %s: %.1f MB/s (1 GiB, conv=fdatasync), %.1f MB/s without fdatasync (the recorder does not "
-              "fsync)\n", out.parent_path().string().c_str(), dd, dd_cached);
+  // dd writes as much as one run of the sweep near its limit (800x600: 720 MB/s for the run's length): a 1 GiB dd
+  // lands in the page cache and says little about a disk that a 10 GB recording reaches.
+  const int dd_mb = std::max(1024, static_cast<int>(seconds * 720e6 / 1048576.0));
+  const double dd = DdRate(out.parent_path(), dd_mb, true);
+  const double dd_cached = DdRate(out.parent_path(), dd_mb, false);
+  std::printf("dd to %s: %.1f MB/s (%d MiB, conv=fdatasync), %.1f MB/s without fdatasync (the recorder does not "
+              "fsync)\n", out.parent_path().string().c_str(), dd, dd_mb, dd_cached);
   nlohmann::json sweep = nlohmann::json::array();
   double best_rate = 0;
   int best_w = 0, best_h = 0;
@@ -361,7 +364,7 @@ int main(int argc, char** argv) {
     if (w <= good || w >= bad) break;
     (clean(w, w * 3 / 4) ? good : bad) = w;
   }
-  const double dd_after = DdRate(out.parent_path(), 1024, true);
+  const double dd_after = DdRate(out.parent_path(), dd_mb, true);
   std::printf("dd again: %.1f MB/s\n", dd_after);
   const double dd_mean = (dd + dd_after) / 2;
   std::printf("highest drop-free raw write rate (no drops, no holes): %.1f MB/s at %dx%d = %.2f x dd (%.1f MB/s, fdatasync), %.2f x dd "
@@ -369,6 +372,7 @@ int main(int argc, char** argv) {
               dd_cached > 0 ? best_rate / dd_cached : 0.0);
   json["raw_sweep"] = sweep;
   json["dd_mb_s"] = {dd, dd_after};
+  json["dd_volume_mib"] = dd_mb;
   json["dd_no_fdatasync_mb_s"] = dd_cached;
   json["best_drop_free"] = {{"width", best_w}, {"height", best_h}, {"write_mb_s", best_rate},
                             {"ratio_to_dd", dd_mean > 0 ? best_rate / dd_mean : 0.0}};
