@@ -1,4 +1,5 @@
 #include "core/catalog.h"
+#include "core/catalog_rig.h"
 
 #include <sqlite3.h>
 
@@ -460,25 +461,43 @@ CameraParameters ParametersOf(camera_id_t camera, const Camera& c) {
 }
 
 Rig Catalog::LoadRig(session_id_t session, std::optional<calibration_id_t> calibration) const {
+  PartialRig partial = LoadPartialRig(*this, session, calibration);
+  if (!partial.uncalibrated.empty())
+    ThrowInput("{}: camera '{}' has no parameters in calibration {}{}", path_.string(), partial.uncalibrated.front(),
+               partial.calibration.value,
+               partial.uncalibrated.size() > 1 ? fmt::format(" ({} cameras lack them)", partial.uncalibrated.size())
+                                               : std::string());
+  return std::move(partial.rig);
+}
+
+PartialRig LoadPartialRig(const Catalog& catalog, session_id_t session, std::optional<calibration_id_t> calibration) {
+  const std::string path = catalog.path().string();
   if (!calibration) {
-    const auto latest = LatestCalibration(session);
+    const auto latest = catalog.LatestCalibration(session);
     if (!latest)
-      ThrowInput("{}: session '{}' has no calibration (run handrig-calibrate first)", path_.string(),
-                 GetSession(session).name);
+      ThrowInput("{}: session '{}' has no calibration (run handrig-calibrate first)", path,
+                 catalog.GetSession(session).name);
     calibration = latest->id;
   }
-  const auto params = CalibrationCameras(*calibration);
-  Rig rig;
-  for (const auto& cam : Cameras(session)) {
+  const auto params = catalog.CalibrationCameras(*calibration);
+  PartialRig out;
+  out.calibration = *calibration;
+  for (const auto& cam : catalog.Cameras(session)) {
     auto it = std::find_if(params.begin(), params.end(), [&](const CameraParameters& p) { return p.camera == cam.id; });
-    if (it == params.end())
-      ThrowInput("{}: camera '{}' has no parameters in calibration {}", path_.string(), cam.name, calibration->value);
     Camera c;
     c.name = cam.name;
     c.width = cam.width;
     c.height = cam.height;
+    if (it == params.end()) {
+      c.intrinsics = {double(std::max(cam.width, 1)), double(std::max(cam.width, 1)), (cam.width - 1) / 2.0,
+                      (cam.height - 1) / 2.0};
+      out.rig.cameras.push_back(c);
+      out.calibrated.push_back(false);
+      out.uncalibrated.push_back(cam.name);
+      continue;
+    }
     c.intrinsics = it->intrinsics;
-    const std::string where = fmt::format("{}: calibration {}, camera '{}'", path_.string(), calibration->value, cam.name);
+    const std::string where = fmt::format("{}: calibration {}, camera '{}'", path, calibration->value, cam.name);
     c.model = ParseLensModel(it->model, where);
     // Trailing zeros beyond the model's count are no distortion (fixed-size arrays written whole); anything
     // else means the row does not match its model.
@@ -492,10 +511,13 @@ Rig Catalog::LoadRig(session_id_t session, std::optional<calibration_id_t> calib
       }
     }
     c.cam_from_world = it->cam_from_world;
-    rig.cameras.push_back(c);
+    out.rig.cameras.push_back(c);
+    out.calibrated.push_back(true);
   }
-  return rig;
+  return out;
 }
+
+int PartialRig::num_calibrated() const { return static_cast<int>(std::count(calibrated.begin(), calibrated.end(), true)); }
 
 // ---------------------------------------------------------------------------------------------------
 // Recordings

@@ -25,6 +25,7 @@
 #include <utility>
 
 #include "core/catalog_import.h"
+#include "core/catalog_rig.h"
 #include "core/catalog_keypoints.h"
 #include "core/cli.h"
 #include "core/error.h"
@@ -220,6 +221,7 @@ struct Context {
   std::vector<size_t> time_position;
   double tolerance_s = 0;
   std::optional<Rig> rig;
+  std::vector<bool> calibrated;  // per camera of `rig`: a camera the calibration left out is not checked
   std::vector<TriangulationCamera> tri_cameras;
 };
 
@@ -348,7 +350,9 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         std::max<int64_t>(check_every, (static_cast<int64_t>(ctx.frames.size()) + options.handedness_check_frames - 1) /
                                            options.handedness_check_frames);
   if (options.handedness_check_every > 0 && catalog.LatestCalibration(session->id)) {
-    ctx.rig = catalog.LoadRig(session->id);
+    PartialRig partial = LoadPartialRig(catalog, session->id);
+    ctx.rig = std::move(partial.rig);
+    ctx.calibrated = std::move(partial.calibrated);
     ctx.tri_cameras = MakeTriangulationCameras(*ctx.rig);
   }
 
@@ -527,7 +531,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       if (ctx.rig && store) {  // the strict mode's checking pass leaves it to the storing pass
         std::map<size_t, std::vector<ViewKeypoints>> by_frame;
         for (size_t r = 0; r < rows.size(); ++r) {
-          if (ctx.frames[row_frame[r]].index % check_every != 0) continue;
+          if (ctx.frames[row_frame[r]].index % check_every != 0 || !ctx.calibrated[row_camera[r]]) continue;
           by_frame[row_frame[r]].push_back({row_camera[r], &rows[r].points, nullptr});
         }
         std::vector<std::pair<size_t, std::vector<ViewKeypoints>>> work(by_frame.begin(), by_frame.end());

@@ -16,6 +16,7 @@
 #include <mutex>
 #include <unordered_map>
 
+#include "core/catalog_rig.h"
 #include "core/catalog_triangulation.h"
 #include "core/cli.h"
 #include "core/error.h"
@@ -172,6 +173,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
               const auto c = camera_index.find(row.camera.value);
               HR_CHECK(f != position.end(), "keypoints2d row of frame {} outside the batch", row.frame.value);
               HR_CHECK(c != camera_index.end(), "keypoints2d row of camera {} outside the session", row.camera.value);
+              if (c->second < 0) continue;  // a camera the calibration left out
               auto& views = batch->views[f->second];
               if (views.empty() || views.back().view != c->second) views.push_back({c->second, nullptr, nullptr});
               if (row.source == KeypointSource::kDetector)
@@ -319,8 +321,16 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
       ThrowInput("--calibration: session '{}' has no calibration version {}", session->name,
                  *options.calibration_version);
   }
-  const Rig rig = catalog.LoadRig(session->id, calibration);
+  // A camera the calibration left out is named and its views are not used; the others go on.
+  const PartialRig partial = LoadPartialRig(catalog, session->id, calibration);
+  const Rig& rig = partial.rig;
   rig.Check();
+  if (partial.num_calibrated() < 2)
+    ThrowInput("{}: calibration {} of session '{}' has {} calibrated camera(s); triangulation needs 2", catalog.path().string(),
+               partial.calibration.value, session->name, partial.num_calibrated());
+  if (!partial.uncalibrated.empty())
+    spdlog::warn("session '{}': {} camera(s) without parameters in calibration {} are not used: {}", session->name,
+                 partial.uncalibrated.size(), partial.calibration.value, fmt::join(partial.uncalibrated, ", "));
   if (options.auto_threshold) options.frame.robust.threshold_px = AutoThresholdPx(rig);
   if (rig.size() > 64) ThrowInput("session '{}' has {} cameras; inlier masks hold 64", session->name, rig.size());
   const std::vector<CameraInfo> camera_infos = catalog.Cameras(session->id);
@@ -328,7 +338,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   std::unordered_map<int64_t, int> camera_index;
   for (size_t i = 0; i < camera_infos.size(); ++i) {
     camera_ids.push_back(camera_infos[i].id);
-    camera_index[camera_infos[i].id.value] = static_cast<int>(i);
+    camera_index[camera_infos[i].id.value] = partial.calibrated[i] ? static_cast<int>(i) : -1;  // -1: not used
   }
   HR_CHECK(static_cast<int>(camera_ids.size()) == rig.size(), "rig and cameras of session '{}' differ", session->name);
   const std::vector<TriangulationCamera> cameras = MakeTriangulationCameras(rig);
@@ -354,6 +364,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   const int64_t joints = totals.frames * kFrameJoints;
   return {{"session", session->name},
           {"cameras", rig.size()},
+          {"uncalibrated_cameras", partial.uncalibrated},
           {"threshold_px", options.frame.robust.threshold_px},
           {"frames", totals.frames},
           {"joints", joints},

@@ -150,6 +150,47 @@ TEST_CASE("manual points override the detector and mark joints annotated", "[tri
   CHECK(frames[1].needs_review);
 }
 
+TEST_CASE("a camera the calibration left out is named and unused, the other cameras triangulate", "[triangulate]") {
+  TempDir dir;
+  const auto db = dir / "c.db";
+  test::SyntheticSession s;
+  const int left_out = 7;
+  {
+    Catalog catalog(db, OpenMode::kCreate);
+    s = test::MakeSyntheticSession(catalog, "gap", 12, 6, test::NoiseModel(), 3);
+    test::StoreDetections(catalog, s);
+    // A newer calibration without camera 7, as handrig-calibrate stores one when it excludes a camera.
+    std::vector<CameraParameters> params;
+    for (int c = 0; c < s.rig.size(); ++c)
+      if (c != left_out) params.push_back(ParametersOf(s.cameras[c], s.rig.cameras[c]));
+    catalog.AddCalibration({calibration_id_t(), s.session, 0, "test", 0.2, "", "{}"}, params);
+    CHECK_THROWS_WITH(catalog.LoadRig(s.session), Catch::Contains(s.rig.cameras[left_out].name));
+  }
+  REQUIRE(Triangulate({"--catalog", db.string(), "--session", "gap", "--summary-json", (dir / "t.json").string()}) ==
+          0);
+  const auto summary = ReadJson(dir / "t.json");
+  REQUIRE(summary["uncalibrated_cameras"].size() == 1);
+  CHECK(summary["uncalibrated_cameras"][0] == s.rig.cameras[left_out].name);
+  Catalog catalog(db, OpenMode::kReadOnly);
+  const auto rows = catalog.Keypoints3dOfSequence(s.sequence);
+  REQUIRE(rows.size() == 6u);
+  double sum_mm = 0;
+  int n = 0;
+  for (size_t f = 0; f < rows.size(); ++f) {
+    for (int j = 0; j < kFrameJoints; ++j) {
+      if (!(rows[f].flags[j] & kJointMeasured)) continue;
+      CHECK_FALSE((rows[f].inliers[j] >> left_out) & 1);  // never an inlier view
+      const float* p = &rows[f].joints[j * 5];
+      sum_mm += 1000 * (Eigen::Vector3d(p[0], p[1], p[2]) - s.truth[f][j]).norm();
+      ++n;
+    }
+    for (const auto& v : catalog.ViewScoresOfFrame(s.frames[f]))
+      if (v.camera == s.cameras[left_out]) CHECK_FALSE(v.rank.has_value());  // never offered to annotators
+  }
+  REQUIRE(n > 6 * 42 / 2);
+  CHECK(sum_mm / n < 3.0);
+}
+
 TEST_CASE("handrig-triangulate refuses bad input with exit 1 and stores nothing", "[triangulate]") {
   TempDir dir;
   const auto db = dir / "c.db";
