@@ -16,30 +16,6 @@ std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequ
   return out;
 }
 
-int64_t DeleteKeypoints2dOfFrames(Catalog& catalog, std::span<const frame_id_t> frames, KeypointSource source) {
-  auto tx = catalog.Begin();
-  Statement st(catalog, "DELETE FROM keypoints2d WHERE frame_id = ?1 AND source = ?2");
-  int64_t deleted = 0;
-  for (frame_id_t f : frames) {
-    st.Bind(1, f).Bind(2, static_cast<int>(source)).Run();
-    deleted += sqlite3_changes64(catalog.handle());
-  }
-  tx.Commit();
-  return deleted;
-}
-
-int64_t DeleteViewScoresOfFrames(Catalog& catalog, std::span<const frame_id_t> frames) {
-  auto tx = catalog.Begin();
-  Statement st(catalog, "DELETE FROM view_scores WHERE frame_id = ?1");
-  int64_t deleted = 0;
-  for (frame_id_t f : frames) {
-    st.Bind(1, f).Run();
-    deleted += sqlite3_changes64(catalog.handle());
-  }
-  tx.Commit();
-  return deleted;
-}
-
 int64_t CountKeypoints2d(const Catalog& catalog, sequence_id_t sequence, KeypointSource source) {
   Statement st(catalog,
                "SELECT COUNT(*) FROM frames f JOIN keypoints2d k ON k.frame_id = f.frame_id "
