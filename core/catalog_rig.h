@@ -14,7 +14,8 @@ namespace handrig {
 
 struct PartialRig {
   // Every camera of the session, in the session's order (the index used in bit masks). A camera the
-  // calibration lacks holds a placeholder (pinhole, focal length = width, identity pose): never project with it.
+  // calibration lacks keeps its name and size with nominal parameters (pinhole, focal length = width, identity
+  // pose) so that Rig::Check holds; they describe no real camera, and no stage projects with them.
   Rig rig;
   std::vector<bool> calibrated;           // per camera of `rig`
   std::vector<std::string> uncalibrated;  // names of the cameras left out, in order
