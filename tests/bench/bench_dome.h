@@ -1,5 +1,5 @@
-// The benchmarks' camera dome: n cameras of 1920x1080 on a sphere of 1.1 m around (0, 0, 1), looking at it,
-// mild opencv5 distortion. Header-only: the benchmarks link one module library each.
+// The benchmarks' camera dome (n cameras of 1920x1080 on a sphere of 1.1 m around (0, 0, 1), looking at it,
+// mild opencv5 distortion) and its catalogue session. Header-only: the benchmarks link one module library each.
 #pragma once
 
 #include <fmt/format.h>
@@ -7,8 +7,10 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <cmath>
+#include <vector>
 
 #include "core/camera.h"
+#include "core/catalog.h"
 
 namespace handrig::bench {
 
@@ -38,6 +40,41 @@ inline Rig Dome(int n) {
     rig.cameras.push_back(cam);
   }
   return rig;
+}
+
+struct BenchSession {
+  session_id_t session;
+  sequence_id_t sequence;
+  std::vector<camera_id_t> cameras;  // in rig order
+  std::vector<frame_id_t> frames;    // frame index order
+};
+
+// Session "bench" with the rig's cameras and their calibration, and one sequence "bench_seq" of `frames`
+// frames at 30 fps, in one transaction.
+inline BenchSession AddBenchSession(Catalog& catalog, const Rig& rig, int64_t frames) {
+  BenchSession out;
+  auto tx = catalog.Begin();
+  out.session = catalog.AddSession({session_id_t(), "bench", "", "synth", "", "{}"});
+  std::vector<CameraParameters> params;
+  for (const Camera& c : rig.cameras) {
+    CameraInfo info;
+    info.session = out.session;
+    info.name = c.name;
+    info.width = c.width;
+    info.height = c.height;
+    out.cameras.push_back(catalog.AddCamera(info));
+    params.push_back(ParametersOf(out.cameras.back(), c));
+  }
+  CalibrationInfo calib;
+  calib.session = out.session;
+  calib.method = "synthetic";
+  catalog.AddCalibration(calib, params);
+  out.sequence = catalog.AddSequence({sequence_id_t(), out.session, "bench_seq", "random", 30.0, 0});
+  std::vector<FrameInfo> fr;
+  for (int64_t i = 0; i < frames; ++i) fr.push_back({frame_id_t(), out.sequence, i, i / 30.0, false});
+  out.frames = catalog.AddFrames(fr);
+  tx.Commit();
+  return out;
 }
 
 }  // namespace handrig::bench

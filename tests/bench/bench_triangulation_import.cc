@@ -359,34 +359,8 @@ int main(int argc, char** argv) {
   // A fresh catalogue: session, calibrated cameras, one sequence of `frames` frames.
   auto MakeCatalogue = [&](const fs::path& db) {
     for (const char* suffix : {"", "-wal", "-shm"}) fs::remove(db.string() + suffix);
-    {
-      Catalog catalog(db, OpenMode::kCreate);
-      auto tx = catalog.Begin();
-      const session_id_t session = catalog.AddSession({session_id_t(), "bench", "", "synth", "", "{}"});
-      std::vector<CameraParameters> params;
-      for (const Camera& c : rig.cameras) {
-        CameraInfo info;
-        info.session = session;
-        info.name = c.name;
-        info.width = c.width;
-        info.height = c.height;
-        CameraParameters p;
-        p.camera = catalog.AddCamera(info);
-        p.intrinsics = c.intrinsics;
-        p.distortion.assign(c.distortion.begin(), c.distortion.end());
-        p.cam_from_world = c.cam_from_world;
-        params.push_back(p);
-      }
-      CalibrationInfo calib;
-      calib.session = session;
-      calib.method = "synthetic";
-      catalog.AddCalibration(calib, params);
-      const sequence_id_t seq = catalog.AddSequence({sequence_id_t(), session, "bench_seq", "random", 30.0, 0});
-      std::vector<FrameInfo> fr;
-      for (int64_t i = 0; i < frames; ++i) fr.push_back({frame_id_t(), seq, i, i / 30.0, false});
-      catalog.AddFrames(fr);
-      tx.Commit();
-    }
+    Catalog catalog(db, OpenMode::kCreate);
+    bench::AddBenchSession(catalog, rig, frames);
   };
 
   // 2b. The catalogue's store alone (one thread): PutKeypoints2d and the importer's bulk path.

@@ -233,32 +233,10 @@ int main(int argc, char** argv) {
   std::vector<frame_id_t> frame_ids;
   {
     Catalog catalog(db, OpenMode::kCreate);
-    auto tx = catalog.Begin();
-    const session_id_t session = catalog.AddSession({session_id_t(), "bench", "", "synth", "", "{}"});
-    std::vector<CameraParameters> params;
-    for (const Camera& c : rig.cameras) {
-      CameraInfo info;
-      info.session = session;
-      info.name = c.name;
-      info.width = c.width;
-      info.height = c.height;
-      cam_ids.push_back(catalog.AddCamera(info));
-      CameraParameters p;
-      p.camera = cam_ids.back();
-      p.intrinsics = c.intrinsics;
-      p.distortion.assign(c.distortion.begin(), c.distortion.end());
-      p.cam_from_world = c.cam_from_world;
-      params.push_back(p);
-    }
-    CalibrationInfo calib;
-    calib.session = session;
-    calib.method = "synthetic";
-    catalog.AddCalibration(calib, params);
-    seq = catalog.AddSequence({sequence_id_t(), session, "bench_seq", "random", 30.0, 0});
-    std::vector<FrameInfo> fr;
-    for (int64_t i = 0; i < frames; ++i) fr.push_back({frame_id_t(), seq, i, i / 30.0, false});
-    frame_ids = catalog.AddFrames(fr);
-    tx.Commit();
+    const bench::BenchSession bs = bench::AddBenchSession(catalog, rig, frames);
+    cam_ids = bs.cameras;
+    seq = bs.sequence;
+    frame_ids = bs.frames;
   }
   {
     Catalog catalog(db, OpenMode::kReadWrite);
