@@ -18,6 +18,7 @@ extern "C" {
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <vector>
 
 #include "core/error.h"
 
@@ -334,6 +335,16 @@ struct VideoReader::Impl {
   int stream_index = -1;
   bool demux_done = false;
   bool finished = false;
+  // Positions. `next_read`: what the next Read gives; `demux_next`: the position of the packet the demuxer
+  // gives next (-1: unknown, after a scan or a failed seek). Read decodes in stream order until the first
+  // ReadAt or index scan (`sequential`), then through ReadAt(next_read).
+  int64_t next_read = 0;
+  int64_t demux_next = 0;
+  bool sequential = true;
+  // The packet index: the timestamp of every frame in stream order (intra-only: each one a key frame).
+  bool indexed = false;
+  std::vector<int64_t> index_ts;
+  int64_t raw_frame_bytes = 0;
 
   ~Impl() {
     avcodec_free_context(&codec);
@@ -403,7 +414,120 @@ struct VideoReader::Impl {
     return true;
   }
 
+  static int64_t TimestampOf(const AVPacket* p) { return p->pts != AV_NOPTS_VALUE ? p->pts : p->dts; }
+
+  // Position of a packet by its timestamp; -1 when the index has none.
+  int64_t PositionOf(int64_t ts) const {
+    const auto it = std::lower_bound(index_ts.begin(), index_ts.end(), ts);
+    return it != index_ts.end() && *it == ts ? it - index_ts.begin() : -1;
+  }
+
+  bool Seek(int64_t ts) {
+    avcodec_flush_buffers(codec);
+    demux_done = finished = false;
+    demux_next = -1;
+    if (av_seek_frame(format, stream_index, ts, AVSEEK_FLAG_BACKWARD) >= 0) return true;
+    return avformat_seek_file(format, stream_index, INT64_MIN, ts, ts, 0) >= 0;
+  }
+
+  // The next packet of the video stream into `packet`; false at the end or at damage.
+  bool NextPacket() {
+    while (true) {
+      if (av_read_frame(format, packet) < 0) return false;
+      if (packet->stream_index == stream_index) {
+        if (packet->flags & AV_PKT_FLAG_CORRUPT) {
+          av_packet_unref(packet);
+          return false;
+        }
+        return true;
+      }
+      av_packet_unref(packet);
+    }
+  }
+
+  // Builds the index once: the demuxer's entries (the Matroska cues of a finished file; a crashed file has
+  // none, only what probing read), extended by reading packets, without decoding, from the last entry on. A
+  // finished file thus reads one cluster, a recovered one every packet once. A last frame that does not
+  // decode (cut inside its packet) is dropped.
+  void BuildIndex() {
+    if (indexed) return;
+    indexed = true;
+    sequential = false;
+    AVStream* stream = format->streams[stream_index];
+    const int64_t start = stream->start_time != AV_NOPTS_VALUE ? stream->start_time : 0;
+    Seek(start);  // also makes the Matroska demuxer read cues it deferred
+    const int entries = avformat_index_get_entries_count(stream);
+    for (int i = 0; i < entries; ++i) {
+      const AVIndexEntry* e = avformat_index_get_entry(stream, i);
+      if (e && (e->flags & AVINDEX_KEYFRAME) && (index_ts.empty() || e->timestamp > index_ts.back()))
+        index_ts.push_back(e->timestamp);
+    }
+    if (!index_ts.empty()) Seek(index_ts.back());
+    else Seek(start);
+    while (NextPacket()) {
+      const int64_t ts = TimestampOf(packet);
+      av_packet_unref(packet);
+      if (ts == AV_NOPTS_VALUE) break;
+      if (index_ts.empty() || ts > index_ts.back()) index_ts.push_back(ts);
+    }
+    demux_next = -1;
+    for (int tries = 0; tries < 3 && !index_ts.empty(); ++tries) {
+      cv::Mat probe;
+      if (DecodeAt(static_cast<int64_t>(index_ts.size()) - 1, &probe)) break;
+      index_ts.pop_back();
+    }
+  }
+
+  // Decodes the one packet of `position` (index built). Intra-only: no frame before it is decoded.
+  bool DecodeAt(int64_t position, cv::Mat* out) {
+    const int64_t ts = index_ts[position];
+    for (int attempt = 0; attempt < 2; ++attempt) {
+      if (demux_next != position) {
+        // The first attempt seeks backward to the entry at or before the frame; should the demuxer land
+        // past it, the second starts from the first frame.
+        if (!Seek(attempt == 0 ? ts : index_ts.front())) return false;
+      }
+      while (NextPacket()) {
+        const int64_t got = TimestampOf(packet);
+        if (got < ts) {
+          av_packet_unref(packet);
+          const int64_t p = PositionOf(got);
+          demux_next = p >= 0 ? p + 1 : -1;
+          continue;
+        }
+        if (got > ts) {
+          av_packet_unref(packet);
+          demux_next = -1;
+          break;
+        }
+        demux_next = position + 1;
+        int rc = avcodec_send_packet(codec, packet);
+        av_packet_unref(packet);
+        if (rc < 0) return false;
+        rc = avcodec_receive_frame(codec, frame);
+        if (rc < 0) return false;
+        const bool damaged = frame->decode_error_flags || (frame->flags & AV_FRAME_FLAG_CORRUPT);
+        const bool ok = !damaged && Convert(out);
+        av_frame_unref(frame);
+        return ok;
+      }
+      demux_next = -1;
+    }
+    return false;
+  }
+
+  bool ReadLibavAt(int64_t position, cv::Mat* out) {
+    BuildIndex();
+    if (position < 0 || position >= static_cast<int64_t>(index_ts.size())) return false;
+    cv::Mat image;
+    if (!DecodeAt(position, &image)) return false;
+    *out = image;
+    next_read = position + 1;
+    return true;
+  }
+
   bool ReadLibav(cv::Mat* out) {
+    if (!sequential) return ReadLibavAt(next_read, out);
     while (!finished) {
       int rc = avcodec_receive_frame(codec, frame);
       if (rc == 0) {
@@ -418,6 +542,7 @@ struct VideoReader::Impl {
           finished = true;
           return false;
         }
+        ++next_read;
         return true;
       }
       if (rc == AVERROR_EOF) {
@@ -466,6 +591,7 @@ VideoReader::VideoReader(const fs::path& path, int raw_width, int raw_height, in
     impl_->width = raw_width;
     impl_->height = raw_height;
     impl_->channels = raw_channels;
+    impl_->raw_frame_bytes = static_cast<int64_t>(raw_width) * raw_height * raw_channels;
     impl_->raw.open(path, std::ios::binary);
     if (!impl_->raw) ThrowInput("{}: cannot open: {}", path.string(), std::strerror(errno));
   } else {
@@ -482,7 +608,27 @@ bool VideoReader::Read(cv::Mat* frame) {
   impl_->raw.read(reinterpret_cast<char*>(image.data), bytes);
   if (impl_->raw.gcount() != bytes) return false;  // end, or a partial last frame after a crash
   *frame = image;
+  ++impl_->next_read;
   return true;
+}
+
+bool VideoReader::ReadAt(int64_t position, cv::Mat* frame) {
+  if (impl_->format) return impl_->ReadLibavAt(position, frame);
+  if (position < 0 || position >= frame_count()) return false;
+  impl_->raw.clear();
+  impl_->raw.seekg(position * impl_->raw_frame_bytes);
+  impl_->next_read = position;
+  return Read(frame);
+}
+
+int64_t VideoReader::frame_count() {
+  if (impl_->format) {
+    impl_->BuildIndex();
+    return static_cast<int64_t>(impl_->index_ts.size());
+  }
+  std::error_code ec;
+  const auto size = fs::file_size(impl_->path, ec);
+  return ec ? 0 : static_cast<int64_t>(size) / impl_->raw_frame_bytes;
 }
 
 int VideoReader::width() const { return impl_->width; }

@@ -49,7 +49,8 @@ class VideoWriter {
   std::unique_ptr<Impl> impl_;
 };
 
-// Reads frames back in order (FFV1/MJPEG .mkv through libav; .raw with the size given).
+// Reads frames back in order or by position (FFV1/MJPEG .mkv through libav; .raw with the size given).
+// Not thread-safe: one reader per thread (or a lock around it).
 class VideoReader {
  public:
   explicit VideoReader(const std::filesystem::path& path, int raw_width = 0, int raw_height = 0, int raw_channels = 1);
@@ -60,6 +61,13 @@ class VideoReader {
   // Next frame (CV_8UC1 for gray sources, CV_8UC3 BGR otherwise); false at the end. A truncated file ends
   // early at the last complete frame.
   bool Read(cv::Mat* frame);
+  // Image number `position` (0-based) of the file; false if past the end (a truncated file ends at its last
+  // complete frame) or if that frame is damaged. FFV1/MJPEG are intra-only: it seeks and decodes that one
+  // frame, never from the start; .raw: by byte offset. Read then continues with the frame after it.
+  bool ReadAt(int64_t position, cv::Mat* frame);
+  // Frames decodable, from the container's cues, or, when the file has none (a recording recovered after a
+  // crash), from an index built once by reading its packets without decoding them.
+  int64_t frame_count();
   int width() const;
   int height() const;
   int channels() const;  // 1 or 3: what Read gives back
