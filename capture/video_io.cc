@@ -11,13 +11,12 @@ extern "C" {
 #include <fcntl.h>
 #include <unistd.h>
 
-#include <opencv2/imgproc.hpp>
-
 #include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <opencv2/imgproc.hpp>
 #include <vector>
 
 #include "core/error.h"
@@ -124,8 +123,8 @@ struct VideoWriter::Impl {
       codec->global_quality = FF_QP2LAMBDA * qscale;
       codec->color_range = AVCOL_RANGE_JPEG;
       sws = sws_getContext(options.width, options.height, options.channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24,
-                           options.width, options.height, AV_PIX_FMT_YUVJ420P, SWS_BICUBIC | SWS_ACCURATE_RND |
-                           SWS_BITEXACT, nullptr, nullptr, nullptr);
+                           options.width, options.height, AV_PIX_FMT_YUVJ420P,
+                           SWS_BICUBIC | SWS_ACCURATE_RND | SWS_BITEXACT, nullptr, nullptr, nullptr);
       if (!sws) ThrowInput("{}: cannot set up the colour conversion for mjpeg", path.string());
     }
     if (format->oformat->flags & AVFMT_GLOBALHEADER) codec->flags |= AV_CODEC_FLAG_GLOBAL_HEADER;
@@ -345,6 +344,8 @@ struct VideoReader::Impl {
   bool indexed = false;
   std::vector<int64_t> index_ts;
   int64_t raw_frame_bytes = 0;
+  int64_t packets_read = 0;
+  int64_t frames_decoded = 0;
 
   ~Impl() {
     avcodec_free_context(&codec);
@@ -405,8 +406,8 @@ struct VideoReader::Impl {
       return true;
     }
     const AVPixelFormat want = channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24;
-    sws = sws_getCachedContext(sws, width, height, fmt, width, height, want, SWS_BICUBIC | SWS_ACCURATE_RND,
-                               nullptr, nullptr, nullptr);
+    sws = sws_getCachedContext(sws, width, height, fmt, width, height, want, SWS_BICUBIC | SWS_ACCURATE_RND, nullptr,
+                               nullptr, nullptr);
     if (!sws) ThrowInput("{}: cannot convert pixel format {}", path.string(), av_get_pix_fmt_name(fmt));
     uint8_t* dst[1] = {out->data};
     const int stride[1] = {static_cast<int>(out->step[0])};
@@ -435,6 +436,7 @@ struct VideoReader::Impl {
     while (true) {
       if (av_read_frame(format, packet) < 0) return false;
       if (packet->stream_index == stream_index) {
+        ++packets_read;
         if (packet->flags & AV_PKT_FLAG_CORRUPT) {
           av_packet_unref(packet);
           return false;
@@ -462,8 +464,10 @@ struct VideoReader::Impl {
       if (e && (e->flags & AVINDEX_KEYFRAME) && (index_ts.empty() || e->timestamp > index_ts.back()))
         index_ts.push_back(e->timestamp);
     }
-    if (!index_ts.empty()) Seek(index_ts.back());
-    else Seek(start);
+    if (!index_ts.empty())
+      Seek(index_ts.back());
+    else
+      Seek(start);
     while (NextPacket()) {
       const int64_t ts = TimestampOf(packet);
       av_packet_unref(packet);
@@ -506,6 +510,7 @@ struct VideoReader::Impl {
         if (rc < 0) return false;
         rc = avcodec_receive_frame(codec, frame);
         if (rc < 0) return false;
+        ++frames_decoded;
         const bool damaged = frame->decode_error_flags || (frame->flags & AV_FRAME_FLAG_CORRUPT);
         const bool ok = !damaged && Convert(out);
         av_frame_unref(frame);
@@ -531,6 +536,7 @@ struct VideoReader::Impl {
     while (!finished) {
       int rc = avcodec_receive_frame(codec, frame);
       if (rc == 0) {
+        ++frames_decoded;
         // A frame the decoder flags as damaged (a truncated last packet) ends the file: never show it.
         if (frame->decode_error_flags || (frame->flags & AV_FRAME_FLAG_CORRUPT)) {
           finished = true;
@@ -567,6 +573,8 @@ struct VideoReader::Impl {
         av_packet_unref(packet);
         continue;
       }
+      ++packets_read;
+      if (demux_next >= 0) ++demux_next;
       const bool corrupt = packet->flags & AV_PKT_FLAG_CORRUPT;
       rc = corrupt ? AVERROR_INVALIDDATA : avcodec_send_packet(codec, packet);
       av_packet_unref(packet);
@@ -608,6 +616,7 @@ bool VideoReader::Read(cv::Mat* frame) {
   impl_->raw.read(reinterpret_cast<char*>(image.data), bytes);
   if (impl_->raw.gcount() != bytes) return false;  // end, or a partial last frame after a crash
   *frame = image;
+  ++impl_->frames_decoded;
   ++impl_->next_read;
   return true;
 }
@@ -620,6 +629,9 @@ bool VideoReader::ReadAt(int64_t position, cv::Mat* frame) {
   impl_->next_read = position;
   return Read(frame);
 }
+
+int64_t VideoReader::packets_read() const { return impl_->packets_read; }
+int64_t VideoReader::frames_decoded() const { return impl_->frames_decoded; }
 
 int64_t VideoReader::frame_count() {
   if (impl_->format) {

@@ -2,11 +2,10 @@
 // Owned by the recorder (capture/); the synthetic rig writes its footage through the same writer.
 #pragma once
 
-#include <opencv2/core.hpp>
-
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <opencv2/core.hpp>
 #include <string>
 
 namespace handrig {
@@ -16,17 +15,17 @@ struct VideoWriterOptions {
   double fps = 30.0;
   int width = 0;
   int height = 0;
-  int channels = 1;            // 1: gray (Mono8), 3: BGR
-  int mjpeg_quality = 90;      // 1..100, mjpeg only
+  int channels = 1;        // 1: gray (Mono8), 3: BGR
+  int mjpeg_quality = 90;  // 1..100, mjpeg only
   // FFV1 encoder settings. The defaults are the cheapest lossless setting measured with one encoder thread
   // per file (bench_capture_record --encoders; docs/recording.md, "FFV1 settings").
-  int ffv1_level = 3;              // 1 or 3 (3 carries slice CRCs)
-  int ffv1_slices = 1;             // level 3: slices per frame (more cost more with one thread per encoder);
-                                   // frames over 352x288 take at least 4 (libav's minimum there)
-  bool ffv1_slicecrc = true;       // level 3: a damaged frame is detected, never shown
-  std::string ffv1_coder = "rice"; // rice (Golomb-Rice) | range (range coder: smaller on clean images, slower)
-  int ffv1_context = 0;            // 0 small, 1 large context model
-  void Check() const;          // InputError naming the field
+  int ffv1_level = 3;               // 1 or 3 (3 carries slice CRCs)
+  int ffv1_slices = 1;              // level 3: slices per frame (more cost more with one thread per encoder);
+                                    // frames over 352x288 take at least 4 (libav's minimum there)
+  bool ffv1_slicecrc = true;        // level 3: a damaged frame is detected, never shown
+  std::string ffv1_coder = "rice";  // rice (Golomb-Rice) | range (range coder: smaller on clean images, slower)
+  int ffv1_context = 0;             // 0 small, 1 large context model
+  void Check() const;               // InputError naming the field
 };
 
 // Writes frames to one file. Frames must match the options' size and channels (CV_8UC1 or CV_8UC3).
@@ -68,6 +67,10 @@ class VideoReader {
   // Frames decodable, from the container's cues, or, when the file has none (a recording recovered after a
   // crash), from an index built once by reading its packets without decoding them.
   int64_t frame_count();
+  // Diagnostics: packets demuxed and frames decoded so far (ReadAt decodes one frame and, on a file with
+  // cues, reads at most the cluster before it).
+  int64_t packets_read() const;
+  int64_t frames_decoded() const;
   int width() const;
   int height() const;
   int channels() const;  // 1 or 3: what Read gives back

@@ -12,3 +12,7 @@ foreach(src ${_bench_sources})
     set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bench)
   endif()
 endforeach()
+# bench_capture_frame_images makes its session with handrig-synth.
+if(TARGET bench_capture_frame_images AND TARGET handrig_synth)
+  target_link_libraries(bench_capture_frame_images PRIVATE handrig_synth)
+endif()
