@@ -3,6 +3,7 @@
 extern "C" {
 #include <libavcodec/avcodec.h>
 #include <libavformat/avformat.h>
+#include <libavutil/crc.h>
 #include <libavutil/imgutils.h>
 #include <libavutil/opt.h>
 #include <libswscale/swscale.h>
@@ -368,6 +369,7 @@ struct VideoReader::Impl {
     if (!codec) ThrowBug("out of memory allocating a decoder");
     avcodec_parameters_to_context(codec, stream->codecpar);
     codec->thread_count = 1;
+    if (decoder->id != AV_CODEC_ID_FFV1) ffv1_crcs = 0;
     rc = avcodec_open2(codec, decoder, nullptr);
     if (rc < 0) ThrowInput("{}: cannot open the decoder: {}", path.string(), AvError(rc));
     width = codec->width;
@@ -394,15 +396,9 @@ struct VideoReader::Impl {
       return true;
     }
     if (channels == 3 && (fmt == AV_PIX_FMT_0RGB32 || fmt == AV_PIX_FMT_RGB32)) {
-      for (int y = 0; y < height; ++y) {
-        const uint8_t* src = frame->data[0] + y * frame->linesize[0];
-        uint8_t* dst = out->ptr(y);
-        for (int x = 0; x < width; ++x) {
-          dst[3 * x] = src[4 * x];
-          dst[3 * x + 1] = src[4 * x + 1];
-          dst[3 * x + 2] = src[4 * x + 2];
-        }
-      }
+      // B, G, R, padding in memory: dropping the padding is OpenCV's (vectorised) BGRA to BGR.
+      const cv::Mat bgr0(height, width, CV_8UC4, frame->data[0], static_cast<size_t>(frame->linesize[0]));
+      cv::cvtColor(bgr0, *out, cv::COLOR_BGRA2BGR);
       return true;
     }
     const AVPixelFormat want = channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24;
@@ -413,6 +409,33 @@ struct VideoReader::Impl {
     const int stride[1] = {static_cast<int>(out->step[0])};
     sws_scale(sws, frame->data, frame->linesize, 0, height, dst, stride);
     return true;
+  }
+
+  // FFV1 level 3 with slice CRCs: each slice ends in a 24-bit size, a byte of error status and a CRC-32 that
+  // makes the slice's CRC zero. libav 5.1 logs a mismatch but conceals the slice from the previous frame
+  // and hands the frame back as good; the reader checks the chain itself. -1: not known yet (no packet has
+  // passed), 1: the file's frames carry CRCs, 0: not FFV1.
+  int ffv1_crcs = -1;
+
+  static bool SliceCrcsHold(const uint8_t* data, int size) {
+    const AVCRC* table = av_crc_get_table(AV_CRC_32_IEEE);
+    int end = size;
+    while (end > 0) {
+      if (end < 8) return false;
+      const int v = ((data[end - 8] << 16) | (data[end - 7] << 8) | data[end - 6]) + 8;
+      if (v > end) return false;
+      if (av_crc(table, 0, data + end - v, static_cast<size_t>(v)) != 0) return false;
+      end -= v;
+    }
+    return true;
+  }
+
+  // False when the packet is known to be damaged.
+  bool PacketSound(const AVPacket* p) {
+    if (ffv1_crcs == 0) return true;
+    const bool holds = SliceCrcsHold(p->data, p->size);
+    if (holds) ffv1_crcs = 1;
+    return holds || ffv1_crcs < 0;
   }
 
   static int64_t TimestampOf(const AVPacket* p) { return p->pts != AV_NOPTS_VALUE ? p->pts : p->dts; }
@@ -457,6 +480,7 @@ struct VideoReader::Impl {
     sequential = false;
     AVStream* stream = format->streams[stream_index];
     const int64_t start = stream->start_time != AV_NOPTS_VALUE ? stream->start_time : 0;
+    const int probed = avformat_index_get_entries_count(stream);  // what probing and reading added
     Seek(start);  // also makes the Matroska demuxer read cues it deferred
     const int entries = avformat_index_get_entries_count(stream);
     for (int i = 0; i < entries; ++i) {
@@ -468,6 +492,7 @@ struct VideoReader::Impl {
       Seek(index_ts.back());
     else
       Seek(start);
+    const size_t from_entries = index_ts.size();
     while (NextPacket()) {
       const int64_t ts = TimestampOf(packet);
       av_packet_unref(packet);
@@ -475,7 +500,10 @@ struct VideoReader::Impl {
       if (index_ts.empty() || ts > index_ts.back()) index_ts.push_back(ts);
     }
     demux_next = -1;
-    for (int tries = 0; tries < 3 && !index_ts.empty(); ++tries) {
+    // Cues are written when the file is finished, so a file with cues and nothing after them is complete;
+    // any other may end inside a packet.
+    const bool complete = entries > probed && index_ts.size() == from_entries;
+    for (int tries = 0; tries < 3 && !complete && !index_ts.empty(); ++tries) {
       cv::Mat probe;
       if (DecodeAt(static_cast<int64_t>(index_ts.size()) - 1, &probe)) break;
       index_ts.pop_back();
@@ -505,6 +533,10 @@ struct VideoReader::Impl {
           break;
         }
         demux_next = position + 1;
+        if (!PacketSound(packet)) {
+          av_packet_unref(packet);
+          return false;
+        }
         int rc = avcodec_send_packet(codec, packet);
         av_packet_unref(packet);
         if (rc < 0) return false;
@@ -575,7 +607,7 @@ struct VideoReader::Impl {
       }
       ++packets_read;
       if (demux_next >= 0) ++demux_next;
-      const bool corrupt = packet->flags & AV_PKT_FLAG_CORRUPT;
+      const bool corrupt = (packet->flags & AV_PKT_FLAG_CORRUPT) || !PacketSound(packet);
       rc = corrupt ? AVERROR_INVALIDDATA : avcodec_send_packet(codec, packet);
       av_packet_unref(packet);
       if (rc < 0) {

@@ -3,11 +3,13 @@
 // in a temp catalogue), the time to get a frame's six views through FrameImageStore cold (random frame,
 // empty cache), from the cache, after Prefetch of the neighbours, and per-view decode time; memory of the
 // cache per frame. Usage: bench_capture_frame_images [--json PATH] [--frames N] [--resolutions WxH,WxH]
+// [--dir D] (keep the sessions in D and reuse them on the next run)
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -28,6 +30,13 @@ using Clock = std::chrono::steady_clock;
 namespace {
 
 double Ms(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double, std::milli>(b - a).count(); }
+
+// CPU time of the calling thread: what a decode costs whatever else the machine runs.
+double ThreadCpuMs() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return t.tv_sec * 1e3 + t.tv_nsec / 1e6;
+}
 
 struct Summary {
   double median = 0, p90 = 0, max = 0;
@@ -60,11 +69,12 @@ void WaitIdle(const FrameImageStore& store, int64_t decoded) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string json_path;
+  std::string json_path, keep_dir;
   int frames = 30;
   std::vector<std::pair<int, int>> sizes = {{1920, 1080}, {3840, 2160}};
   for (int i = 1; i + 1 < argc; ++i) {
     if (std::strcmp(argv[i], "--json") == 0) json_path = argv[i + 1];
+    if (std::strcmp(argv[i], "--dir") == 0) keep_dir = argv[i + 1];
     if (std::strcmp(argv[i], "--frames") == 0) frames = std::max(4, std::atoi(argv[i + 1]));
     if (std::strcmp(argv[i], "--resolutions") == 0) {
       sizes.clear();
@@ -80,11 +90,12 @@ int main(int argc, char** argv) {
   }
   const int cameras = 6;
   char tmpl[] = "/tmp/bench_frame_images_XXXXXX";
-  if (!mkdtemp(tmpl)) return 2;
-  const fs::path tmp = tmpl;
+  if (keep_dir.empty() && !mkdtemp(tmpl)) return 2;
+  const fs::path tmp = keep_dir.empty() ? fs::path(tmpl) : fs::path(keep_dir);
+  fs::create_directories(tmp);
   nlohmann::json rows = nlohmann::json::array();
-  std::printf("%-10s %9s %8s %9s %9s %9s %9s %9s %9s %9s %9s\n", "resolution", "synth s", "open ms", "view ms",
-              "cold ms", "cold||ms", "cold max", "cache ms", "pref ms", "flip ms", "MB/frame");
+  std::printf("%-10s %8s %8s %8s %8s %8s %8s %8s %8s %8s %8s %8s %8s\n", "resolution", "synth s", "index ms", "open ms",
+              "view ms", "view cpu", "cold ms", "cold||ms", "cold max", "cache ms", "pref ms", "flip ms", "MB/frame");
   for (const auto& [w, h] : sizes) {
     const std::string name = "bench" + std::to_string(w);
     const fs::path out = tmp / name;
@@ -112,7 +123,8 @@ int main(int argc, char** argv) {
     std::vector<char*> argp;
     for (auto& a : args) argp.push_back(a.data());
     const auto s0 = Clock::now();
-    if (RunSynth(static_cast<int>(argp.size()), argp.data()) != 0) {
+    const bool reuse = !keep_dir.empty() && fs::exists(db);  // --dir: the session of an earlier run
+    if (!reuse && RunSynth(static_cast<int>(argp.size()), argp.data()) != 0) {
       std::fprintf(stderr, "handrig-synth failed for %s\n", res.c_str());
       return 2;
     }
@@ -130,18 +142,23 @@ int main(int argc, char** argv) {
     for (const auto& r : recordings) file_bytes += static_cast<int64_t>(fs::file_size(out / r.path));
 
     // Per-view decode: one reader, every position in random order.
-    std::vector<double> per_view;
+    std::vector<double> per_view, per_view_cpu;
     std::mt19937 rng(11);
+    double index_ms = 0;
     {
+      const auto i0 = Clock::now();
       VideoReader reader(out / recordings.front().path);
       reader.frame_count();
+      index_ms = Ms(i0, Clock::now());
       std::vector<int64_t> order(reader.frame_count());
       for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int64_t>(i);
       std::shuffle(order.begin(), order.end(), rng);
       cv::Mat image;
       for (int64_t p : order) {
         const auto t0 = Clock::now();
+        const double c0 = ThreadCpuMs();
         reader.ReadAt(p, &image);
+        per_view_cpu.push_back(ThreadCpuMs() - c0);
         per_view.push_back(Ms(t0, Clock::now()));
       }
     }
@@ -204,11 +221,12 @@ int main(int argc, char** argv) {
       }
     }
     const auto stats = store.stats();
+    const auto vc = Summarise(per_view_cpu);
     const auto v = Summarise(per_view), c = Summarise(cold), cp = Summarise(cold_parallel), k = Summarise(cached),
                p = Summarise(prefetched), fl = Summarise(flip);
-    std::printf("%4dx%-5d %9.1f %8.1f %9.1f %9.1f %9.1f %9.1f %9.2f %9.2f %9.1f %9.1f\n", w, h, synth_s, open_ms,
-                v.median, c.median, cp.median, std::max(c.max, cp.max), k.median, p.median, fl.median,
-                bytes_per_frame / 1e6);
+    std::printf("%4dx%-5d %8.1f %8.1f %8.1f %8.1f %8.1f %8.1f %8.1f %8.1f %8.2f %8.2f %8.1f %8.1f\n", w, h, synth_s,
+                index_ms, open_ms, v.median, vc.median, c.median, cp.median, std::max(c.max, cp.max), k.median,
+                p.median, fl.median, bytes_per_frame / 1e6);
     if (!ok) std::printf("  (some views had no image)\n");
     rows.push_back({{"width", w},
                     {"height", h},
@@ -216,7 +234,9 @@ int main(int argc, char** argv) {
                     {"frames", n},
                     {"file_mb", file_bytes / 1e6},
                     {"synth_s", synth_s},
+                    {"index_ms", index_ms},
                     {"first_open_frame_ms", open_ms},
+                    {"view_decode_cpu_ms", Json(vc)},
                     {"view_decode_ms", Json(v)},
                     {"cold_frame_ms", Json(c)},
                     {"cold_frame_parallel_ms", Json(cp)},
@@ -234,12 +254,12 @@ int main(int argc, char** argv) {
                       {"cached_mb", stats.cached_bytes / 1e6}}}});
   }
   std::printf(
-      "open: first Get of a frame (opens six files, reads their indexes); view: one ReadAt; cold: six Gets\n"
-      "after Clear; cold||: Prefetch of the six then six Gets; cache: six cached Gets; pref: next frame\n"
-      "after its prefetch finished; flip: next frame 60 ms after its prefetch began (medians; cold max\n"
-      "over both cold kinds).\n");
+      "index: open one file and build its index; open: first Get of a frame's six views (opens six files, reads\n"
+      "their indexes); view: one ReadAt (wall time, and CPU time of the thread); cold: six Gets after Clear;\n"
+      "cold||: Prefetch of the six then six Gets; cache: six cached Gets; pref: next frame after its prefetch\n"
+      "finished; flip: next frame 60 ms after its prefetch began (medians; cold max over both cold kinds).\n");
   std::error_code ec;
-  fs::remove_all(tmp, ec);
+  if (keep_dir.empty()) fs::remove_all(tmp, ec);
   if (!json_path.empty())
     std::ofstream(json_path) << nlohmann::json{{"bench", "capture_frame_images"}, {"rows", rows}}.dump(2) << "\n";
   return 0;

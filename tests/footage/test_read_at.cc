@@ -86,7 +86,7 @@ TEST_CASE("ReadAt on a finished file seeks through its cues instead of reading f
   CHECK(test::SameImage(frame, test::FootageFrame(150, 64, 48, 1)));
   // Each jump reads at most the cluster (30 frames) before the frame, never the file up to it.
   CHECK(reader.packets_read() - after_index <= 3 * 31);
-  CHECK(reader.frames_decoded() == 4);  // the index's check of the last frame, then one per ReadAt
+  CHECK(reader.frames_decoded() == 3);  // one per ReadAt: a file with cues is complete, the index decodes none
 }
 
 TEST_CASE("ReadAt on MJPEG gives what a sequential read gives", "[read_at]") {
@@ -179,4 +179,32 @@ TEST_CASE("A file whose writer was killed (no cues) is indexed from its packets"
     CHECK(cut.size() == sequential.size() - 1);
     CheckRandomAccess(path, cut);
   }
+}
+
+TEST_CASE("A frame damaged in the middle of a file fails alone; the frames around it still come", "[read_at]") {
+  test::TempDir dir;
+  // Level 3 with slice CRCs (the default): one slice at 96x64, 2 x 2 slices at 400x300.
+  const auto [w, h] = GENERATE(std::pair{96, 64}, std::pair{400, 300});
+  INFO(w << "x" << h);
+  const auto o = Options("ffv1", w, h, 1);
+  const fs::path path = dir / "d.mkv";
+  test::WriteFootage(path, o, 12);
+  std::string bytes = test::ReadFile(path);
+  for (size_t i = bytes.size() / 2; i < bytes.size() / 2 + 64; ++i) bytes[i] = static_cast<char>(~bytes[i]);
+  test::WriteFile(path, bytes);
+  VideoReader reader(path);
+  REQUIRE(reader.frame_count() == 12);
+  int failed = 0;
+  cv::Mat frame;
+  for (int64_t p = 11; p >= 0; --p) {
+    if (!reader.ReadAt(p, &frame)) {
+      ++failed;
+      continue;
+    }
+    INFO("position " << p);
+    CHECK(test::SameImage(frame, test::FootageFrame(static_cast<int>(p), w, h, 1)));
+  }
+  CHECK(failed == 1);
+  // Sequential reading stops at the damaged frame.
+  CHECK(CountVideoFrames(path) < 12);
 }
