@@ -185,11 +185,9 @@ struct FrameImageStore::Impl {
     return result;
   }
 
-  void Work() {
-    std::unique_lock lock(mutex);
-    while (true) {
-      work_cv.wait(lock, [&] { return stop || !queue.empty(); });
-      if (stop) return;
+  // Takes the next queued view and decodes it; false when the queue held nothing to do (store lock held).
+  bool DecodeQueued(std::unique_lock<std::mutex>* lock) {
+    while (!queue.empty()) {
       const Key key = queue.front();
       queue.pop_front();
       if (cache.count(key) || in_flight.count(key)) continue;
@@ -197,7 +195,18 @@ struct FrameImageStore::Impl {
       if (rec == recordings.end()) continue;
       auto pending = std::make_shared<Pending>();
       in_flight.emplace(key, pending);
-      Run(&lock, key, rec->second, pending);
+      Run(lock, key, rec->second, pending);
+      return true;
+    }
+    return false;
+  }
+
+  void Work() {
+    std::unique_lock lock(mutex);
+    while (true) {
+      work_cv.wait(lock, [&] { return stop || !queue.empty(); });
+      if (stop) return;
+      DecodeQueued(&lock);
     }
   }
 };
@@ -261,7 +270,11 @@ FrameImageResult FrameImageStore::Get(const FrameImage& view) {
     return result;
   }
   if (const auto it = d.in_flight.find(key); it != d.in_flight.end()) {
+    // While another thread decodes this view, the caller decodes queued ones (the rest of a frame whose six
+    // views were just prefetched) rather than sit idle.
     const std::shared_ptr<Impl::Pending> pending = it->second;
+    while (!pending->done && d.DecodeQueued(&lock)) {
+    }
     d.decoded_cv.wait(lock, [&] { return pending->done; });
     ++d.counters.hits;
     result = pending->result;
