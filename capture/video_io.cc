@@ -472,8 +472,8 @@ struct VideoReader::Impl {
 
   // Builds the index once: the demuxer's entries (the Matroska cues of a finished file; a crashed file has
   // none, only what probing read), extended by reading packets, without decoding, from the last entry on. A
-  // finished file thus reads one cluster, a recovered one every packet once. A last frame that does not
-  // decode (cut inside its packet) is dropped.
+  // finished file thus reads one cluster, a recovered one every packet once. In a file without cues the last
+  // frame is decoded once and dropped when it does not decode (the file was cut inside its packet).
   void BuildIndex() {
     if (indexed) return;
     indexed = true;
