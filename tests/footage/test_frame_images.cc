@@ -363,3 +363,50 @@ TEST_CASE("A handrig-synth session's views through the catalogue's frame map, at
     CHECK(store.stats().failed == 0);
   }
 }
+
+TEST_CASE("Raw footage: the frame size from the camera, the channels from session.toml", "[frame_images]") {
+  test::TempDir dir;
+  SessionManifest manifest;
+  manifest.name = "raw";
+  manifest.codec = "raw";
+  manifest.cameras = {{"gray", 40, 30, "synthetic", "", "Mono8"}, {"colour", 40, 30, "synthetic", "", "BGR8"}};
+  WriteManifest(dir.path(), manifest);
+  std::vector<RecordingInfo> recordings;
+  std::vector<CameraInfo> cameras;
+  for (int c = 0; c < 2; ++c) {
+    const int channels = c == 0 ? 1 : 3;
+    CameraInfo cam;
+    cam.id = camera_id_t(c + 1);
+    cam.name = manifest.cameras[c].name;
+    cam.width = 40;
+    cam.height = 30;
+    cameras.push_back(cam);
+    RecordingInfo rec;
+    rec.id = recording_id_t(c + 1);
+    rec.camera = cam.id;
+    rec.codec = "raw";
+    rec.path = VideoPath(cam.name, "motion", 0, "raw").string();
+    rec.frame_count = 5;
+    fs::create_directories((dir.path() / rec.path).parent_path());
+    VideoWriterOptions o;
+    o.codec = "raw";
+    o.width = 40;
+    o.height = 30;
+    o.channels = channels;
+    test::WriteFootage(dir.path() / rec.path, o, 5);
+    recordings.push_back(rec);
+  }
+  FrameImageStore store(dir.path(), recordings, cameras);
+  for (int c = 0; c < 2; ++c)
+    for (int64_t p : {4, 0, 2}) {
+      INFO("camera " << c << " position " << p);
+      FrameImage v;
+      v.frame = frame_id_t(p);
+      v.camera = cameras[c].id;
+      v.recording = recordings[c].id;
+      v.position = p;
+      const auto r = store.Get(v);
+      REQUIRE(r.problem.empty());
+      CHECK(test::SameImage(r.image, test::FootageFrame(static_cast<int>(p), 40, 30, c == 0 ? 1 : 3)));
+    }
+}
