@@ -131,10 +131,9 @@ struct FrameImageStore::Impl {
     const fs::path path = root / rec.path;
     if (position >= file.frames) {
       if (rec.frame_count > file.frames)
-        result.problem = fmt::format(
-            "{}: truncated before frame {} (the file holds {} of the {} frames the "
-            "catalogue lists)",
-            path.string(), position, file.frames, rec.frame_count);
+        result.problem =
+            fmt::format("{}: truncated before frame {} (the file holds {} of the {} frames the catalogue lists)",
+                        path.string(), position, file.frames, rec.frame_count);
       else
         result.problem = fmt::format("{}: frame {} is past the end (the file holds {} frames)", path.string(), position,
                                      file.frames);
