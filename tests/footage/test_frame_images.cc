@@ -257,8 +257,9 @@ TEST_CASE("A newer Prefetch replaces the pending queue", "[frame_images]") {
     const auto r = store.Get(v);
     CHECK(test::SameImage(r.image, session.Expected(v)));
   }
-  // Give the worker time to run a queue that was not replaced (76 decodes); it must have stopped.
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  // Give the worker time to run much of a queue that was not replaced (76 decodes of ~10-40 ms each); it
+  // must have stopped after at most the few it took before the second call.
+  std::this_thread::sleep_for(std::chrono::milliseconds(1000));
   const auto s = store.stats();
   INFO("decoded " << s.decoded);
   CHECK(s.decoded <= 2 + 4);
