@@ -33,6 +33,8 @@ find_package(tomlplusplus REQUIRED)
 # libzip via pkg-config: Debian 12's libzip CMake config needs the zipcmp tools installed.
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
 find_package(TBB REQUIRED)
+# DeepLabCut's .h5 detections (libhdf5-dev, the C++ API).
+find_package(HDF5 REQUIRED COMPONENTS C CXX)
 find_package(Ceres REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d objdetect videoio)
 find_package(Catch2 2 REQUIRED)

@@ -33,9 +33,9 @@ void CalibrateRunOptions::Check() const {
 }
 
 nlohmann::json CalibrateRunOptions::ToJson() const {
-  return {{"session", session}, {"images", images},       {"board", board},
+  return {{"session", session}, {"images", images},          {"board", board},
           {"model", model},     {"detect", detect.ToJson()}, {"rig", rig.ToJson()},
-          {"out", out},         {"format", format},       {"anipose_unit_m", anipose_unit_m}};
+          {"out", out},         {"format", format},          {"anipose_unit_m", anipose_unit_m}};
 }
 
 void CalibrationExportOptions::Check() const {
@@ -52,11 +52,18 @@ void CalibrationImportOptions::Check() const {
   if (file.empty()) ThrowInput("--file: the calibration file to read is required");
   FormatOptions{anipose_unit_m, {}}.Check();
   if (!camera_name.empty()) CheckName(camera_name, "--camera");
+  plausibility.Check();
 }
 
 nlohmann::json CalibrationImportOptions::ToJson() const {
-  return {{"session", session}, {"format", format}, {"file", file}, {"anipose_unit_m", anipose_unit_m},
-          {"camera_name", camera_name}};
+  return {{"session", session},
+          {"format", format},
+          {"file", file},
+          {"anipose_unit_m", anipose_unit_m},
+          {"camera_name", camera_name},
+          {"force", force},
+          {"min_spread_m", plausibility.min_spread_m},
+          {"max_spread_m", plausibility.max_spread_m}};
 }
 
 namespace {
@@ -150,7 +157,8 @@ StoredCalibration StoreCalibration(Catalog& catalog, const StoreTarget& target,
 std::vector<CameraSource> SessionSources(const Catalog& catalog, const SessionInfo& session,
                                          std::vector<std::string>* without_footage) {
   if (session.root_dir.empty())
-    ThrowInput("{}: session '{}' has no footage folder (root_dir); use --images", catalog.path().string(), session.name);
+    ThrowInput("{}: session '{}' has no footage folder (root_dir); use --images", catalog.path().string(),
+               session.name);
   const fs::path root(session.root_dir);
   const auto cameras = catalog.Cameras(session.id);
   if (cameras.empty()) ThrowInput("{}: session '{}' has no cameras", catalog.path().string(), session.name);
@@ -164,7 +172,8 @@ std::vector<CameraSource> SessionSources(const Catalog& catalog, const SessionIn
       without_footage->push_back(cam.name);
       continue;
     }
-    std::sort(recs.begin(), recs.end(), [](const RecordingInfo& a, const RecordingInfo& b) { return a.segment < b.segment; });
+    std::sort(recs.begin(), recs.end(),
+              [](const RecordingInfo& a, const RecordingInfo& b) { return a.segment < b.segment; });
     CameraSource s;
     s.camera = cam.name;
     s.width = cam.width;
@@ -217,9 +226,10 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
                                   : ParseBoardSpec(options.board);
   }
   if (board.type == BoardType::kCharuco && board.squares_y % 2 == 0)
-    spdlog::warn("board {}: an even number of rows; OpenCV 4.6 lays such ChArUco boards out differently from other "
-                 "versions (docs/calibration.md): a board printed elsewhere may not be detected",
-                 board.ToString());
+    spdlog::warn(
+        "board {}: an even number of rows; OpenCV 4.6 lays such ChArUco boards out differently from other "
+        "versions (docs/calibration.md): a board printed elsewhere may not be detected",
+        board.ToString());
   spdlog::info("calibrating {} cameras with board {}", sources.size(), board.ToString());
 
   std::vector<CameraDetections> detections = DetectAll(sources, board, options.detect);
@@ -244,9 +254,13 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   }
   if (catalog && !options.session.empty()) {
     auto tx = catalog->Begin();
-    const StoreTarget target{options.session, "images", "images", true,
+    const StoreTarget target{options.session,
+                             "images",
+                             "images",
+                             true,
                              options.images.empty() ? "session '" + options.session + "' footage" : "--images",
-                             "handrig-calibrate", options.ToJson().dump()};
+                             "handrig-calibrate",
+                             options.ToJson().dump()};
     const StoredCalibration stored = StoreCalibration(*catalog, target, rig.cameras, rig.rms_px);
     const session_id_t sid = stored.session;
     const calibration_id_t cid = stored.id;
@@ -301,26 +315,46 @@ nlohmann::json ExportCalibration(const Catalog& catalog, const CalibrationExport
                options.version ? fmt::format(" version {}", options.version) : std::string());
   const CalibrationFile file = LoadCalibration(catalog, session->id, chosen->id);
   WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m, {}});
-  spdlog::info("wrote calibration version {} of session '{}' ({} cameras) to {} ({})", chosen->version,
-               options.session, file.cameras.size(), options.out, options.format);
-  return {{"stage", "calibrate export"}, {"session", options.session}, {"version", chosen->version},
-          {"cameras", file.cameras.size()}, {"file", options.out}, {"format", options.format}};
+  spdlog::info("wrote calibration version {} of session '{}' ({} cameras) to {} ({})", chosen->version, options.session,
+               file.cameras.size(), options.out, options.format);
+  return {{"stage", "calibrate export"},    {"session", options.session}, {"version", chosen->version},
+          {"cameras", file.cameras.size()}, {"file", options.out},        {"format", options.format}};
 }
 
 nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOptions& options) {
   options.Check();
   FormatOptions fo{options.anipose_unit_m, options.camera_name};
-  const CalibrationFile file = ReadCalibrationFile(options.file, ParseCalibrationFormat(options.format), fo);
+  const CalibrationFormat format = ParseCalibrationFormat(options.format);
+  const CalibrationFile file = ReadCalibrationFile(options.file, format, fo);
+  // A rig of implausible size is refused before anything is stored: a unit mix-up gives joints 1000x off with
+  // reprojection errors that look healthy.
+  const std::string unit_hint =
+      format == CalibrationFormat::kAnipose
+          ? fmt::format("--anipose-unit-m {} (metres per file unit; 0.001 = mm, 1 = m)", options.anipose_unit_m)
+          : fmt::format("the {} format's unit, metres", CalibrationFormatName(format));
+  const RigPlausibility plausible = CheckRigPlausibility(file, options.plausibility, unit_hint);
+  if (!plausible.problems.empty()) {
+    const std::string list = fmt::format("{}", fmt::join(plausible.problems, "; "));
+    if (!options.force)
+      ThrowInput("{}: implausible rig, nothing imported: {} (--force imports it anyway)", options.file, list);
+    spdlog::warn("{}: implausible rig, imported because of --force: {}", options.file, list);
+  }
   auto tx = catalog.Begin();
-  const StoreTarget target{options.session, "import", "", false, options.file, "import:" + options.format,
+  const StoreTarget target{options.session,        "import", "", false, options.file, "import:" + options.format,
                            options.ToJson().dump()};
   const StoredCalibration stored = StoreCalibration(catalog, target, file.cameras, file.error_px);
   const session_id_t sid = stored.session;
   const calibration_id_t cid = stored.id;
   const int version = stored.version;
-  nlohmann::json summary = {{"stage", "calibrate import"}, {"session", options.session}, {"file", options.file},
-                            {"format", options.format}, {"cameras", stored.cameras},
-                            {"calibration_id", cid.value}, {"calibration_version", version}};
+  nlohmann::json summary = {{"stage", "calibrate import"},
+                            {"session", options.session},
+                            {"file", options.file},
+                            {"format", options.format},
+                            {"cameras", stored.cameras},
+                            {"calibration_id", cid.value},
+                            {"calibration_version", version},
+                            {"camera_spread_m", plausible.spread_m},
+                            {"plausibility_problems", plausible.problems}};
   RunInfo run;
   run.stage = "calibrate import";
   run.session = sid;
@@ -334,8 +368,9 @@ nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOption
 }
 
 int RunCalibrate(int argc, char** argv) {
-  CLI::App app{"handrig-calibrate: intrinsics and extrinsics of the rig from board footage or images; calibration "
-               "files in and out (docs/calibration.md)"};
+  CLI::App app{
+      "handrig-calibrate: intrinsics and extrinsics of the rig from board footage or images; calibration "
+      "files in and out (docs/calibration.md)"};
   CommonOptions common;
   AddCommonOptions(app, &common, /*catalog_required=*/false);
   app.require_subcommand(1, 1);
@@ -401,6 +436,9 @@ int RunCalibrate(int argc, char** argv) {
   imp->add_option("--file", io.file, "File to read")->required();
   imp->add_option("--anipose-unit-m", io.anipose_unit_m, "anipose translation unit in metres")->capture_default_str();
   imp->add_option("--camera", io.camera_name, "Single-camera OpenCV file: the camera's name");
+  imp->add_flag("--force", io.force,
+                "Import a rig whose size is implausible (camera centres within 2 cm or over 100 m apart, focal "
+                "length outside 0.05-50 image widths)");
 
   return RunStage(app, argc, argv, common, [&]() -> int {
     nlohmann::json summary;
@@ -408,8 +446,10 @@ int RunCalibrate(int argc, char** argv) {
       ro.rig.bundle.refine_intrinsics = !fix_intrinsics;
       ro.rig.bundle.refine_distortion = !fix_distortion;
       std::unique_ptr<Catalog> catalog;
-      if (!common.catalog.empty()) catalog = std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);
-      else if (!ro.session.empty()) ThrowInput("--session needs --catalog");
+      if (!common.catalog.empty())
+        catalog = std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);
+      else if (!ro.session.empty())
+        ThrowInput("--session needs --catalog");
       summary = CalibrateAndStore(catalog.get(), ro);
     } else if (*exp) {
       if (common.catalog.empty()) ThrowInput("--catalog is required");

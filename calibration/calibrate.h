@@ -4,7 +4,6 @@
 #pragma once
 
 #include <nlohmann/json.hpp>
-
 #include <string>
 #include <vector>
 
@@ -24,10 +23,10 @@ struct CalibrateRunOptions {
   std::string model = "opencv5";    // opencv5 | opencv8 (rational) | fisheye4
   DetectOptions detect;
   RigCalibrationOptions rig;
-  std::string out;                  // also write the calibration to this file
-  std::string format = "anipose";   // of --out
+  std::string out;                 // also write the calibration to this file
+  std::string format = "anipose";  // of --out
   double anipose_unit_m = 0.001;
-  void Check() const;               // InputError naming the option
+  void Check() const;  // InputError naming the option
   nlohmann::json ToJson() const;
 };
 
@@ -52,6 +51,8 @@ struct CalibrationImportOptions {
   std::string file;
   double anipose_unit_m = 0.001;
   std::string camera_name;  // single-camera OpenCV files: the camera it belongs to
+  RigPlausibilityOptions plausibility;
+  bool force = false;  // import a rig that fails the plausibility check (with a warning)
   void Check() const;
   nlohmann::json ToJson() const;
 };

@@ -1,13 +1,13 @@
 #include "calibration/formats.h"
 
-#include <opencv2/calib3d.hpp>
-#include <opencv2/core.hpp>
 #include <spdlog/spdlog.h>
 #include <toml++/toml.h>
 
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
 #include <set>
 #include <sstream>
 
@@ -26,9 +26,12 @@ CalibrationFormat ParseCalibrationFormat(const std::string& name) {
 
 std::string CalibrationFormatName(CalibrationFormat format) {
   switch (format) {
-    case CalibrationFormat::kAnipose: return "anipose";
-    case CalibrationFormat::kPose2Sim: return "pose2sim";
-    case CalibrationFormat::kOpenCV: return "opencv";
+    case CalibrationFormat::kAnipose:
+      return "anipose";
+    case CalibrationFormat::kPose2Sim:
+      return "pose2sim";
+    case CalibrationFormat::kOpenCV:
+      return "opencv";
   }
   return "";
 }
@@ -36,6 +39,45 @@ std::string CalibrationFormatName(CalibrationFormat format) {
 void FormatOptions::Check() const {
   if (!(anipose_unit_m > 0) || !std::isfinite(anipose_unit_m))
     ThrowInput("--unit: the anipose translation unit {} m must be positive", anipose_unit_m);
+}
+
+void RigPlausibilityOptions::Check() const {
+  if (!(min_spread_m >= 0) || !(max_spread_m > min_spread_m))
+    ThrowInput("rig plausibility: the spread limits {} m .. {} m are not a range", min_spread_m, max_spread_m);
+  if (!(min_focal_ratio > 0) || !(max_focal_ratio > min_focal_ratio))
+    ThrowInput("rig plausibility: the focal ratio limits {} .. {} are not a range", min_focal_ratio, max_focal_ratio);
+}
+
+RigPlausibility CheckRigPlausibility(const CalibrationFile& file, const RigPlausibilityOptions& options,
+                                     const std::string& unit_hint) {
+  options.Check();
+  RigPlausibility out;
+  for (size_t a = 0; a < file.cameras.size(); ++a)
+    for (size_t b = 0; b < a; ++b)
+      out.spread_m = std::max(out.spread_m, (file.cameras[a].Center() - file.cameras[b].Center()).norm());
+  // The size of a rig in words a user checks against the room: mm below a metre, m above.
+  auto length = [](double m) { return m < 1 ? fmt::format("{:.3g} mm", m * 1000) : fmt::format("{:.4g} m", m); };
+  if (file.cameras.size() >= 2 && out.spread_m < options.min_spread_m)
+    out.problems.push_back(fmt::format(
+        "all {} camera centres lie within {} of each other (a capture rig spreads over more than {}): is the file "
+        "in metres read as millimetres? Its translations were read with {}",
+        file.cameras.size(), length(out.spread_m), length(options.min_spread_m), unit_hint));
+  if (out.spread_m > options.max_spread_m)
+    out.problems.push_back(fmt::format(
+        "the camera centres spread over {} (a capture rig spans less than {}): is the file in millimetres read as "
+        "metres? Its translations were read with {}",
+        length(out.spread_m), length(options.max_spread_m), unit_hint));
+  for (const CalibratedCamera& c : file.cameras) {
+    const double ratio = std::min(c.intrinsics[0], c.intrinsics[1]) / c.width;
+    const double ratio_max = std::max(c.intrinsics[0], c.intrinsics[1]) / c.width;
+    if (ratio < options.min_focal_ratio || ratio_max > options.max_focal_ratio)
+      out.problems.push_back(fmt::format(
+          "camera '{}': focal length {:.4g} x {:.4g} px for a {}x{} image ({:.3g} image widths; plausible: {} to {}): "
+          "is the matrix in another unit, or for another image size?",
+          c.name, c.intrinsics[0], c.intrinsics[1], c.width, c.height, ratio, options.min_focal_ratio,
+          options.max_focal_ratio));
+  }
+  return out;
 }
 
 namespace {
@@ -106,8 +148,8 @@ std::string WriteToml(const CalibrationFile& file, CalibrationFormat format, con
     out << "translation = " << NumList({t.x(), t.y(), t.z()}) << "\n";
     out << "fisheye = " << (c.model == LensModel::kFisheye4 ? "true" : "false") << "\n";
   }
-  out << "\n[metadata]\nadjusted = " << (file.error_px ? "true" : "false") << "\nerror = " << Num(file.error_px.value_or(0.0))
-      << "\n";
+  out << "\n[metadata]\nadjusted = " << (file.error_px ? "true" : "false")
+      << "\nerror = " << Num(file.error_px.value_or(0.0)) << "\n";
   return out.str();
 }
 
@@ -116,9 +158,12 @@ std::vector<double> NumberArray(const toml::node* node, const std::string& where
   if (!arr) ThrowInput("{}: is missing or not an array", where);
   std::vector<double> v;
   for (const auto& e : *arr) {
-    if (e.is_floating_point()) v.push_back(*e.value<double>());
-    else if (e.is_integer()) v.push_back(static_cast<double>(*e.value<int64_t>()));
-    else ThrowInput("{}: holds a value that is not a number", where);
+    if (e.is_floating_point())
+      v.push_back(*e.value<double>());
+    else if (e.is_integer())
+      v.push_back(static_cast<double>(*e.value<int64_t>()));
+    else
+      ThrowInput("{}: holds a value that is not a number", where);
     if (!std::isfinite(v.back())) ThrowInput("{}: holds a value that is not finite", where);
   }
   return v;
@@ -221,7 +266,8 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
   {
     cv::FileStorage fsw(tmp.string(), cv::FileStorage::WRITE | cv::FileStorage::FORMAT_YAML);
     if (!fsw.isOpened()) ThrowInput("{}: cannot write", path.string());
-    fsw << "names" << "[";
+    fsw << "names"
+        << "[";
     for (const auto& c : file.cameras) fsw << c.name;
     fsw << "]";
     for (const auto& c : file.cameras) {
@@ -295,9 +341,9 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
   if (names.empty() || !names.isSeq()) {
     // A single-camera OpenCV calibration (camera_matrix, distortion_coefficients, image_width, image_height).
     const std::string where = path.string();
-    CalibratedCamera c = CameraFromYaml(ReadMat(fsr["camera_matrix"], where + ": camera_matrix"),
-                                        ReadMat(fsr["distortion_coefficients"], where + ": distortion_coefficients"),
-                                        "", where);
+    CalibratedCamera c =
+        CameraFromYaml(ReadMat(fsr["camera_matrix"], where + ": camera_matrix"),
+                       ReadMat(fsr["distortion_coefficients"], where + ": distortion_coefficients"), "", where);
     c.name = options.single_camera_name.empty() ? path.stem().string() : options.single_camera_name;
     c.width = static_cast<int>(fsr["image_width"].empty() ? 0 : static_cast<double>(fsr["image_width"]));
     c.height = static_cast<int>(fsr["image_height"].empty() ? 0 : static_cast<double>(fsr["image_height"]));
@@ -356,9 +402,10 @@ void WriteCalibrationFile(const fs::path& path, CalibrationFormat format, const 
   if (format == CalibrationFormat::kPose2Sim) {
     for (const auto& c : file.cameras)
       if (c.model == LensModel::kOpenCV5 && c.distortion[4] != 0.0)
-        spdlog::info("{}: camera '{}' has k3 = {:.3g}: written as a fifth distortion value (Pose2Sim files usually "
-                     "carry four; OpenCV, which reads them, accepts five)",
-                     path.string(), c.name, c.distortion[4]);
+        spdlog::info(
+            "{}: camera '{}' has k3 = {:.3g}: written as a fifth distortion value (Pose2Sim files usually "
+            "carry four; OpenCV, which reads them, accepts five)",
+            path.string(), c.name, c.distortion[4]);
   }
   WriteAtomically(path, WriteToml(file, format, options));
 }
@@ -366,7 +413,8 @@ void WriteCalibrationFile(const fs::path& path, CalibrationFormat format, const 
 CalibrationFile ReadCalibrationFile(const fs::path& path, CalibrationFormat format, const FormatOptions& options) {
   options.Check();
   if (!fs::exists(path)) ThrowInput("{}: no such calibration file", path.string());
-  CalibrationFile file = format == CalibrationFormat::kOpenCV ? ReadYaml(path, options) : ReadToml(path, format, options);
+  CalibrationFile file =
+      format == CalibrationFormat::kOpenCV ? ReadYaml(path, options) : ReadToml(path, format, options);
   for (auto& c : file.cameras) {
     if (c.width <= 0 || c.height <= 0)
       ThrowInput("{}: camera '{}' has no image size (image_width/image_height or size_<camera>)", path.string(),

@@ -3,4 +3,5 @@
 file(GLOB _triangulation_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
 handrig_add_library(handrig_triangulation
   SOURCES ${_triangulation_sources}
-  DEPS handrig_core TBB::tbb tomlplusplus::tomlplusplus)
+  DEPS handrig_core TBB::tbb tomlplusplus::tomlplusplus
+  PRIVATE_DEPS hdf5::hdf5_cpp hdf5::hdf5)

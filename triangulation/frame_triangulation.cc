@@ -308,6 +308,10 @@ FrameTriangulation TriangulateFrame(const Rig& rig, const std::vector<Triangulat
     std::array<Box, kHands> boxes;
     for (int j = 0; j < kFrameJoints; ++j) {
       if (!v.valid[j]) continue;
+      if (!v.manual[j]) {
+        ++s.detections;
+        s.low_confidence += !(v.conf[j] >= options.min_confidence);
+      }
       conf_sum += std::clamp(static_cast<double>(v.conf[j]), 0.0, 1.0);
       if (results[j].point.ok) {
         const PointObservation o{v.view, v.nx[j], v.ny[j], 1.0};

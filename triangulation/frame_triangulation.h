@@ -44,6 +44,8 @@ struct ViewScoreResult {
   std::optional<double> overlap;       // intersection of the two hands' boxes over the smaller box
   double score = 0;
   std::optional<int> rank;  // 1..ranked_views
+  int detections = 0;       // the view's detector joints (manual points not counted)
+  int low_confidence = 0;   // ... of which the confidence filter dropped (below min_confidence)
 };
 
 struct FrameTriangulation {

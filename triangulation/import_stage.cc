@@ -25,11 +25,13 @@
 #include <utility>
 
 #include "core/catalog_import.h"
-#include "core/catalog_rig.h"
 #include "core/catalog_keypoints.h"
+#include "core/catalog_rig.h"
+#include "core/catalog_sessions.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/progress.h"
+#include "triangulation/dlc_h5.h"
 #include "triangulation/frame_triangulation.h"
 #include "triangulation/json_scan.h"
 #include "triangulation/session_folder.h"
@@ -47,6 +49,27 @@ void ImportOptions::Check() const {
   if (threads < 0) ThrowInput("--threads must not be negative");
   if (handedness_check_every < 0) ThrowInput("--handedness-check-every must not be negative");
   if (handedness_check_frames < 0) ThrowInput("--handedness-check-frames must not be negative");
+  if ((image_width > 0) != (image_height > 0) || image_width < 0 || image_height < 0)
+    ThrowInput("--image-size: {}x{} is not an image size (WxH, both positive)", image_width, image_height);
+  if (!(fps > 0) || !std::isfinite(fps)) ThrowInput("--fps: {} must be a positive frame rate", fps);
+}
+
+void ParseImageSize(const std::string& text, int* width, int* height) {
+  const auto x = text.find('x');
+  int w = 0, h = 0;
+  size_t used_w = 0, used_h = 0;
+  try {
+    if (x != std::string::npos) {
+      w = std::stoi(text.substr(0, x), &used_w);
+      h = std::stoi(text.substr(x + 1), &used_h);
+    }
+  } catch (const std::exception&) {
+    used_w = 0;
+  }
+  if (x == std::string::npos || used_w != x || used_h != text.size() - x - 1 || w <= 0 || h <= 0)
+    ThrowInput("--image-size '{}': expected WxH in pixels, e.g. 1920x1080", text);
+  *width = w;
+  *height = h;
 }
 
 nlohmann::json ImportOptions::ToJson() const {
@@ -61,7 +84,11 @@ nlohmann::json ImportOptions::ToJson() const {
           {"batch_frames", batch_frames},
           {"threads", threads},
           {"handedness_check_every", handedness_check_every},
-          {"handedness_check_frames", handedness_check_frames}};
+          {"handedness_check_frames", handedness_check_frames},
+          {"create_session", create_session},
+          {"image_size", image_width > 0 ? nlohmann::json({image_width, image_height}) : nlohmann::json()},
+          {"fps", fps},
+          {"joint_map", joint_map}};
 }
 
 namespace {
@@ -87,10 +114,15 @@ struct Batch {
   std::vector<std::string> file_errors;  // whole files that could not be read (CSV), counted as malformed
 };
 
-enum class Layout { kFrameFiles, kJsonLines, kCsv };
+enum class Layout { kFrameFiles, kJsonLines, kCsv, kH5 };
 const char* LayoutName(Layout l) {
-  return l == Layout::kFrameFiles ? "per-frame files" : l == Layout::kJsonLines ? "json lines" : "csv";
+  return l == Layout::kFrameFiles  ? "per-frame files"
+         : l == Layout::kJsonLines ? "json lines"
+         : l == Layout::kCsv       ? "csv"
+                                   : "hdf5";
 }
+// Whole-file layouts: one camera's table, read at once and handed out in batches of frames.
+bool TableLayout(Layout l) { return l == Layout::kCsv || l == Layout::kH5; }
 
 struct CameraSource {
   int camera = 0;
@@ -99,15 +131,89 @@ struct CameraSource {
   std::vector<std::pair<int64_t, std::string>> frame_files;  // (frame index from the name, file name)
 };
 
-bool ParseFrameNumber(const std::string& stem, int64_t* out) {
-  if (stem.empty() || stem.size() > 12) return false;
+// One camera's detections in the input folder, named after the camera.
+struct DetectionEntry {
+  std::string camera;
+  Layout layout = Layout::kFrameFiles;
+  fs::path path;
+};
+
+// The folder's camera entries in name order: sub-folders (per-frame files), .jsonl / .ndjson, .csv and .h5 files.
+// Hidden entries and other files (READMEs, notes) are not cameras.
+std::vector<DetectionEntry> ListDetectionEntries(const fs::path& root) {
+  std::vector<DetectionEntry> out;
+  for (const auto& e : fs::directory_iterator(root)) {
+    const std::string name = e.path().filename().string();
+    if (name.empty() || name[0] == '.') continue;
+    DetectionEntry d;
+    d.path = e.path();
+    if (e.is_directory()) {
+      // OpenPose and Pose2Sim name a camera's output folder <camera>_json.
+      d.camera = name.size() > 5 && name.ends_with("_json") ? name.substr(0, name.size() - 5) : name;
+      d.layout = Layout::kFrameFiles;
+    } else {
+      const std::string ext = e.path().extension().string();
+      if (ext == ".jsonl" || ext == ".ndjson")
+        d.layout = Layout::kJsonLines;
+      else if (ext == ".csv")
+        d.layout = Layout::kCsv;
+      else if (ext == ".h5" || ext == ".hdf5")
+        d.layout = Layout::kH5;
+      else
+        continue;
+      d.camera = e.path().stem().string();
+    }
+    out.push_back(std::move(d));
+  }
+  std::sort(out.begin(), out.end(), [](const auto& a, const auto& b) { return a.path < b.path; });
+  return out;
+}
+
+// The session or take an import created: deleted again (with everything under it) unless the import finished.
+class CreatedRows {
+ public:
+  explicit CreatedRows(Catalog& catalog) : catalog_(catalog) {}
+  ~CreatedRows() {
+    if (done_) return;
+    try {
+      if (session)
+        DeleteSession(catalog_, *session);
+      else if (sequence)
+        DeleteSequence(catalog_, *sequence);
+    } catch (const std::exception& e) {
+      spdlog::error("could not remove what the failed import created: {}", e.what());
+    }
+  }
+  CreatedRows(const CreatedRows&) = delete;
+  CreatedRows& operator=(const CreatedRows&) = delete;
+  void Keep() { done_ = true; }
+  std::optional<session_id_t> session;
+  std::optional<sequence_id_t> sequence;
+
+ private:
+  Catalog& catalog_;
+  bool done_ = false;
+};
+
+bool ParseDigits(std::string_view digits, int64_t* out) {
+  if (digits.empty() || digits.size() > 12) return false;
   int64_t v = 0;
-  for (char c : stem) {
+  for (char c : digits) {
     if (c < '0' || c > '9') return false;
     v = v * 10 + (c - '0');
   }
   *out = v;
   return true;
+}
+
+// The frame number of a per-frame file's stem: "000012", or OpenPose's own "NAME_000000000012_keypoints".
+bool ParseFrameNumber(std::string_view stem, int64_t* out) {
+  if (ParseDigits(stem, out)) return true;
+  constexpr std::string_view kOpenPoseSuffix = "_keypoints";
+  if (stem.size() <= kOpenPoseSuffix.size() || !stem.ends_with(kOpenPoseSuffix)) return false;
+  stem.remove_suffix(kOpenPoseSuffix.size());
+  const size_t underscore = stem.rfind('_');
+  return ParseDigits(underscore == std::string_view::npos ? stem : stem.substr(underscore + 1), out);
 }
 
 // A file descriptor that closes itself.
@@ -225,14 +331,14 @@ struct Context {
   std::vector<TriangulationCamera> tri_cameras;
 };
 
-constexpr int kFormats = static_cast<int>(KeypointFormat::kCsv) + 1;
+constexpr int kFormats = static_cast<int>(KeypointFormat::kDlc) + 1;
 
 struct Stats {
   int64_t units = 0, rows = 0, hands = 0, duplicate_labels = 0, dropped_hands = 0, malformed = 0, out_of_range = 0;
   int64_t duplicates = 0, per_landmark_scores = 0, landmarks = 0, deleted = 0;
   std::array<int64_t, kFormats> formats{};
   std::vector<std::string> errors;  // the first 100
-  int64_t checked_views = 0, inconsistent_views = 0;
+  int64_t checked_frames = 0, checked_views = 0, inconsistent_views = 0;
   std::vector<int64_t> checked_per_camera, inconsistent_per_camera;
   void Error(const std::string& e) {
     if (errors.size() < 100) errors.push_back(e);
@@ -295,24 +401,81 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     root = options.detections;
     if (!fs::is_directory(root)) ThrowInput("{}: not a folder", root.string());
   }
-  const auto session = catalog.FindSession(session_name);
-  if (!session)
-    ThrowInput("{}: no session '{}' (register it first: handrig-synth or handrig-record replay)",
-               catalog.path().string(), session_name);
-  // Without --sequence: the session's only motion take (calibration takes have no hand detections).
+  // One entry per camera: a folder of per-frame files, or a .jsonl / .ndjson / .csv file.
+  const std::vector<DetectionEntry> entries = ListDetectionEntries(root);
+  if (entries.empty()) ThrowInput("{}: no detections (per-camera folders, .jsonl or .csv files)", root.string());
+
+  // What this import creates (a session, a take) is removed again when it fails: nothing half-made stays.
+  CreatedRows created(catalog);
+  std::optional<SessionInfo> session = catalog.FindSession(session_name);
+  if (!session) {
+    if (!options.create_session)
+      ThrowInput(
+          "{}: no session '{}': import its calibration first (handrig-calibrate import creates the session with the "
+          "file's cameras), or create it from the detections with --create-session --image-size WxH (sessions with "
+          "footage come from handrig-synth or handrig-record replay)",
+          catalog.path().string(), session_name);
+    if (options.image_width <= 0)
+      ThrowInput(
+          "--create-session needs --image-size WxH: the catalogue keeps every camera's image size (or import the "
+          "calibration first: handrig-calibrate import creates session '{}' with the sizes its file gives)",
+          session_name);
+    auto tx = catalog.Begin();
+    SessionInfo info;
+    info.name = session_name;
+    info.source = "import";
+    info.options_json = options.ToJson().dump();
+    const session_id_t id = catalog.AddSession(info);
+    for (const DetectionEntry& e : entries) {
+      CheckName(e.camera, e.path.string() + ": camera name");
+      CameraInfo c;
+      c.session = id;
+      c.name = e.camera;
+      c.width = options.image_width;
+      c.height = options.image_height;
+      catalog.AddCamera(c);
+    }
+    tx.Commit();
+    created.session = id;
+    session = catalog.GetSession(id);
+    spdlog::info("created session '{}' with {} cameras ({}x{}) named by the detection files", session_name,
+                 entries.size(), options.image_width, options.image_height);
+  }
+  // Without --sequence: the session's only motion take (calibration takes have no hand detections). A session
+  // without one (or, without footage, a --sequence it lacks) gets the take, its frames from the detections.
   std::vector<SequenceInfo> sequences;
   for (const auto& s : catalog.Sequences(session->id))
     if (!options.sequence.empty() || s.category != "calibration") sequences.push_back(s);
   std::optional<SequenceInfo> sequence;
   for (const auto& s : sequences)
     if (options.sequence.empty() ? sequences.size() == 1 : s.name == options.sequence) sequence = s;
+  std::string new_sequence;
   if (!sequence) {
-    if (sequences.empty()) ThrowInput("session '{}' has no sequences (no frames to import into)", session->name);
-    if (options.sequence.empty())
-      ThrowInput("session '{}' has {} sequences: choose one with --sequence", session->name, sequences.size());
-    ThrowInput("--sequence: session '{}' has no sequence '{}'", session->name, options.sequence);
+    const bool footage = !session->root_dir.empty() || !catalog.Recordings(session->id).empty();
+    std::vector<std::string> names;
+    for (const auto& s : sequences) names.push_back(s.name);
+    if (sequences.empty() || (!options.sequence.empty() && !footage)) {
+      new_sequence = options.sequence.empty() ? session->name + "_motion" : options.sequence;
+      CheckName(new_sequence, "--sequence");
+      if (const auto other = catalog.FindSequence(new_sequence))
+        ThrowInput(
+            "--sequence: '{}' is already a sequence of session '{}' (sequence names are unique in the "
+            "catalogue): choose another with --sequence",
+            new_sequence, catalog.GetSession(other->session).name);
+    } else if (options.sequence.empty()) {
+      ThrowInput("session '{}' has {} sequences ({}): choose one with --sequence", session->name, sequences.size(),
+                 fmt::join(names, ", "));
+    } else {
+      ThrowInput(
+          "--sequence: session '{}' has no sequence '{}'; it has {} (a session with footage gets its takes "
+          "from the recording)",
+          session->name, options.sequence, fmt::join(names, ", "));
+    }
   }
+  const std::string sequence_name = sequence ? sequence->name : new_sequence;
 
+  // DeepLabCut bodyparts -> joints: the --joint-map file, or the default names.
+  const JointMap joint_map = options.joint_map.empty() ? JointMap() : ReadJointMap(options.joint_map);
   Context ctx;
   ctx.options = &options;
   ctx.cameras = catalog.Cameras(session->id);
@@ -325,70 +488,25 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     p.height = c.height;
     p.handedness = options.handedness;
     p.format = options.format;
+    p.joint_map = &joint_map;
     ctx.parse.push_back(p);
-  }
-  ctx.frames = catalog.Frames(sequence->id);
-  if (ctx.frames.empty()) ThrowInput("sequence '{}' has no frames", sequence->name);
-  for (size_t i = 0; i < ctx.frames.size(); ++i) ctx.frame_of_index[ctx.frames[i].index] = i;
-  if (options.match == FrameMatch::kTimestamp) {
-    std::vector<std::pair<double, size_t>> t;
-    for (size_t i = 0; i < ctx.frames.size(); ++i)
-      if (ctx.frames[i].timestamp_s) t.push_back({*ctx.frames[i].timestamp_s, i});
-    if (t.empty()) ThrowInput("--match timestamp: the frames of sequence '{}' have no timestamps", sequence->name);
-    std::sort(t.begin(), t.end());
-    for (auto& [time, pos] : t) {
-      ctx.times.push_back(time);
-      ctx.time_position.push_back(pos);
-    }
-    ctx.tolerance_s = 0.5 / (sequence->fps > 0 ? sequence->fps : 30.0);
-  }
-  // The check's stride: every N-th frame, widened on long sequences so that about handedness_check_frames are
-  // triangulated (a 250,000-frame take: every 125th, 2,000 frames, plenty for a per-camera share).
-  int64_t check_every = options.handedness_check_every;
-  if (check_every > 0 && options.handedness_check_frames > 0)
-    check_every =
-        std::max<int64_t>(check_every, (static_cast<int64_t>(ctx.frames.size()) + options.handedness_check_frames - 1) /
-                                           options.handedness_check_frames);
-  if (options.handedness_check_every > 0 && catalog.LatestCalibration(session->id)) {
-    PartialRig partial = LoadPartialRig(catalog, session->id);
-    ctx.rig = std::move(partial.rig);
-    ctx.calibrated = std::move(partial.calibrated);
-    ctx.tri_cameras = MakeTriangulationCameras(*ctx.rig);
   }
 
   // Sources: <root>/<cam>/ (per-frame files; <root>/<cam>/<sequence>/ when present), <root>/<cam>.jsonl,
   // <root>/<cam>.csv.
   std::vector<CameraSource> sources;
-  std::vector<fs::directory_entry> entries;
-  for (const auto& e : fs::directory_iterator(root)) entries.push_back(e);
-  std::sort(entries.begin(), entries.end(), [](const auto& a, const auto& b) { return a.path() < b.path(); });
-  for (const auto& e : entries) {
-    const std::string name = e.path().filename().string();
-    if (name.empty() || name[0] == '.') continue;
+  for (const DetectionEntry& e : entries) {
     CameraSource src;
-    std::string camera;
-    if (e.is_directory()) {
-      camera = name;
-      src.layout = Layout::kFrameFiles;
-      src.path = e.path();
-      if (fs::is_directory(e.path() / sequence->name)) src.path = e.path() / sequence->name;
-    } else {
-      const std::string ext = e.path().extension().string();
-      if (ext == ".jsonl" || ext == ".ndjson")
-        src.layout = Layout::kJsonLines;
-      else if (ext == ".csv")
-        src.layout = Layout::kCsv;
-      else
-        continue;  // notes, READMEs and the like
-      camera = e.path().stem().string();
-      src.path = e.path();
-    }
+    const std::string& camera = e.camera;
+    src.layout = e.layout;
+    src.path = e.path;
+    if (src.layout == Layout::kFrameFiles && fs::is_directory(e.path / sequence_name))
+      src.path = e.path / sequence_name;
     const auto it = camera_index.find(camera);
     if (it == camera_index.end()) {
       std::string known;
       for (const auto& c : ctx.cameras) known += (known.empty() ? "" : ", ") + c.name;
-      ThrowInput("{}: unknown camera '{}': session '{}' has cameras {}", e.path().string(), camera, session->name,
-                 known);
+      ThrowInput("{}: unknown camera '{}': session '{}' has cameras {}", e.path.string(), camera, session->name, known);
     }
     src.camera = it->second;
     if (src.layout == Layout::kFrameFiles) {
@@ -405,14 +523,15 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         }
         if (!regular) continue;
         int64_t index = -1;
-        if (!ParseFrameNumber(std::string(name.substr(0, name.size() - 5)), &index))
-          ThrowInput("{}: the file name is not a frame number (expected NNNNNN.json)", (src.path / name).string());
+        if (!ParseFrameNumber(name.substr(0, name.size() - 5), &index))
+          ThrowInput(
+              "{}: the file name is not a frame number (expected NNNNNN.json, or OpenPose's "
+              "NAME_NNNNNNNNNNNN_keypoints.json)",
+              (src.path / name).string());
         src.frame_files.push_back({index, std::string(name)});
       }
       std::sort(src.frame_files.begin(), src.frame_files.end());
     }
-    if (ctx.cameras[src.camera].width <= 0 || ctx.cameras[src.camera].height <= 0)
-      ThrowInput("camera '{}' has no image size in the catalogue: normalised coordinates cannot become pixels", camera);
     sources.push_back(std::move(src));
   }
   for (size_t a = 0; a < sources.size(); ++a)
@@ -420,7 +539,6 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       if (sources[a].camera == sources[b].camera)
         ThrowInput("{} and {}: two detection sources for camera '{}'", sources[b].path.string(),
                    sources[a].path.string(), ctx.cameras[sources[a].camera].name);
-  if (sources.empty()) ThrowInput("{}: no detections (per-camera folders, .jsonl or .csv files)", root.string());
 
   std::unique_ptr<tbb::global_control> threads;
   if (options.threads > 0)
@@ -435,8 +553,43 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     }
   tbb::enumerable_thread_specific<Worker> workers;
 
-  // The whole import, as a function of whether it stores: strict mode runs it once without storing first.
+  // A take created from the detections: the frame indices (and times) they name, collected by a first pass.
+  std::map<int64_t, std::optional<double>> found_frames;
+  bool collecting = false;
+  // CSV files come one camera at a time, so a batch never holds a frame's other views: the handedness check of
+  // such an import keeps the checked frames' rows of every batch and runs once all are read.
+  const bool defer_check =
+      std::any_of(sources.begin(), sources.end(), [](const CameraSource& s) { return TableLayout(s.layout); });
+  int64_t check_every = 1;
+  // Triangulates the checked frames and counts the views the swap test flips.
+  auto check_handedness = [&](std::vector<std::pair<size_t, std::vector<ViewKeypoints>>>& work, Stats* stats) {
+    std::vector<FrameTriangulation> results(work.size());
+    FrameTriangulationOptions fo;
+    tbb::parallel_for(size_t(0), work.size(), [&](size_t i) {
+      std::sort(work[i].second.begin(), work[i].second.end(),
+                [](const ViewKeypoints& a, const ViewKeypoints& b) { return a.view < b.view; });
+      if (work[i].second.size() >= 3)
+        results[i] = TriangulateFrame(*ctx.rig, ctx.tri_cameras, work[i].second, ctx.frames[work[i].first].index, fo);
+    });
+    for (size_t i = 0; i < work.size(); ++i) {
+      if (work[i].second.size() < 3) continue;
+      ++stats->checked_frames;
+      for (const auto& v : work[i].second) {
+        if (results[i].view_scores.empty()) break;
+        ++stats->checked_views;
+        ++stats->checked_per_camera[v.view];
+      }
+      for (int v : results[i].swapped_views) {
+        ++stats->inconsistent_views;
+        ++stats->inconsistent_per_camera[v];
+      }
+    }
+  };
+
+  // The whole import, as a function of whether it stores: strict mode runs it once without storing first, and a
+  // new take's frames are collected (`collecting`) before either.
   auto run = [&](bool store, Stats* stats) {
+    std::map<size_t, std::vector<std::pair<int, Keypoints2d>>> deferred;  // frame position -> (camera, points)
     stats->checked_per_camera.assign(ctx.cameras.size(), 0);
     stats->inconsistent_per_camera.assign(ctx.cameras.size(), 0);
     std::vector<std::vector<bool>> seen(ctx.cameras.size(), std::vector<bool>(ctx.frames.size(), false));
@@ -464,6 +617,18 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         if (!u.error.empty()) {
           ++stats->malformed;
           stats->Error(u.error);
+          continue;
+        }
+        if (collecting) {
+          if (options.match == FrameMatch::kIndex) {
+            if (u.view.frame && u.name_frame >= 0 && *u.view.frame != u.name_frame) continue;  // malformed later
+            const int64_t index = u.view.frame ? *u.view.frame : u.name_frame >= 0 ? u.name_frame : u.line - 1;
+            auto& time = found_frames[index];
+            if (!time && u.view.timestamp_s) time = *u.view.timestamp_s;
+          } else if (u.view.timestamp_s) {
+            const int64_t index = std::llround(*u.view.timestamp_s * options.fps);
+            found_frames[index] = index / options.fps;
+          }
           continue;
         }
         // Which frame: by index (file name, "frame" member, or line order) or by timestamp.
@@ -532,30 +697,13 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         std::map<size_t, std::vector<ViewKeypoints>> by_frame;
         for (size_t r = 0; r < rows.size(); ++r) {
           if (ctx.frames[row_frame[r]].index % check_every != 0 || !ctx.calibrated[row_camera[r]]) continue;
-          by_frame[row_frame[r]].push_back({row_camera[r], &rows[r].points, nullptr});
+          if (defer_check)
+            deferred[row_frame[r]].push_back({row_camera[r], rows[r].points});
+          else
+            by_frame[row_frame[r]].push_back({row_camera[r], &rows[r].points, nullptr});
         }
         std::vector<std::pair<size_t, std::vector<ViewKeypoints>>> work(by_frame.begin(), by_frame.end());
-        std::vector<FrameTriangulation> results(work.size());
-        FrameTriangulationOptions fo;
-        tbb::parallel_for(size_t(0), work.size(), [&](size_t i) {
-          std::sort(work[i].second.begin(), work[i].second.end(),
-                    [](const ViewKeypoints& a, const ViewKeypoints& b) { return a.view < b.view; });
-          if (work[i].second.size() >= 3)
-            results[i] =
-                TriangulateFrame(*ctx.rig, ctx.tri_cameras, work[i].second, ctx.frames[work[i].first].index, fo);
-        });
-        for (size_t i = 0; i < work.size(); ++i) {
-          if (work[i].second.size() < 3) continue;
-          for (const auto& v : work[i].second) {
-            if (results[i].view_scores.empty()) break;
-            ++stats->checked_views;
-            ++stats->checked_per_camera[v.view];
-          }
-          for (int v : results[i].swapped_views) {
-            ++stats->inconsistent_views;
-            ++stats->inconsistent_per_camera[v];
-          }
-        }
+        check_handedness(work, stats);
       }
       if (store) {
         // Key order (frame, camera) for the catalogue's b-tree: appends instead of page splits in the middle.
@@ -664,13 +812,14 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       }
       while (csv_source < sources.size()) {
         const CameraSource& src = sources[csv_source];
-        if (src.layout != Layout::kCsv) {
+        if (!TableLayout(src.layout)) {
           ++csv_source;
           continue;
         }
         if (csv_next == 0 && csv_frames.empty()) {
           try {
-            csv_frames = ParseDetectionCsv(ReadWhole(src.path), ctx.parse[src.camera]);
+            csv_frames = src.layout == Layout::kH5 ? ReadDlcH5(src.path, ctx.parse[src.camera])
+                                                   : ParseDetectionCsv(ReadWhole(src.path), ctx.parse[src.camera]);
           } catch (const InputError& e) {
             b->file_errors.push_back(fmt::format("{}: {}", src.path.string(), e.what()));
             ++csv_source;
@@ -718,8 +867,75 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
       tx.Commit();
     }
+    if (!deferred.empty()) {
+      std::vector<std::pair<size_t, std::vector<ViewKeypoints>>> work;
+      for (const auto& [pos, views] : deferred) {
+        auto& w = work.emplace_back(pos, std::vector<ViewKeypoints>());
+        for (const auto& [camera, points] : views) w.second.push_back({camera, &points, nullptr});
+      }
+      check_handedness(work, stats);
+    }
     if (progress) progress->Finish();
   };
+
+  if (!new_sequence.empty()) {
+    Stats scan;
+    collecting = true;
+    run(false, &scan);
+    collecting = false;
+    if (found_frames.empty())
+      ThrowInput("{}: no detection names a frame{} ({} of {} detections malformed{}): nothing to make take '{}' of",
+                 root.string(), options.match == FrameMatch::kTimestamp ? " time (--match timestamp)" : "",
+                 scan.malformed, scan.units, scan.errors.empty() ? "" : ", the first: " + scan.errors.front(),
+                 new_sequence);
+    auto tx = catalog.Begin();
+    SequenceInfo info;
+    info.session = session->id;
+    info.name = new_sequence;
+    info.category = "motion";
+    info.fps = options.fps;
+    const sequence_id_t id = catalog.AddSequence(info);
+    std::vector<FrameInfo> frames;
+    frames.reserve(found_frames.size());
+    for (const auto& [index, time] : found_frames)
+      frames.push_back({frame_id_t(), id, index, time ? *time : index / options.fps, false});
+    catalog.AddFrames(frames);
+    tx.Commit();
+    if (!created.session) created.sequence = id;
+    sequence = catalog.FindSequence(new_sequence);
+    spdlog::info("created sequence '{}' of session '{}': {} frames ({}..{}) at {} fps from the detections",
+                 new_sequence, session->name, frames.size(), frames.front().index, frames.back().index, options.fps);
+  }
+
+  ctx.frames = catalog.Frames(sequence->id);
+  if (ctx.frames.empty()) ThrowInput("sequence '{}' has no frames", sequence->name);
+  for (size_t i = 0; i < ctx.frames.size(); ++i) ctx.frame_of_index[ctx.frames[i].index] = i;
+  if (options.match == FrameMatch::kTimestamp) {
+    std::vector<std::pair<double, size_t>> t;
+    for (size_t i = 0; i < ctx.frames.size(); ++i)
+      if (ctx.frames[i].timestamp_s) t.push_back({*ctx.frames[i].timestamp_s, i});
+    if (t.empty()) ThrowInput("--match timestamp: the frames of sequence '{}' have no timestamps", sequence->name);
+    std::sort(t.begin(), t.end());
+    for (auto& [time, pos] : t) {
+      ctx.times.push_back(time);
+      ctx.time_position.push_back(pos);
+    }
+    ctx.tolerance_s = 0.5 / (sequence->fps > 0 ? sequence->fps : 30.0);
+  }
+  // The check's stride: every N-th frame, widened on long sequences so that about handedness_check_frames are
+  // triangulated (a 250,000-frame take: every 125th, 2,000 frames, plenty for a per-camera share).
+  check_every = options.handedness_check_every;
+  if (check_every > 0 && options.handedness_check_frames > 0)
+    check_every =
+        std::max<int64_t>(check_every, (static_cast<int64_t>(ctx.frames.size()) + options.handedness_check_frames - 1) /
+                                           options.handedness_check_frames);
+  const bool calibrated = catalog.LatestCalibration(session->id).has_value();
+  if (options.handedness_check_every > 0 && calibrated) {
+    PartialRig partial = LoadPartialRig(catalog, session->id);
+    ctx.rig = std::move(partial.rig);
+    ctx.calibrated = std::move(partial.calibrated);
+    ctx.tri_cameras = MakeTriangulationCameras(*ctx.rig);
+  }
 
   Stats stats;
   if (options.strict) {
@@ -734,6 +950,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     }
   }
   run(true, &stats);
+  created.Keep();
   for (size_t i = 0; i < std::min<size_t>(stats.errors.size(), 20); ++i) spdlog::warn("skipped {}", stats.errors[i]);
   if (stats.errors.size() > 20) spdlog::warn("... and more skipped inputs (see the summary)");
 
@@ -752,13 +969,27 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
           ctx.cameras[c].name, 100 * share);
     }
   }
-  nlohmann::json handedness_check = nullptr;
+  // Whether the cross-view check ran, and why not: a silent skip reads as "no camera is swapped".
+  std::string not_run;
+  if (options.handedness_check_every == 0)
+    not_run = "turned off (--handedness-check-every 0)";
+  else if (!calibrated)
+    not_run = fmt::format("session '{}' has no calibration to triangulate with (import one: handrig-calibrate import)",
+                          session->name);
+  else if (stats.checked_frames == 0)
+    not_run = fmt::format("no checked frame (every {}th) had detections in 3 or more calibrated cameras", check_every);
+  nlohmann::json handedness_check = {{"ran", not_run.empty()}};
+  if (!not_run.empty()) {
+    handedness_check["reason"] = not_run;
+    spdlog::warn("the cross-view handedness check did not run: {}", not_run);
+  }
   if (ctx.rig) {
-    handedness_check = {{"every_nth_frame", check_every},
-                        {"checked_views", stats.checked_views},
-                        {"inconsistent_views", stats.inconsistent_views},
-                        {"inconsistent_share_per_camera", cameras_json},
-                        {"cameras_mostly_swapped", mostly_swapped}};
+    handedness_check["every_nth_frame"] = check_every;
+    handedness_check["checked_frames"] = stats.checked_frames;
+    handedness_check["checked_views"] = stats.checked_views;
+    handedness_check["inconsistent_views"] = stats.inconsistent_views;
+    handedness_check["inconsistent_share_per_camera"] = cameras_json;
+    handedness_check["cameras_mostly_swapped"] = mostly_swapped;
   }
   std::string confidence_source = "none";
   if (stats.landmarks > 0)
@@ -774,6 +1005,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
       layouts.push_back(LayoutName(s.layout));
   nlohmann::json summary = {{"session", session->name},
                             {"sequence", sequence->name},
+                            {"created_session", created.session.has_value()},
+                            {"created_sequence", !new_sequence.empty()},
                             {"root", root.string()},
                             {"layouts", layouts},
                             {"formats", formats},
@@ -812,10 +1045,20 @@ int RunImport(int argc, char** argv) {
   bool quiet = false;
   app.add_option("--input", o.input, "A session folder: its detections/<cam>/... are imported");
   app.add_option("--detections", o.detections,
-                 "A folder of per-camera detections (<cam>/NNNNNN.json, <cam>.jsonl, <cam>.csv)");
+                 "A folder of per-camera detections (<cam>/NNNNNN.json, <cam>.jsonl, <cam>.csv, DeepLabCut <cam>.csv "
+                 "or <cam>.h5)");
   app.add_option("--session", o.session, "Catalogue session (default with --input: the name in session.toml)");
-  app.add_option("--sequence", o.sequence, "Sequence (default: the session's only one)");
-  app.add_option("--format", format, "auto, mediapipe, tasks, openpose or csv")->capture_default_str();
+  app.add_option("--sequence", o.sequence,
+                 "Sequence (default: the session's only one; a session without one gets <session>_motion, its "
+                 "frames from the detections)");
+  std::string image_size;
+  app.add_flag("--create-session", o.create_session,
+               "Create a missing session, with one camera per detection entry (needs --image-size)");
+  app.add_option("--image-size", image_size, "WxH: the image size of the cameras --create-session creates");
+  app.add_option("--fps", o.fps, "Frame rate of a sequence created from the detections")->capture_default_str();
+  app.add_option("--format", format, "auto, mediapipe, tasks, openpose, csv or dlc")->capture_default_str();
+  app.add_option("--joint-map", o.joint_map,
+                 "DeepLabCut files: a TOML mapping bodyparts to joints (default: left_/right_ + Mediapipe names)");
   app.add_option("--handedness", handedness, "What the labels mean: subject (the person's own hands) or mirrored")
       ->check(CLI::IsMember({"subject", "mirrored"}))
       ->capture_default_str();
@@ -837,8 +1080,9 @@ int RunImport(int argc, char** argv) {
     o.handedness = handedness == "mirrored" ? Handedness::kMirrored : Handedness::kSubject;
     o.match = match == "timestamp" ? FrameMatch::kTimestamp : FrameMatch::kIndex;
     o.progress = !quiet;
+    if (!image_size.empty()) ParseImageSize(image_size, &o.image_width, &o.image_height);
     o.Check();
-    Catalog catalog(common.catalog, OpenMode::kReadWrite);
+    Catalog catalog(common.catalog, o.create_session ? OpenMode::kCreate : OpenMode::kReadWrite);
     const std::string started = NowUtc();
     const nlohmann::json summary = ImportKeypoints(catalog, o);
     RunInfo run;

@@ -1,6 +1,7 @@
 #include "triangulation/keypoint_formats.h"
 
 #include <fmt/format.h>
+#include <toml++/toml.h>
 
 #include <algorithm>
 #include <array>
@@ -26,15 +27,17 @@ const char* FormatName(KeypointFormat format) {
       return "openpose";
     case KeypointFormat::kCsv:
       return "csv";
+    case KeypointFormat::kDlc:
+      return "dlc";
   }
   return "?";
 }
 
 KeypointFormat ParseFormatName(const std::string& name) {
   for (auto f : {KeypointFormat::kAuto, KeypointFormat::kMediapipe, KeypointFormat::kTasks, KeypointFormat::kOpenPose,
-                 KeypointFormat::kCsv})
+                 KeypointFormat::kCsv, KeypointFormat::kDlc})
     if (name == FormatName(f)) return f;
-  ThrowInput("--format '{}': expected auto, mediapipe, tasks, openpose or csv", name);
+  ThrowInput("--format '{}': expected auto, mediapipe, tasks, openpose, csv or dlc", name);
 }
 
 namespace {
@@ -373,7 +376,240 @@ int CsvJoint(std::string_view cell, int line) {
 
 }  // namespace
 
+namespace {
+
+std::string Lower(std::string_view s) {
+  std::string out(s);
+  for (char& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return out;
+}
+
+// A hand joint 0..20 from a Mediapipe name, a short name (any case) or a number.
+std::optional<int> HandJoint(std::string_view name) {
+  const std::string n = Lower(name);
+  for (int j = 0; j < kJointsPerHand; ++j)
+    if (n == Lower(JointName(static_cast<Joint>(j))) || n == Lower(JointShortName(static_cast<Joint>(j)))) return j;
+  int v = -1;
+  const auto [end, ec] = std::from_chars(n.data(), n.data() + n.size(), v);
+  if (!n.empty() && ec == std::errc() && end == n.data() + n.size() && v >= 0 && v < kJointsPerHand) return v;
+  return std::nullopt;
+}
+
+// "left_WRIST", "L-thumb0", "wrist_r", "Right.INDEX_FINGER_TIP" -> frame joint.
+std::optional<int> DefaultJoint(std::string_view bodypart) {
+  const std::string b = Lower(bodypart);
+  for (const auto& [hand, names] :
+       {std::pair{0, std::array<const char*, 2>{"left", "l"}}, std::pair{1, std::array<const char*, 2>{"right", "r"}}})
+    for (const char* name : names)
+      for (char sep : {'_', '-', '.', ' '}) {
+        const std::string prefix = std::string(name) + sep, suffix = std::string(1, sep) + name;
+        std::optional<int> j;
+        if (b.size() > prefix.size() && b.starts_with(prefix)) j = HandJoint(b.substr(prefix.size()));
+        if (!j && b.size() > suffix.size() && b.ends_with(suffix)) j = HandJoint(b.substr(0, b.size() - suffix.size()));
+        if (j) return hand * kJointsPerHand + *j;
+      }
+  return std::nullopt;
+}
+
+}  // namespace
+
+std::optional<int> JointMap::Lookup(const std::string& bodypart) const {
+  if (ignore.count(bodypart)) return std::nullopt;
+  const auto it = joints.find(bodypart);
+  if (it != joints.end()) return it->second;
+  if (use_default)
+    if (const auto j = DefaultJoint(bodypart)) return j;
+  ThrowInput(
+      "bodypart '{}' is not a hand joint in {}: map it in a --joint-map file ([bodyparts] {} = \"left:WRIST\") "
+      "or list it in its ignore",
+      bodypart, source, bodypart);
+}
+
+JointMap ReadJointMap(const std::filesystem::path& path) {
+  toml::table root;
+  try {
+    root = toml::parse_file(path.string());
+  } catch (const toml::parse_error& e) {
+    ThrowInput("{}:{}: {}", path.string(), e.source().begin.line, e.description());
+  }
+  JointMap map;
+  map.source = path.string();
+  map.use_default = root["default_names"].value<bool>().value_or(false);
+  std::optional<int> hand;
+  if (const auto* h = root.get("hand")) {
+    const auto v = h->value<std::string>();
+    if (!v || (*v != "left" && *v != "right")) ThrowInput("{}: hand: must be \"left\" or \"right\"", path.string());
+    hand = *v == "left" ? 0 : 1;
+  }
+  if (const auto* ignore = root.get("ignore")) {
+    const auto* arr = ignore->as_array();
+    if (!arr) ThrowInput("{}: ignore: must be an array of bodypart names", path.string());
+    for (const auto& e : *arr) {
+      const auto v = e.value<std::string>();
+      if (!v) ThrowInput("{}: ignore: must be an array of bodypart names", path.string());
+      map.ignore.insert(*v);
+    }
+  }
+  const auto* parts = root["bodyparts"].as_table();
+  if (!parts && !map.use_default) ThrowInput("{}: no [bodyparts] table (bodypart = \"left:WRIST\")", path.string());
+  if (parts)
+    for (const auto& [key, node] : *parts) {
+      const std::string where = fmt::format("{}: bodyparts.{}", path.string(), key.str());
+      const auto v = node.value<std::string>();
+      if (!v) ThrowInput("{}: must be a string such as \"left:WRIST\"", where);
+      const auto colon = v->find(':');
+      int h = -1;
+      std::string joint = *v;
+      if (colon != std::string::npos) {
+        const std::string hand_name = Lower(v->substr(0, colon));
+        h = hand_name == "left" ? 0 : hand_name == "right" ? 1 : -2;
+        if (h == -2) ThrowInput("{}: '{}' names no hand (left or right)", where, *v);
+        joint = v->substr(colon + 1);
+      } else if (hand) {
+        h = *hand;
+      } else {
+        ThrowInput("{}: '{}' names no hand: write \"left:{}\" or set hand = \"left\" at the top", where, *v, *v);
+      }
+      const auto j = HandJoint(joint);
+      if (!j)
+        ThrowInput("{}: '{}' is not a joint (a Mediapipe name, a short name such as thumb0, or 0..20)", where, joint);
+      map.joints[std::string(key.str())] = h * kJointsPerHand + *j;
+    }
+  return map;
+}
+
+std::vector<CsvFrame> DlcTableToViews(const std::vector<std::string>& bodyparts, const std::vector<std::string>& coords,
+                                      const std::vector<int64_t>& frames, const std::vector<double>& values,
+                                      const ParseContext& ctx) {
+  static const JointMap kDefault;
+  const JointMap& map = ctx.joint_map ? *ctx.joint_map : kDefault;
+  const size_t columns = bodyparts.size();
+  HR_CHECK(coords.size() == columns && values.size() == frames.size() * columns, "DLC table shape");
+  // Per column: the frame joint and which of x, y, likelihood it holds (-1: a bodypart that is not a joint).
+  std::vector<int> joint(columns, -1), coord(columns, -1);
+  std::map<std::pair<int, int>, std::string> seen;  // (joint, coord) -> bodypart
+  for (size_t c = 0; c < columns; ++c) {
+    const auto j = map.Lookup(bodyparts[c]);
+    if (!j) continue;
+    const int k = coords[c] == "x" ? 0 : coords[c] == "y" ? 1 : coords[c] == "likelihood" ? 2 : -1;
+    if (k < 0) ThrowInput("bodypart '{}': coordinate '{}' is not x, y or likelihood", bodyparts[c], coords[c]);
+    const auto [it, fresh] = seen.emplace(std::pair{*j, k}, bodyparts[c]);
+    if (!fresh)
+      ThrowInput("bodyparts '{}' and '{}' both map to joint {} ({})", it->second, bodyparts[c], *j,
+                 JointName(static_cast<Joint>(*j % kJointsPerHand)));
+    joint[c] = ctx.handedness == Handedness::kMirrored ? (*j + kJointsPerHand) % kFrameJoints : *j;
+    coord[c] = k;
+  }
+  for (const auto& [key, name] : seen)
+    if (key.second < 2 && !seen.count({key.first, 1 - key.second}))
+      ThrowInput("bodypart '{}' has {} but no {}", name, key.second ? "y" : "x", key.second ? "x" : "y");
+  std::vector<CsvFrame> out(frames.size());
+  for (size_t f = 0; f < frames.size(); ++f) {
+    CsvFrame& cf = out[f];
+    cf.view.points.fill(kNaN);
+    cf.view.format = KeypointFormat::kDlc;
+    cf.view.frame = frames[f];
+    for (size_t c = 0; c < columns; ++c)
+      if (joint[c] >= 0) cf.view.points[joint[c] * 3 + coord[c]] = static_cast<float>(values[f * columns + c]);
+    // A joint needs both coordinates; a missing likelihood counts as certain (as the importer's CSV).
+    std::array<bool, kHands> hand{};
+    int present = 0, scored = 0;
+    for (int j = 0; j < kFrameJoints; ++j) {
+      float* p = &cf.view.points[j * 3];
+      if (!std::isfinite(p[0]) || !std::isfinite(p[1])) {
+        p[0] = p[1] = p[2] = kNaN;
+        continue;
+      }
+      ++present;
+      if (std::isfinite(p[2]))
+        ++scored;
+      else
+        p[2] = 1.0f;
+      if (!(p[2] >= 0 && p[2] <= 1))
+        ThrowInput("frame {}: the likelihood {} of joint {} is outside [0, 1]", frames[f], p[2], j);
+      hand[j / kJointsPerHand] = true;
+    }
+    cf.view.hands = hand[0] + hand[1];
+    // Every joint found has its own likelihood (joints DLC did not find are absent, not scored by the hand).
+    cf.view.per_landmark_scores = present > 0 && scored == present ? cf.view.hands * kJointsPerHand : scored;
+  }
+  return out;
+}
+
+std::vector<CsvFrame> ParseDlcCsv(std::string_view text, const ParseContext& ctx) {
+  std::vector<std::vector<std::string_view>> header;
+  std::vector<int64_t> frames;
+  std::vector<double> values;
+  std::vector<int> lines;
+  int line_no = 0;
+  size_t pos = 0;
+  while (pos < text.size()) {
+    size_t end = text.find('\n', pos);
+    const bool last_line = end == std::string_view::npos;
+    if (last_line) end = text.size();
+    std::string_view line = text.substr(pos, end - pos);
+    pos = end + 1;
+    ++line_no;
+    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+    if (line.empty()) continue;
+    const auto cells = SplitCsv(line);
+    if (header.size() < 3) {
+      static constexpr const char* kRows[] = {"scorer", "bodyparts", "coords"};
+      if (cells[0] != kRows[header.size()]) {
+        if (header.size() == 1 && cells[0] == "individuals")
+          ThrowInput(
+              "line {}: a multi-animal DeepLabCut file (individuals row) is not supported: export one "
+              "individual per file",
+              line_no);
+        ThrowInput("line {}: DeepLabCut's header row '{}' expected, got '{}'", line_no, kRows[header.size()], cells[0]);
+      }
+      if (!header.empty() && cells.size() != header[0].size())
+        ThrowInput("line {}: {} cells, the scorer row has {}", line_no, cells.size(), header[0].size());
+      header.push_back(cells);
+      continue;
+    }
+    if (cells.size() != header[0].size())
+      ThrowInput("line {}: {} cells, the header has {}{}", line_no, cells.size(), header[0].size(),
+                 last_line ? " (truncated last line?)" : "");
+    // The index column: a frame number (analysed videos) or an image path ending in digits (labelled frames).
+    std::string_view index = cells[0];
+    const size_t dot = index.rfind('.');
+    if (dot != std::string_view::npos && index.find_first_not_of("0123456789") != std::string_view::npos)
+      index = index.substr(0, dot);
+    size_t digits = index.size();
+    while (digits > 0 && index[digits - 1] >= '0' && index[digits - 1] <= '9') --digits;
+    if (digits == index.size()) ThrowInput("line {}, column 1: '{}' is not a frame number", line_no, cells[0]);
+    int64_t frame = 0;
+    std::from_chars(index.data() + digits, index.data() + index.size(), frame);
+    frames.push_back(frame);
+    lines.push_back(line_no);
+    for (size_t c = 1; c < cells.size(); ++c) {
+      const std::string_view cell = cells[c];
+      if (cell.empty() || cell == "nan" || cell == "NaN") {
+        values.push_back(std::numeric_limits<double>::quiet_NaN());
+        continue;
+      }
+      double v = 0;
+      const auto [end_ptr, ec] = std::from_chars(cell.data(), cell.data() + cell.size(), v);
+      if (ec != std::errc() || end_ptr != cell.data() + cell.size() || !std::isfinite(v))
+        ThrowInput("line {}, column {} ({} {}): '{}' is not a number", line_no, c + 1, header[1][c], header[2][c],
+                   cell);
+      values.push_back(v);
+    }
+  }
+  if (header.size() < 3) ThrowInput("line {}: the file ends inside DeepLabCut's three header rows", line_no);
+  std::vector<std::string> bodyparts, coords;
+  for (size_t c = 1; c < header[0].size(); ++c) {
+    bodyparts.emplace_back(header[1][c]);
+    coords.emplace_back(header[2][c]);
+  }
+  std::vector<CsvFrame> out = DlcTableToViews(bodyparts, coords, frames, values, ctx);
+  for (size_t i = 0; i < out.size(); ++i) out[i].line = lines[i];
+  return out;
+}
+
 std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContext& ctx) {
+  if (text.starts_with("scorer,") || ctx.format == KeypointFormat::kDlc) return ParseDlcCsv(text, ctx);
   std::vector<CsvFrame> out;
   int line_no = 0;
   size_t pos = 0;

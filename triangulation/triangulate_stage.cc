@@ -14,6 +14,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <thread>
 #include <unordered_map>
 
 #include "core/catalog_rig.h"
@@ -35,8 +36,18 @@ void TriangulateOptions::Check() const {
   if (calibration_version && *calibration_version < 1) ThrowInput("--calibration must be a version >= 1");
   frame.Check();
   temporal.Check(1e9);  // the cutoff is checked against each sequence's frame rate later
-  if (batch_frames < 1) ThrowInput("--batch-frames must be at least 1");
+  if (batch_frames < 0) ThrowInput("--batch-frames must not be negative (0: sized from the take and the threads)");
   if (threads < 0) ThrowInput("--threads must not be negative");
+}
+
+size_t BatchFrames(const TriangulateOptions& options, size_t frames) {
+  if (options.batch_frames > 0) return static_cast<size_t>(options.batch_frames);
+  // Reading and writing a batch are serial steps that overlap only with other batches' triangulation: a take in
+  // one batch runs them back to back with the parallel part. About four batches per thread keep every thread
+  // busy; 32 frames keep the per-batch transaction cheap, 512 the memory of a batch small.
+  const size_t threads = options.threads > 0 ? static_cast<size_t>(options.threads)
+                                             : static_cast<size_t>(std::max(1u, std::thread::hardware_concurrency()));
+  return std::clamp<size_t>((frames + 4 * threads - 1) / (4 * threads), 32, 512);
 }
 
 double AutoThresholdPx(const Rig& rig) {
@@ -87,8 +98,9 @@ struct Totals {
   int64_t frames = 0, joints_measured = 0, joints_review = 0, frames_review = 0, swaps = 0, hypotheses = 0;
   int64_t views_used = 0, rows_2d = 0, manual_rows = 0;
   std::vector<int64_t> swaps_per_camera;
-  nlohmann::json swapped_views = nlohmann::json::array();  // [frame_index, camera], the first 1000
-  std::vector<float> errors;                               // a sample of joint errors for the quantiles
+  std::vector<int64_t> detections_per_camera, low_confidence_per_camera;  // the confidence filter's input, drops
+  nlohmann::json swapped_views = nlohmann::json::array();                 // [frame_index, camera], the first 1000
+  std::vector<float> errors;                                              // a sample of joint errors for the quantiles
 };
 
 // CPU seconds of the calling thread: on a shared machine the wall clock also counts the others' work.
@@ -118,6 +130,43 @@ double Quantile(std::vector<float> v, double q) {
   return v[k];
 }
 
+// The confidence filter's drops per camera and overall; warns when it drops more than a third of the detections
+// (scores that are not per-joint probabilities, e.g. uniform in 0.9-1, lose good views at the paper's 0.95).
+nlohmann::json ConfidenceFilterReport(const Rig& rig, double min_confidence, const std::vector<int64_t>& detections,
+                                      const std::vector<int64_t>& dropped, const std::string& what) {
+  int64_t all = 0, all_dropped = 0;
+  nlohmann::json per_camera = nlohmann::json::object();
+  for (int v = 0; v < rig.size(); ++v) {
+    all += detections[v];
+    all_dropped += dropped[v];
+    if (detections[v] == 0) continue;
+    per_camera[rig.cameras[v].name] = {
+        {"detections", detections[v]}, {"dropped", dropped[v]}, {"dropped_share", double(dropped[v]) / detections[v]}};
+  }
+  const double share = all ? double(all_dropped) / all : 0.0;
+  if (share > 1.0 / 3.0)
+    spdlog::warn(
+        "{}: the confidence filter dropped {:.0f}% of {} detections (below --min-confidence {}): are these "
+        "per-joint probabilities? Lower --min-confidence to use more views",
+        what, 100 * share, all, min_confidence);
+  return {{"min_confidence", min_confidence},
+          {"detections", all},
+          {"dropped", all_dropped},
+          {"dropped_share", share},
+          {"per_camera", per_camera}};
+}
+
+// The confidence filter's table: per camera, detections and the share dropped.
+void PrintConfidenceTable(const nlohmann::json& filter) {
+  std::printf("confidence filter (--min-confidence %.3g): dropped %.1f %% of %lld detections\n",
+              filter["min_confidence"].get<double>(), 100 * filter["dropped_share"].get<double>(),
+              static_cast<long long>(filter["detections"].get<int64_t>()));
+  std::printf("  %-16s %12s %9s\n", "camera", "detections", "dropped");
+  for (const auto& [camera, c] : filter["per_camera"].items())
+    std::printf("  %-16s %12lld %8.1f%%\n", camera.c_str(), static_cast<long long>(c["detections"].get<int64_t>()),
+                100 * c["dropped_share"].get<double>());
+}
+
 nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequence, const Rig& rig,
                                    const std::vector<TriangulationCamera>& cameras,
                                    const std::vector<camera_id_t>& camera_ids,
@@ -143,6 +192,9 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   const std::string method = std::string(MethodName(options.frame.method)) + (options.frame.swap_test ? "+swap" : "");
   Totals seq;
   seq.swaps_per_camera.assign(rig.size(), 0);
+  seq.detections_per_camera.assign(rig.size(), 0);
+  seq.low_confidence_per_camera.assign(rig.size(), 0);
+  const size_t batch_frames = BatchFrames(options, frames.size());
 
   tbb::parallel_pipeline(
       3,
@@ -155,7 +207,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
             }
             CpuTimer timer(&read_cpu);
             auto batch = std::make_shared<Batch>();
-            const size_t end = std::min(frames.size(), next + options.batch_frames);
+            const size_t end = std::min(frames.size(), next + batch_frames);
             batch->frames.assign(frames.begin() + next, frames.begin() + end);
             next = end;
             batch->rows.reserve(rows_per_batch);
@@ -214,9 +266,12 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
                   row.method = method;
                   rows.push_back(row);
                   ids.push_back(row.frame);
-                  for (const ViewScoreResult& s : r.view_scores)
+                  for (const ViewScoreResult& s : r.view_scores) {
                     scores.push_back(
                         {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
+                    seq.detections_per_camera[s.view] += s.detections;
+                    seq.low_confidence_per_camera[s.view] += s.low_confidence;
+                  }
                   ++seq.frames;
                   seq.joints_measured += r.joints_measured;
                   seq.joints_review += r.joints_review;
@@ -261,8 +316,8 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
     for (const FrameInfo& f : frames) index.push_back(f.index);
     const TemporalSummary t = ApplyTemporal(index, sequence.fps, options.temporal, &kept_rows);
     CpuTimer timer(&write_cpu);
-    for (size_t b = 0; b < kept_rows.size(); b += options.batch_frames) {
-      const size_t n = std::min<size_t>(options.batch_frames, kept_rows.size() - b);
+    for (size_t b = 0; b < kept_rows.size(); b += batch_frames) {
+      const size_t n = std::min<size_t>(batch_frames, kept_rows.size() - b);
       catalog.PutKeypoints3d(std::span(kept_rows).subspan(b, n));
     }
     temporal_json = {{"joints_filled", t.joints_filled},
@@ -274,6 +329,8 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   for (int v = 0; v < rig.size(); ++v)
     if (seq.swaps_per_camera[v]) swaps_per_camera[rig.cameras[v].name] = seq.swaps_per_camera[v];
   const int64_t joints = seq.frames * kFrameJoints;
+  const nlohmann::json filter = ConfidenceFilterReport(rig, options.frame.min_confidence, seq.detections_per_camera,
+                                                       seq.low_confidence_per_camera, sequence.name);
   nlohmann::json out = {
       {"sequence", sequence.name},
       {"frames", seq.frames},
@@ -288,7 +345,9 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
       {"mean_views_per_joint", seq.joints_measured ? double(seq.views_used) / seq.joints_measured : 0.0},
       {"hypotheses_per_joint", seq.joints_measured ? double(seq.hypotheses) / seq.joints_measured : 0.0},
       {"error_px", {{"median", Quantile(seq.errors, 0.5)}, {"p95", Quantile(seq.errors, 0.95)}}},
+      {"confidence_filter", filter},
       {"temporal", temporal_json},
+      {"batch_frames", batch_frames},
       {"seconds", seconds},
       {"cpu_seconds", {{"read", read_cpu.load()}, {"triangulate", compute_cpu.load()}, {"write", write_cpu.load()}}},
       {"joints_per_second", seconds > 0 ? joints / seconds : 0.0}};
@@ -302,6 +361,12 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   totals->joints_review += seq.joints_review;
   totals->frames_review += seq.frames_review;
   totals->swaps += seq.swaps;
+  totals->detections_per_camera.resize(rig.size(), 0);
+  totals->low_confidence_per_camera.resize(rig.size(), 0);
+  for (int v = 0; v < rig.size(); ++v) {
+    totals->detections_per_camera[v] += seq.detections_per_camera[v];
+    totals->low_confidence_per_camera[v] += seq.low_confidence_per_camera[v];
+  }
   for (auto& s : seq.swapped_views) totals->swapped_views.push_back(s);
   return out;
 }
@@ -326,8 +391,8 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   const Rig& rig = partial.rig;
   rig.Check();
   if (partial.num_calibrated() < 2)
-    ThrowInput("{}: calibration {} of session '{}' has {} calibrated camera(s); triangulation needs 2", catalog.path().string(),
-               partial.calibration.value, session->name, partial.num_calibrated());
+    ThrowInput("{}: calibration {} of session '{}' has {} calibrated camera(s); triangulation needs 2",
+               catalog.path().string(), partial.calibration.value, session->name, partial.num_calibrated());
   if (!partial.uncalibrated.empty())
     spdlog::warn("session '{}': {} camera(s) without parameters in calibration {} are not used: {}", session->name,
                  partial.uncalibrated.size(), partial.calibration.value, fmt::join(partial.uncalibrated, ", "));
@@ -362,6 +427,12 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
     per_sequence.push_back(TriangulateSequence(catalog, s, rig, cameras, camera_ids, camera_index, options, &totals));
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   const int64_t joints = totals.frames * kFrameJoints;
+  totals.detections_per_camera.resize(rig.size(), 0);
+  totals.low_confidence_per_camera.resize(rig.size(), 0);
+  const nlohmann::json filter =
+      ConfidenceFilterReport(rig, options.frame.min_confidence, totals.detections_per_camera,
+                             totals.low_confidence_per_camera, sequences.size() > 1 ? "all sequences" : session->name);
+  if (options.print_table) PrintConfidenceTable(filter);
   return {{"session", session->name},
           {"cameras", rig.size()},
           {"uncalibrated_cameras", partial.uncalibrated},
@@ -373,6 +444,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
           {"frames_needs_review", totals.frames_review},
           {"swapped_views", totals.swaps},
           {"swapped_views_list", totals.swapped_views},
+          {"confidence_filter", filter},
           {"seconds", seconds},
           {"joints_per_second", seconds > 0 ? joints / seconds : 0.0},
           {"sequences", per_sequence}};
@@ -401,7 +473,9 @@ int RunTriangulate(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--max-hypotheses", o.frame.robust.max_hypotheses, "View pairs sampled at most per joint")
       ->capture_default_str();
+  bool swap_test = false;
   app.add_flag("--no-swap-test", no_swap, "Do not test views for exchanged hands");
+  app.add_flag("--swap-test", swap_test, "Test views for exchanged hands with --method dlt too (robust: always)");
   app.add_option("--review-min-views", o.frame.review_min_views, "A joint with fewer inlier views needs review")
       ->capture_default_str();
   app.add_option("--review-error-px", o.frame.review_error_px, "A joint with a larger RMS error needs review")
@@ -413,7 +487,9 @@ int RunTriangulate(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--cutoff-hz", o.temporal.cutoff_hz, "Zero-phase low-pass cutoff in Hz (0: off)")
       ->capture_default_str();
-  app.add_option("--batch-frames", o.batch_frames, "Frames per batch and transaction")->capture_default_str();
+  app.add_option("--batch-frames", o.batch_frames,
+                 "Frames per batch and transaction (0: from the take and the threads, 32-512)")
+      ->capture_default_str();
   app.add_option("--threads", o.threads, "Worker threads (0: every core)")->capture_default_str();
   app.add_flag("--quiet", quiet, "No progress bar");
   return RunStage(app, argc, argv, common, [&] {
@@ -421,7 +497,10 @@ int RunTriangulate(int argc, char** argv) {
     if (threshold_px != 0) o.frame.robust.threshold_px = threshold_px;
     o.frame.method = method == "dlt" ? TriangulationMethod::kWeightedDlt : TriangulationMethod::kRobust;
     if (calibration != 0) o.calibration_version = calibration;
-    o.frame.swap_test = !no_swap;
+    if (no_swap && swap_test) ThrowInput("--swap-test and --no-swap-test contradict each other");
+    // The plain DLT is the comparison baseline: it does not fix labels unless asked.
+    o.frame.swap_test = !no_swap && (o.frame.method == TriangulationMethod::kRobust || swap_test);
+    o.print_table = !quiet;
     o.frame.use_manual = !ignore_manual;
     o.progress = !quiet;
     o.Check();

@@ -19,12 +19,17 @@ struct TriangulateOptions {
   FrameTriangulationOptions frame;
   bool auto_threshold = true;  // threshold_px from the images: 0.5 % of the median width, >= 4 px
   TemporalOptions temporal;
-  int batch_frames = 512;  // frames per read/compute/write batch (one transaction each)
-  int threads = 0;         // 0: every core
+  int batch_frames = 0;      // frames per read/compute/write batch (one transaction each); 0: BatchFrames
+  bool print_table = false;  // print the confidence filter's per-camera table
+  int threads = 0;           // 0: every core
   bool progress = true;
   void Check() const;
   nlohmann::json ToJson() const;
 };
+
+// Frames per batch: options.batch_frames, or when 0 about four batches per thread, 32 to 512 frames (a short
+// take in one batch would run its serial read and write steps without overlap).
+size_t BatchFrames(const TriangulateOptions& options, size_t frames);
 
 // The automatic inlier threshold of a rig: 0.5 % of the median image width, at least 4 px (10 px at 1920).
 double AutoThresholdPx(const Rig& rig);

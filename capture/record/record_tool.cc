@@ -24,8 +24,9 @@ std::atomic<bool> g_stop{false};
 extern "C" void OnSignal(int) { g_stop = true; }
 
 nlohmann::json RegisterJson(const RegisterResult& r) {
-  return {{"session", r.session.value}, {"cameras", r.cameras}, {"frames", r.frames}, {"images", r.images},
-          {"holes", r.holes}, {"dropped_lines", r.dropped_lines}, {"lost_images", r.lost_images}};
+  return {{"session", r.session.value},  {"cameras", r.cameras}, {"frames", r.frames},
+          {"images", r.images},          {"holes", r.holes},     {"dropped_lines", r.dropped_lines},
+          {"lost_images", r.lost_images}};
 }
 
 std::string DefaultSessionName(const std::string& rig) {
@@ -61,15 +62,19 @@ int RunRecord(int argc, char** argv) {
   check->add_option("--config", config_path, "Rig config")->required();
 
   std::string recover_dir;
-  auto* recover = app.add_subcommand("recover", "Register what a crashed recording wrote (all but the last partial "
-                                                "segment is sound)");
+  auto* recover = app.add_subcommand("recover",
+                                     "Register what a crashed recording wrote (all but the last partial "
+                                     "segment is sound)");
   recover->add_option("dir", recover_dir, "Session folder")->required();
   recover->add_option("--session", session_name, "Session name (default: the manifest's)");
 
-  std::string replay_dir;
+  std::string replay_dir, replay_session;
   auto* replay = app.add_subcommand("replay", "Register recorded or synthetic footage for offline processing");
-  replay->add_option("--session", replay_dir, "Session folder")->required();
+  replay->add_option("--input", replay_dir, "Session folder (as handrig-import --input)");
   replay->add_option("--name", session_name, "Session name in the catalogue (default: the manifest's)");
+  replay->add_option("--session", replay_session,
+                     "With --input: the session name in the catalogue (as in the other stages). Without: the "
+                     "session folder (deprecated: use --input)");
 
   return RunStage(app, argc, argv, common, [&]() -> int {
     auto need_catalog = [&] {
@@ -83,6 +88,21 @@ int RunRecord(int argc, char** argv) {
                    rig.codec);
       WriteSummaryJson(common.summary_json, {{"cameras", rig.cameras.size()}, {"ok", true}});
       return 0;
+    }
+    if (replay->parsed()) {
+      // --session names a catalogue session in every other stage; here it used to be the folder.
+      if (replay_dir.empty() && replay_session.empty())
+        ThrowInput("replay: --input DIR (the session folder) is required");
+      if (replay_dir.empty()) {
+        spdlog::warn(
+            "replay --session DIR is deprecated: give the folder with --input DIR (--session will name the "
+            "catalogue session, as in the other stages)");
+        replay_dir = replay_session;
+      } else if (!replay_session.empty()) {
+        if (!session_name.empty() && session_name != replay_session)
+          ThrowInput("replay: --session '{}' and --name '{}' name two sessions", replay_session, session_name);
+        session_name = replay_session;
+      }
     }
     if (recover->parsed() || replay->parsed()) {
       const bool recovering = recover->parsed();
@@ -101,8 +121,8 @@ int RunRecord(int argc, char** argv) {
       nlohmann::json summary = RegisterJson(r);
       summary["ground_truth"] = ground_truth;
       nlohmann::json opts = {{"dir", fs::absolute(dir).string()}, {"session", session_name}};
-      catalog->AddRun({run_id_t(), recovering ? "record.recover" : "record.replay", r.session, "",
-                       opts.dump(), summary.dump()});
+      catalog->AddRun(
+          {run_id_t(), recovering ? "record.recover" : "record.replay", r.session, "", opts.dump(), summary.dump()});
       transaction.Commit();
       spdlog::info("{}: registered session {} ({} cameras, {} frames, {} images, {} holes{}{})", dir.string(),
                    catalog->GetSession(r.session).name, r.cameras, r.frames, r.images, r.holes,
@@ -137,10 +157,12 @@ int RunRecord(int argc, char** argv) {
       RegisterOptions reg;
       reg.session_name = options.session_name;
       const RegisterResult r = RegisterSessionFolder(*catalog, out_dir, reg);
-      nlohmann::json opts = {{"config", fs::absolute(config_path).string()}, {"out", fs::absolute(out_dir).string()},
-                             {"duration_s", duration_s}, {"frames", frames}};
-      opts["rig"] = {{"name", rig.name}, {"sync", rig.sync}, {"fps", rig.fps}, {"codec", rig.codec},
-                     {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()}};
+      nlohmann::json opts = {{"config", fs::absolute(config_path).string()},
+                             {"out", fs::absolute(out_dir).string()},
+                             {"duration_s", duration_s},
+                             {"frames", frames}};
+      opts["rig"] = {{"name", rig.name},   {"sync", rig.sync},           {"fps", rig.fps},
+                     {"codec", rig.codec}, {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()}};
       summary["registered"] = RegisterJson(r);
       catalog->AddRun({run_id_t(), "record", r.session, "", opts.dump(), summary.dump()});
       transaction.Commit();

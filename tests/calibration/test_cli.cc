@@ -1,14 +1,12 @@
 // handrig-calibrate end to end: image folders -> catalogue -> export -> import; bad input stores nothing;
 // a synthetic session's calibration footage (handrig-synth) against its true cameras.
+#include <spdlog/spdlog.h>
+
 #include <catch2/catch.hpp>
-
-#include <opencv2/imgcodecs.hpp>
-
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <random>
-
-#include <spdlog/spdlog.h>
 
 #include "calibration/calibrate.h"
 #include "calibration/extrinsics.h"
@@ -42,8 +40,8 @@ ImageRig WriteImageRig(const fs::path& dir, int poses) {
     cam.height = kView.height;
     cam.intrinsics = {kView.f, kView.f, 0.5 * (kView.width - 1), 0.5 * (kView.height - 1)};
     cam.distortion.assign(5, 0.0);
-    cam.cam_from_world = LookAt(Eigen::Vector3d(0.6 * std::sin(a), -0.6 * std::cos(a), 0.05 * c),
-                                Eigen::Vector3d::Zero());
+    cam.cam_from_world =
+        LookAt(Eigen::Vector3d(0.6 * std::sin(a), -0.6 * std::cos(a), 0.05 * c), Eigen::Vector3d::Zero());
     rig.cameras.push_back(cam);
     fs::create_directories(dir / cam.name);
     rig.image_args.push_back(cam.name + "=" + (dir / cam.name).string());
@@ -56,9 +54,10 @@ ImageRig WriteImageRig(const fs::path& dir, int poses) {
     const Eigen::Vector3d tilt(0.6 * u(rng), 0.0, 0.6 * u(rng));
     const Eigen::Matrix3d base = (Eigen::Matrix3d() << 1, 0, 0, 0, 0, 1, 0, -1, 0).finished();  // board z = +y
     Rigid3d world_from_board;
-    world_from_board.rotation = Eigen::Quaterniond(Rigid3d::FromRotationVector(tilt, {}).rotation * Eigen::Quaterniond(base) *
-                                                   Rigid3d::FromRotationVector({0, 0, 0.3 * u(rng)}, {}).rotation)
-                                    .normalized();
+    world_from_board.rotation =
+        Eigen::Quaterniond(Rigid3d::FromRotationVector(tilt, {}).rotation * Eigen::Quaterniond(base) *
+                           Rigid3d::FromRotationVector({0, 0, 0.3 * u(rng)}, {}).rotation)
+            .normalized();
     const Eigen::Vector3d where(0.08 * u(rng), 0.08 * u(rng), 0.06 * u(rng));
     world_from_board.translation = where - world_from_board.rotation * centre;
     for (const auto& cam : rig.cameras) {
@@ -125,7 +124,8 @@ TEST_CASE("image folders calibrate into the catalogue and export and import keep
     REQUIRE(b.size() == 3);
     for (int i = 0; i < 3; ++i) {
       const auto& x = a.at(b.cameras[i].name);
-      for (int k = 0; k < 4; ++k) CHECK(std::abs(x.intrinsics[k] - b.cameras[i].intrinsics[k]) < 1e-9 * x.intrinsics[k]);
+      for (int k = 0; k < 4; ++k)
+        CHECK(std::abs(x.intrinsics[k] - b.cameras[i].intrinsics[k]) < 1e-9 * x.intrinsics[k]);
       for (int k = 0; k < 5; ++k) CHECK(std::abs(x.distortion[k] - b.cameras[i].distortion[k]) < 1e-9);
       CHECK((x.cam_from_world.translation - b.cameras[i].cam_from_world.translation).norm() < 1e-9);
       CHECK(x.cam_from_world.rotation.angularDistance(b.cameras[i].cam_from_world.rotation) < 1e-9);
@@ -161,8 +161,8 @@ TEST_CASE("bad input is named and stores nothing", "[cli]") {
     CHECK_FALSE(cat.FindSession("s").has_value());
   }
   // A bad board spec and a bad world option are named.
-  CHECK(test::Run(Calibrate("run --catalog " + catalog.string() + " --session s --board charuco:7x5 --images a=" +
-                            (dir / "a").string()),
+  CHECK(test::Run(Calibrate("run --catalog " + catalog.string() +
+                            " --session s --board charuco:7x5 --images a=" + (dir / "a").string()),
                   &out) == 1);
   CHECK_THAT(out, Catch::Contains("charuco:7x5"));
   CHECK(test::Run(Calibrate("run --catalog " + catalog.string() + " --session s --board " + std::string(kBoard) +
@@ -185,11 +185,11 @@ TEST_CASE("a synthetic session's calibration footage calibrates close to its tru
   test::TempDir dir;
   const auto catalog = dir / "cat.sqlite";
   std::string out;
-  const int synth_rc = test::Run(synth.string() + " --catalog " + catalog.string() + " --out " +
-                                     (dir / "session").string() +
-                                     " --session e2e --cameras 6 --frames 2 --resolution 960x540 "
-                                     "--calibration-frames 40 --seed 3",
-                                 &out);
+  const int synth_rc =
+      test::Run(synth.string() + " --catalog " + catalog.string() + " --out " + (dir / "session").string() +
+                    " --session e2e --cameras 6 --frames 2 --resolution 960x540 "
+                    "--calibration-frames 40 --seed 3",
+                &out);
   INFO(out);
   REQUIRE(synth_rc == 0);
   const int rc = test::Run(Calibrate("run --catalog " + catalog.string() + " --session e2e --summary-json " +
@@ -225,11 +225,81 @@ TEST_CASE("a synthetic session's calibration footage calibrates close to its tru
     worst_c = std::max(worst_c, (cam.Center() - expected.Inverse().translation).norm());
     worst_r = std::max(worst_r, RotationAngleDeg(cam.cam_from_world.rotation, expected.rotation));
   }
-  spdlog::info("synthetic session: {} of {} cameras, focal {:.3f} %, centre {:.2f} mm, rotation {:.3f} deg, RMS {:.3f} px",
-               rig.size(), cams.size(), worst_f * 100, worst_c * 1000, worst_r, summary["rms_px"].get<double>());
+  spdlog::info(
+      "synthetic session: {} of {} cameras, focal {:.3f} %, centre {:.2f} mm, rotation {:.3f} deg, RMS {:.3f} px",
+      rig.size(), cams.size(), worst_f * 100, worst_c * 1000, worst_r, summary["rms_px"].get<double>());
   CHECK(rig.size() == static_cast<int>(cams.size()));
   CHECK(worst_f < 0.02);
   CHECK(worst_c < 0.02);
   CHECK(worst_r < 1.0);
   CHECK(summary["rms_px"].get<double>() < 1.0);
+}
+
+namespace {
+// A five-camera dome (1.1 m radius) as a calibration file.
+CalibrationFile DomeFile() {
+  DomeRigOptions o;
+  o.num_cameras = 5;
+  o.seed = 7;
+  CalibrationFile file;
+  for (const auto& c : MakeDomeRig(o).cameras) file.cameras.push_back(FromCoreCamera(c));
+  return file;
+}
+}  // namespace
+
+TEST_CASE("a calibration file in the wrong unit is refused with the unit option and the spread named", "[cli][units]") {
+  test::TempDir dir;
+  const auto catalog = dir / "cat.sqlite";
+  const CalibrationFile dome = DomeFile();
+  std::string out;
+  // An anipose file in metres read with the default millimetres: every camera within ~2 mm of the others.
+  const auto metres = dir / "metres.toml";
+  WriteCalibrationFile(metres, CalibrationFormat::kAnipose, dome, {1.0, {}});
+  CHECK(test::Run(Calibrate("import --catalog " + catalog.string() + " --session lab --format anipose --file " +
+                            metres.string()),
+                  &out) == 1);
+  CHECK_THAT(out, Catch::Contains("metres.toml") && Catch::Contains("--anipose-unit-m 0.001") &&
+                      Catch::Contains("mm of each other") && Catch::Contains("--force"));
+  {
+    const Catalog cat(catalog, OpenMode::kReadOnly);
+    CHECK_FALSE(cat.FindSession("lab"));  // nothing stored
+  }
+  // The same file with its unit given: imported, the spread measured in metres.
+  REQUIRE(test::Run(Calibrate("import --catalog " + catalog.string() + " --session lab --format anipose --file " +
+                              metres.string() + " --anipose-unit-m 1 --summary-json " + (dir / "s.json").string()),
+                    &out) == 0);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "s.json"));
+  CHECK(summary["camera_spread_m"].get<double>() > 1.0);
+  CHECK(summary["camera_spread_m"].get<double>() < 2.3);
+  CHECK(summary["plausibility_problems"].empty());
+  // A Pose2Sim file (metres) holding millimetres: kilometres apart; --force imports it with a warning.
+  CalibrationFile mm = dome;
+  for (auto& c : mm.cameras) c.cam_from_world.translation *= 1000;
+  const auto pose2sim = dir / "Calib.toml";
+  WriteCalibrationFile(pose2sim, CalibrationFormat::kPose2Sim, mm);
+  CHECK(test::Run(Calibrate("import --catalog " + catalog.string() + " --session p2s --format pose2sim --file " +
+                            pose2sim.string()),
+                  &out) == 1);
+  CHECK_THAT(out, Catch::Contains("Calib.toml") && Catch::Contains("spread over") && Catch::Contains("metres"));
+  REQUIRE(test::Run(Calibrate("import --catalog " + catalog.string() + " --session p2s --format pose2sim --file " +
+                              pose2sim.string() + " --force"),
+                    &out) == 0);
+  CHECK_THAT(out, Catch::Contains("--force"));
+}
+
+TEST_CASE("the plausibility check measures the spread and the focal length against the image", "[formats][units]") {
+  CalibrationFile file = DomeFile();
+  const RigPlausibilityOptions limits;
+  const RigPlausibility sound = CheckRigPlausibility(file, limits, "unit");
+  CHECK(sound.problems.empty());
+  CHECK(sound.spread_m > 1.0);
+  // A matrix for normalised coordinates (focal length ~1 px) is named with its camera.
+  file.cameras[2].intrinsics = {1.2, 1.2, 0.5, 0.5};
+  const RigPlausibility bad = CheckRigPlausibility(file, limits, "unit");
+  REQUIRE(bad.problems.size() == 1);
+  CHECK_THAT(bad.problems[0], Catch::Contains(file.cameras[2].name) && Catch::Contains("focal length"));
+  // One camera: no spread to measure.
+  CalibrationFile one;
+  one.cameras.push_back(DomeFile().cameras[0]);
+  CHECK(CheckRigPlausibility(one, limits, "unit").problems.empty());
 }

@@ -1,15 +1,13 @@
 // handrig-record as users run it: record until SIGINT, exit codes, recover and replay registration.
-#include <catch2/catch.hpp>
-
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <fstream>
-#include <thread>
-
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "capture/session_layout.h"
 #include "core/catalog.h"
@@ -95,7 +93,8 @@ TEST_CASE("handrig-record: bad config exits 1 naming it; recover and replay regi
     std::ofstream sidecar(dir / "s" / SidecarPath("c01", "motion", 0), std::ios::app);
     sidecar << "20,21,5";
   }
-  CHECK(test::Run(exe + " replay --session " + (dir / "s").string() + " --catalog " + (dir / "c.db").string(), &out) == 1);
+  CHECK(test::Run(exe + " replay --input " + (dir / "s").string() + " --catalog " + (dir / "c.db").string(), &out) ==
+        1);
   CHECK_THAT(out, Catch::Contains("recover"));
   CHECK(test::Run(exe + " recover " + (dir / "s").string() + " --catalog " + (dir / "c.db").string() +
                       " --summary-json " + (dir / "r.json").string(),
@@ -105,11 +104,24 @@ TEST_CASE("handrig-record: bad config exits 1 naming it; recover and replay regi
   CHECK(r["dropped_lines"] == 1);
   CHECK(r["holes"] == 0);
   // The same footage registered again for replay, under another name.
-  fs::resize_file(dir / "s" / SidecarPath("c01", "motion", 0), fs::file_size(dir / "s" / SidecarPath("c01", "motion", 0)) - 7);
-  CHECK(test::Run(exe + " replay --session " + (dir / "s").string() + " --name again --catalog " +
+  fs::resize_file(dir / "s" / SidecarPath("c01", "motion", 0),
+                  fs::file_size(dir / "s" / SidecarPath("c01", "motion", 0)) - 7);
+  CHECK(test::Run(
+            exe + " replay --session " + (dir / "s").string() + " --name again --catalog " + (dir / "c.db").string(),
+            &out) == 0);
+  // The old spelling (--session DIR) still registers, with a deprecation warning.
+  CHECK_THAT(out, Catch::Contains("deprecated") && Catch::Contains("--input"));
+  // --input DIR with --session NAME: the catalogue name, as in the other stages.
+  CHECK(test::Run(
+            exe + " replay --input " + (dir / "s").string() + " --session third --catalog " + (dir / "c.db").string(),
+            &out) == 0);
+  CHECK_THAT(out, !Catch::Contains("deprecated"));
+  CHECK(test::Run(exe + " replay --input " + (dir / "s").string() + " --session fourth --name fifth --catalog " +
                       (dir / "c.db").string(),
-                  &out) == 0);
+                  &out) == 1);
+  CHECK_THAT(out, Catch::Contains("two sessions"));
   Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
-  CHECK(catalog.Sessions().size() == 2);
+  CHECK(catalog.Sessions().size() == 3);
   CHECK(catalog.FindSequence("again_motion"));
+  CHECK(catalog.FindSequence("third_motion"));
 }
