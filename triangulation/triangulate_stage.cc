@@ -377,7 +377,12 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   options_in.Check();
   TriangulateOptions options = options_in;
   const auto session = catalog.FindSession(options.session);
-  if (!session) ThrowInput("{}: no session '{}'", catalog.path().string(), options.session);
+  if (!session) {
+    std::vector<std::string> names;
+    for (const auto& s : catalog.Sessions()) names.push_back(s.name);
+    ThrowInput("{}: no session '{}'; the catalogue has {}", catalog.path().string(), options.session,
+               names.empty() ? std::string("none") : fmt::format("{}", fmt::join(names, ", ")));
+  }
   std::optional<calibration_id_t> calibration;
   if (options.calibration_version) {
     for (const auto& c : catalog.Calibrations(session->id))
@@ -414,7 +419,10 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
     if (options.sequence.empty() ? s.category != "calibration" : s.name == options.sequence) sequences.push_back(s);
   if (sequences.empty()) {
     if (options.sequence.empty()) ThrowInput("session '{}' has no sequences", session->name);
-    ThrowInput("--sequence: session '{}' has no sequence '{}'", session->name, options.sequence);
+    std::vector<std::string> names;
+    for (const SequenceInfo& s : catalog.Sequences(session->id)) names.push_back(s.name);
+    ThrowInput("--sequence: session '{}' has no sequence '{}'; it has {}", session->name, options.sequence,
+               names.empty() ? std::string("none") : fmt::format("{}", fmt::join(names, ", ")));
   }
 
   std::unique_ptr<tbb::global_control> threads;

@@ -110,7 +110,7 @@ Frame MakeFrame(const Rig& rig, int64_t index) {
 
 int main(int argc, char** argv) {
   int64_t frames = 5000;
-  int cameras = 50, threads = 0;
+  int cameras = 50, threads = 0, batch_frames = 0;
   bool do_memory = true, do_stage = true, do_rerun = true, keep = false;
   std::string dir = fs::temp_directory_path().string(), json_path;
   for (int i = 1; i < argc; ++i) {
@@ -134,6 +134,8 @@ int main(int argc, char** argv) {
       do_rerun = false;
     else if (a == "--threads")
       threads = std::stoi(next());
+    else if (a == "--batch-frames")
+      batch_frames = std::stoi(next());
     else if (a == "--dir")
       dir = next();
     else if (a == "--json")
@@ -142,8 +144,8 @@ int main(int argc, char** argv) {
       keep = true;
     else {
       std::fprintf(stderr,
-                   "usage: %s [--frames N] [--cameras C] [--threads T] [--no-memory] [--no-stage] [--no-rerun] "
-                   "[--dir DIR] [--json PATH] [--keep]\n",
+                   "usage: %s [--frames N] [--cameras C] [--threads T] [--batch-frames B (0: the stage's sizing)] "
+                   "[--no-memory] [--no-stage] [--no-rerun] [--dir DIR] [--json PATH] [--keep]\n",
                    argv[0]);
       return 1;
     }
@@ -261,6 +263,7 @@ int main(int argc, char** argv) {
     o.session = "bench";
     o.progress = false;
     o.threads = threads;
+    o.batch_frames = batch_frames;
     for (const bool rerun : {false, true}) {
       if (rerun && !do_rerun) break;
       mark();
@@ -277,7 +280,8 @@ int main(int argc, char** argv) {
         return true;
       });
       const double cpu =
-          row(fmt::format("handrig-triangulate stage{} (MPJPE {:.3f} mm)", rerun ? ", re-run" : "", error),
+          row(fmt::format("handrig-triangulate stage{}, batches of {} (MPJPE {:.3f} mm)", rerun ? ", re-run" : "",
+                          summary["sequences"][0]["batch_frames"].get<int>(), error),
               frames * kFrameJoints / s, "joints/s", s);
       const nlohmann::json& steps = summary["sequences"][0]["cpu_seconds"];
       std::printf("  CPU seconds of its steps: read 2D %.2f, triangulate %.2f, write 3D + view scores %.2f\n",
@@ -286,6 +290,7 @@ int main(int argc, char** argv) {
                                               {"seconds", s},
                                               {"cpu_seconds", cpu},
                                               {"step_cpu_seconds", steps},
+                                              {"batch_frames", summary["sequences"][0]["batch_frames"]},
                                               {"load", LoadAverage()},
                                               {"mpjpe_mm", error},
                                               {"joints_measured", summary["joints_measured"]},
