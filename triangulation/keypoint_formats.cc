@@ -314,7 +314,8 @@ ParsedView ParseDetectionJson(const JsonDocument& doc, const ParseContext& ctx) 
   const JsonNode& root = doc.root();
   if (root.kind != JsonNode::kObject) ThrowInput("(root): expected an object, found {}", JsonKindName(root.kind));
   KeypointFormat format = ctx.format;
-  if (format == KeypointFormat::kAuto || format == KeypointFormat::kCsv) {
+  if (format == KeypointFormat::kAuto || format == KeypointFormat::kCsv || format == KeypointFormat::kDlc) {
+    // CSV and DeepLabCut name the tables; a JSON entry is detected from its content as with auto.
     if (doc.Find(root, "people"))
       format = KeypointFormat::kOpenPose;
     else if (doc.Find(root, "hand_landmarks") || doc.Find(root, "landmarks"))
