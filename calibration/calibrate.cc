@@ -138,7 +138,7 @@ StoredCalibration StoreCalibration(Catalog& catalog, const StoreTarget& target,
   if (existing) {
     for (const auto& c : cams)
       if (std::none_of(cameras.begin(), cameras.end(), [&](const CalibratedCamera& x) { return x.name == c.name; }))
-        spdlog::warn("{}: session camera '{}' is not calibrated there; stages that load the rig will refuse it",
+        spdlog::warn("{}: session camera '{}' is not calibrated there; handrig-triangulate and the handedness check leave it out",
                      target.where, c.name);
   }
   CalibrationInfo info;

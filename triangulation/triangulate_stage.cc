@@ -133,7 +133,7 @@ double Quantile(std::vector<float> v, double q) {
 // The confidence filter's drops per camera and overall; warns when it drops more than a third of the detections
 // (scores that are not per-joint probabilities, e.g. uniform in 0.9-1, lose good views at the paper's 0.95).
 nlohmann::json ConfidenceFilterReport(const Rig& rig, double min_confidence, const std::vector<int64_t>& detections,
-                                      const std::vector<int64_t>& dropped, const std::string& what) {
+                                      const std::vector<int64_t>& dropped, const std::string& what, bool warn) {
   int64_t all = 0, all_dropped = 0;
   nlohmann::json per_camera = nlohmann::json::object();
   for (int v = 0; v < rig.size(); ++v) {
@@ -144,10 +144,10 @@ nlohmann::json ConfidenceFilterReport(const Rig& rig, double min_confidence, con
         {"detections", detections[v]}, {"dropped", dropped[v]}, {"dropped_share", double(dropped[v]) / detections[v]}};
   }
   const double share = all ? double(all_dropped) / all : 0.0;
-  if (share > 1.0 / 3.0)
+  if (warn && share > 1.0 / 3.0)
     spdlog::warn(
-        "{}: the confidence filter dropped {:.0f}% of {} detections (below --min-confidence {}): are these "
-        "per-joint probabilities? Lower --min-confidence to use more views",
+        "{}: the confidence filter dropped {:.0f}% of {} detections (below --min-confidence {}); if the detector's "
+        "scores are not per-joint probabilities, lower --min-confidence to use more views",
         what, 100 * share, all, min_confidence);
   return {{"min_confidence", min_confidence},
           {"detections", all},
@@ -330,7 +330,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
     if (seq.swaps_per_camera[v]) swaps_per_camera[rig.cameras[v].name] = seq.swaps_per_camera[v];
   const int64_t joints = seq.frames * kFrameJoints;
   const nlohmann::json filter = ConfidenceFilterReport(rig, options.frame.min_confidence, seq.detections_per_camera,
-                                                       seq.low_confidence_per_camera, sequence.name);
+                                                       seq.low_confidence_per_camera, sequence.name, false);
   nlohmann::json out = {
       {"sequence", sequence.name},
       {"frames", seq.frames},
@@ -439,7 +439,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   totals.low_confidence_per_camera.resize(rig.size(), 0);
   const nlohmann::json filter =
       ConfidenceFilterReport(rig, options.frame.min_confidence, totals.detections_per_camera,
-                             totals.low_confidence_per_camera, sequences.size() > 1 ? "all sequences" : session->name);
+                             totals.low_confidence_per_camera, "session '" + session->name + "'", true);
   if (options.print_table) PrintConfidenceTable(filter);
   return {{"session", session->name},
           {"cameras", rig.size()},

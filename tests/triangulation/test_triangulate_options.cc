@@ -61,13 +61,14 @@ TEST_CASE("the confidence filter's drops are reported per camera and overall, wi
   CHECK(filter["dropped_share"].get<double>() < 1.0 / 3);
   // The table: per camera, and no warning below a third.
   CHECK_THAT(out, Catch::Contains("confidence filter (--min-confidence 0.95)") && Catch::Contains("cam02") &&
-                      !Catch::Contains("Lower --min-confidence"));
+                      !Catch::Contains("lower --min-confidence"));
 
   MakeSession(dir / "all.db", -1);
   REQUIRE(test::Run(Triangulate() + " --quiet --catalog " + (dir / "all.db").string() + " --session conf " +
                         "--summary-json " + (dir / "all.json").string(),
                     &out) == 0);
-  CHECK_THAT(out, Catch::Contains("dropped") && Catch::Contains("Lower --min-confidence"));
+  CHECK_THAT(out, Catch::Contains("session 'conf': the confidence filter dropped") &&
+                      Catch::Contains("lower --min-confidence"));
   const auto all = nlohmann::json::parse(test::ReadFile(dir / "all.json"));
   CHECK(all["confidence_filter"]["dropped_share"].get<double>() > 0.4);
   CHECK(all["sequences"][0]["confidence_filter"]["dropped"] == all["confidence_filter"]["dropped"]);
