@@ -138,8 +138,10 @@ StoredCalibration StoreCalibration(Catalog& catalog, const StoreTarget& target,
   if (existing) {
     for (const auto& c : cams)
       if (std::none_of(cameras.begin(), cameras.end(), [&](const CalibratedCamera& x) { return x.name == c.name; }))
-        spdlog::warn("{}: session camera '{}' is not calibrated there; handrig-triangulate and the handedness check leave it out",
-                     target.where, c.name);
+        spdlog::warn(
+            "{}: session camera '{}' is not calibrated there; handrig-triangulate and the handedness check leave it "
+            "out",
+            target.where, c.name);
   }
   CalibrationInfo info;
   info.session = out.session;
