@@ -119,7 +119,7 @@ TEST_CASE("export as JSON holds the same arrays with null for NaN", "[catalog][c
   CHECK(doc["fit_residual_mm"]["data"][2].get<double>() == Approx(1.25));
 }
 
-TEST_CASE("export --session writes every motion sequence; unknown names list the existing ones",
+TEST_CASE("export --session writes every motion sequence, and unknown names list the existing ones",
           "[catalog][cli][export]") {
   test::TempDir dir;
   const auto db = dir / "c.db";

@@ -302,7 +302,7 @@ TEST_CASE("Pose2Sim Calib.toml and OpenPose JSON folders without footage: joints
   CheckTrc(dir / "out" / "trial_1.trc", t, 0);
 }
 
-TEST_CASE("--create-session makes the session from the detection files; a calibration imported later joins it",
+TEST_CASE("a session that --create-session makes from the detection files joins a calibration imported later",
           "[detections-only]") {
   TempDir dir;
   const Take t = MakeTake(6, 8, 7);

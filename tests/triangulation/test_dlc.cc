@@ -24,43 +24,53 @@ using test::TempDir;
 
 std::string Bin(const char* name) { return (test::BinDir() / name).string(); }
 
-// Writes one camera's views as a DeepLabCut file (csv or h5) through pandas, with `names[j]` the bodypart of frame
-// joint j (empty: left out) and one extra bodypart ("nose") that is not a hand joint when `extra`.
-void WriteDlc(const fs::path& path, const std::vector<Keypoints2d>& views, const std::vector<std::string>& names,
-              bool extra) {
-  std::string values, parts;
+// Writes every camera's views as a DeepLabCut file `dir`/<camera>.`ext` (csv or h5) through pandas, in one
+// Python run, with `names[j]` the bodypart of frame joint j and one extra bodypart ("nose") that is not a hand
+// joint when `extra`.
+void WriteDlcFiles(const fs::path& dir, const Rig& rig, const std::vector<std::vector<Keypoints2d>>& views,
+                   const std::vector<std::string>& names, bool extra, const std::string& ext) {
+  fs::create_directories(dir);
+  std::string parts;
   for (int j = 0; j < kFrameJoints; ++j)
     if (!names[j].empty()) parts += names[j] + "\n";
   if (extra) parts += "nose\n";
-  for (const auto& v : views) {
-    for (int j = 0; j < kFrameJoints; ++j)
-      if (!names[j].empty())
-        values += std::isfinite(v[j * 3]) ? fmt::format("{:.9g} {:.9g} {:.9g} ", v[j * 3], v[j * 3 + 1], v[j * 3 + 2])
-                                          : std::string("nan nan nan ");
-    if (extra) values += "1.0 2.0 0.5 ";
-    values += "\n";
+  test::WriteFile(dir / "parts.txt", parts);
+  std::string cameras;
+  for (int c = 0; c < rig.size(); ++c) {
+    std::string values;
+    for (const auto& v : views[c]) {
+      for (int j = 0; j < kFrameJoints; ++j)
+        if (!names[j].empty())
+          values += std::isfinite(v[j * 3]) ? fmt::format("{:.9g} {:.9g} {:.9g} ", v[j * 3], v[j * 3 + 1], v[j * 3 + 2])
+                                            : std::string("nan nan nan ");
+      if (extra) values += "1.0 2.0 0.5 ";
+      values += "\n";
+    }
+    test::WriteFile(dir / (rig.cameras[c].name + ".values"), values);
+    cameras += fmt::format("'{}', ", rig.cameras[c].name);
   }
-  fs::create_directories(path.parent_path());
-  test::WriteFile(path.string() + ".values", values);
-  test::WriteFile(path.string() + ".parts", parts);
   const std::string py = fmt::format(
-      "import numpy as np, pandas as pd\n"
-      "v = np.loadtxt('{0}.values', ndmin=2)\n"
-      "parts = open('{0}.parts').read().split()\n"
+      "import os, numpy as np, pandas as pd\n"
+      "d = '{0}'\n"
+      "parts = open(os.path.join(d, 'parts.txt')).read().split()\n"
       "cols = pd.MultiIndex.from_product([['DLC_resnet50_handsDec17shuffle1_100000'], parts, ['x', 'y', "
       "'likelihood']], names=['scorer', 'bodyparts', 'coords'])\n"
-      "df = pd.DataFrame(v, columns=cols)\n"
-      "if '{0}'.endswith('.h5'):\n"
-      "    df.to_hdf('{0}', 'df_with_missing', format='table', mode='w')\n"
-      "else:\n"
-      "    df.to_csv('{0}')\n",
-      path.string());
-  test::WriteFile(path.string() + ".py", py);
+      "for cam in [{1}]:\n"
+      "    df = pd.DataFrame(np.loadtxt(os.path.join(d, cam + '.values'), ndmin=2), columns=cols)\n"
+      "    out = os.path.join(d, cam + '.{2}')\n"
+      "    if out.endswith('.h5'):\n"
+      "        df.to_hdf(out, 'df_with_missing', format='table', mode='w')\n"
+      "    else:\n"
+      "        df.to_csv(out)\n"
+      "    os.remove(os.path.join(d, cam + '.values'))\n"
+      "os.remove(os.path.join(d, 'parts.txt'))\n",
+      dir.string(), cameras, ext);
+  const fs::path script = dir.parent_path() / "write_dlc.py";
+  test::WriteFile(script, py);
   std::string out;
-  REQUIRE(test::Run("/usr/bin/python3 " + path.string() + ".py", &out) == 0);
-  fs::remove(path.string() + ".values");
-  fs::remove(path.string() + ".parts");
-  fs::remove(path.string() + ".py");
+  INFO(out);
+  REQUIRE(test::Run("/usr/bin/python3 " + script.string(), &out) == 0);
+  fs::remove(script);
 }
 
 struct DlcTake {
@@ -135,8 +145,7 @@ TEST_CASE("DeepLabCut CSV files with the default left_/right_ Mediapipe names im
           "[dlc][detections-only]") {
   TempDir dir;
   const DlcTake t = MakeDlcTake(8, 10);
-  for (int c = 0; c < t.rig.size(); ++c)
-    WriteDlc(dir / "dlc" / (t.rig.cameras[c].name + ".csv"), t.views[c], DefaultNames(), false);
+  WriteDlcFiles(dir / "dlc", t.rig, t.views, DefaultNames(), false, "csv");
   test::WriteFile(dir / "calibration.toml", AniposeToml(t.rig));
   const std::string db = (dir / "c.db").string();
   std::string out;
@@ -192,8 +201,7 @@ TEST_CASE("DeepLabCut HDF5 files with a --joint-map of their own names import an
                              : std::to_string(j % kJointsPerHand));
   }
   test::WriteFile(dir / "joints.toml", map);
-  for (int c = 0; c < t.rig.size(); ++c)
-    WriteDlc(dir / "dlc" / (t.rig.cameras[c].name + ".h5"), t.views[c], names, true);
+  WriteDlcFiles(dir / "dlc", t.rig, t.views, names, true, "h5");
   // The reader alone: the table pandas wrote, column names from its pickled attribute.
   const DlcTable table = ReadDlcH5Table(dir / "dlc" / "cam00.h5");
   CHECK(table.key == "df_with_missing");

@@ -80,7 +80,8 @@ TEST_CASE("the confidence filter's drops are reported per camera and overall, wi
         0.1);
 }
 
-TEST_CASE("--method dlt runs without the swap test unless --swap-test asks for it", "[triangulate]") {
+TEST_CASE("the weighted DLT (--method dlt) runs without the swap test unless --swap-test asks for it",
+          "[triangulate]") {
   TempDir dir;
   const auto db = dir / "c.db";
   MakeSession(db, kNoCamera);
