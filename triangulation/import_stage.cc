@@ -1037,7 +1037,9 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
 }
 
 int RunImport(int argc, char** argv) {
-  CLI::App app{"Imports 2D hand keypoints (Mediapipe, Mediapipe Tasks, OpenPose JSON, CSV) into the catalogue"};
+  CLI::App app{
+      "Imports 2D hand keypoints (Mediapipe, Mediapipe Tasks, OpenPose JSON, CSV, DeepLabCut CSV/HDF5) into the "
+      "catalogue; a session without a take gets one from the detections (docs/import.md)"};
   CommonOptions common;
   AddCommonOptions(app, &common);
   ImportOptions o;

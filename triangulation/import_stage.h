@@ -1,5 +1,6 @@
-// handrig-import: 2D detector output (Mediapipe legacy / Tasks JSON, OpenPose JSON, CSV; per-frame files or
-// JSON Lines per camera) -> keypoints2d rows of a catalogue sequence. docs/import.md.
+// handrig-import: 2D detector output (Mediapipe legacy / Tasks JSON, OpenPose JSON, CSV, DeepLabCut CSV / HDF5;
+// per-frame files, JSON Lines or a table per camera) -> keypoints2d rows of a catalogue sequence, which it creates
+// (with the session, when asked) for detections without footage. docs/import.md.
 #pragma once
 
 #include <nlohmann/json.hpp>

@@ -1,6 +1,7 @@
 // Detector output formats -> one view's 42x3 keypoints (x, y in pixels, confidence; NaN where absent), in the
 // subject's handedness. Formats: Mediapipe legacy solutions JSON, Mediapipe Tasks JSON (Python and JS field
-// names), OpenPose JSON, and the documented CSV (docs/import.md).
+// names), OpenPose JSON, the documented CSV and DeepLabCut's CSV (its HDF5: triangulation/dlc_h5.h), with the
+// bodypart -> joint map DeepLabCut files need (docs/import.md).
 #pragma once
 
 #include <cstdint>
