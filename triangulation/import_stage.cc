@@ -401,9 +401,9 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     root = options.detections;
     if (!fs::is_directory(root)) ThrowInput("{}: not a folder", root.string());
   }
-  // One entry per camera: a folder of per-frame files, or a .jsonl / .ndjson / .csv file.
+  // One entry per camera: a folder of per-frame files, or a .jsonl / .ndjson / .csv / .h5 file.
   const std::vector<DetectionEntry> entries = ListDetectionEntries(root);
-  if (entries.empty()) ThrowInput("{}: no detections (per-camera folders, .jsonl or .csv files)", root.string());
+  if (entries.empty()) ThrowInput("{}: no detections (per-camera folders, .jsonl, .csv or .h5 files)", root.string());
 
   // What this import creates (a session, a take) is removed again when it fails: nothing half-made stays.
   CreatedRows created(catalog);
@@ -493,7 +493,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   }
 
   // Sources: <root>/<cam>/ (per-frame files; <root>/<cam>/<sequence>/ when present), <root>/<cam>.jsonl,
-  // <root>/<cam>.csv.
+  // <root>/<cam>.csv, <root>/<cam>.h5.
   std::vector<CameraSource> sources;
   for (const DetectionEntry& e : entries) {
     CameraSource src;
