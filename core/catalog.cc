@@ -213,14 +213,20 @@ int Catalog::schema_version() const {
 }
 
 void Catalog::Migrate() {
-  const int version = schema_version();
-  if (version >= kCatalogSchemaVersion) return;
+  if (schema_version() >= kCatalogSchemaVersion) return;
   Transaction tx(this);
+  // Read again under the write lock: another process may have migrated between the first read and BEGIN
+  // IMMEDIATE, and its tables must not be created twice.
+  const int version = schema_version();
+  if (version >= kCatalogSchemaVersion) {
+    tx.Commit();
+    return;
+  }
   if (version < 1) {
     Exec(schema::kV1);
     Exec(fmt::format("PRAGMA application_id={}", kCatalogApplicationId).c_str());
   }
-  // Future migrations: if (version < 2) { ... }
+  if (version < 2) Exec(schema::kV2);
   Exec(fmt::format("PRAGMA user_version={}", kCatalogSchemaVersion).c_str());
   tx.Commit();
 }
@@ -1058,7 +1064,12 @@ std::vector<RunInfo> Catalog::Runs() const {
 
 std::vector<std::pair<std::string, int64_t>> Catalog::TableCounts() const {
   std::vector<std::pair<std::string, int64_t>> out;
+  const int version = schema_version();
   for (const char* table : schema::kTables) {
+    // A v1 file opened read-only is not migrated: it has no v2 tables to count.
+    if (version < 2 && (!std::strcmp(table, "frame_claims") || !std::strcmp(table, "frame_status") ||
+                        !std::strcmp(table, "view_choices")))
+      continue;
     // Table names come from the schema constant, never from the user.
     const std::string sql = std::string("SELECT count(*) FROM ") + table;
     sqlite3_stmt* st = nullptr;

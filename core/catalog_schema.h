@@ -1,4 +1,4 @@
-// Schema v1 of the catalogue (docs/catalogue.md is its reference).
+// Schema of the catalogue: v1 and the v2 migration (docs/catalogue.md is its reference).
 #pragma once
 
 namespace handrig::schema {
@@ -172,11 +172,36 @@ CREATE TABLE runs(
   summary_json TEXT NOT NULL DEFAULT '{}');
 )SQL";
 
+// v2: the annotator's tables. Applied to a v1 catalogue in the same transaction that sets user_version.
+inline constexpr const char* kV2 = R"SQL(
+CREATE TABLE frame_claims(
+  frame_id INTEGER PRIMARY KEY REFERENCES frames(frame_id) ON DELETE CASCADE,
+  annotator TEXT NOT NULL,
+  claimed_at TEXT NOT NULL,
+  heartbeat_at TEXT NOT NULL,
+  expires_at REAL NOT NULL);
+CREATE TABLE frame_status(
+  frame_id INTEGER PRIMARY KEY REFERENCES frames(frame_id) ON DELETE CASCADE,
+  state TEXT NOT NULL CHECK(state IN ('in_progress', 'submitted')),
+  annotator TEXT NOT NULL,
+  updated_at TEXT NOT NULL,
+  submitted_at TEXT,
+  detector_cleared INTEGER NOT NULL DEFAULT 0);
+CREATE TABLE view_choices(
+  frame_id INTEGER NOT NULL REFERENCES frames(frame_id) ON DELETE CASCADE,
+  slot INTEGER NOT NULL CHECK(slot >= 1 AND slot <= 6),
+  camera_id INTEGER NOT NULL REFERENCES cameras(camera_id) ON DELETE CASCADE,
+  annotator TEXT NOT NULL,
+  chosen_at TEXT NOT NULL,
+  PRIMARY KEY(frame_id, slot)) WITHOUT ROWID;
+)SQL";
+
 // Tables in schema order (for info and check).
 inline constexpr const char* kTables[] = {
     "sessions",       "cameras",     "calibrations", "camera_parameters", "recordings",
     "sequences",      "frames",      "frame_images", "keypoints2d",       "keypoints3d",
     "view_scores",    "models",      "hand_fits",    "annotations",       "ground_truth_joints",
-    "ground_truth_hands", "ground_truth_cameras", "ground_truth_views", "generated_motions", "runs"};
+    "ground_truth_hands", "ground_truth_cameras", "ground_truth_views", "generated_motions", "runs",
+    "frame_claims",   "frame_status", "view_choices"};
 
 }  // namespace handrig::schema

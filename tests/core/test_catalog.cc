@@ -20,12 +20,12 @@
 using namespace handrig;
 namespace fs = std::filesystem;
 
-TEST_CASE("a new catalogue has schema v1, WAL and every table", "[catalog]") {
+TEST_CASE("a new catalogue has the current schema, WAL and every table", "[catalog]") {
   test::TempDir dir;
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
   CHECK(catalog.schema_version() == kCatalogSchemaVersion);
   const auto counts = catalog.TableCounts();
-  CHECK(counts.size() == 20);
+  CHECK(counts.size() == 23);
   for (const auto& [table, n] : counts) CHECK(n == 0);
   CHECK(catalog.Check().problems.empty());
 }
@@ -71,7 +71,7 @@ TEST_CASE("user-given names are data, never SQL or paths", "[catalog]") {
   // Lookups with hostile strings are plain misses.
   CHECK_FALSE(catalog.FindSession("x' OR '1'='1").has_value());
   CHECK_FALSE(catalog.FindSequence("\" OR 1=1 --").has_value());
-  CHECK(catalog.TableCounts().size() == 20);
+  CHECK(catalog.TableCounts().size() == 23);
 }
 
 TEST_CASE("2D keypoints keep NaN and their source; re-putting replaces only that source", "[catalog]") {

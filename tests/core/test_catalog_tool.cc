@@ -49,11 +49,11 @@ TEST_CASE("handrig-catalog init, info, list and check", "[catalog][cli]") {
   REQUIRE(test::Run(Tool() + " init --catalog " + db.string(), &out) == 0);
   FillWithResults(db);
   REQUIRE(test::Run(Tool() + " info --catalog " + db.string() + " --summary-json " + (dir / "info.json").string(), &out) == 0);
-  CHECK_THAT(out, Catch::Contains("schema version  1") && Catch::Contains("keypoints3d"));
+  CHECK_THAT(out, Catch::Contains("schema version  2") && Catch::Contains("keypoints3d"));
   const auto info = nlohmann::json::parse(test::ReadFile(dir / "info.json"));
   CHECK(info["counts"]["keypoints3d"] == 4);
   CHECK(info["counts"]["cameras"] == 3);
-  CHECK(info["schema_version"] == 1);
+  CHECK(info["schema_version"] == kCatalogSchemaVersion);
   REQUIRE(test::Run(Tool() + " list sessions --catalog " + db.string(), &out) == 0);
   CHECK_THAT(out, Catch::Contains("demo") && Catch::Contains("3 cameras"));
   REQUIRE(test::Run(Tool() + " list sequences --catalog " + db.string(), &out) == 0);

@@ -1,0 +1,249 @@
+#include "core/catalog_annotation.h"
+
+#include <chrono>
+#include <cmath>
+
+#include "core/catalog_internal.h"
+
+namespace handrig {
+
+namespace {
+
+constexpr int kDefaultBusyTimeoutMs = 15000;  // the catalogue's own (core/catalog.cc)
+
+AnnotationState StateFrom(const std::string& s) {
+  if (s == "in_progress") return AnnotationState::kInProgress;
+  if (s == "submitted") return AnnotationState::kSubmitted;
+  return AnnotationState::kNone;
+}
+
+FrameClaim ReadClaim(const Statement& st) {
+  FrameClaim c;
+  c.frame = frame_id_t(st.Int(0));
+  c.annotator = st.Text(1);
+  c.claimed_at = st.Text(2);
+  c.heartbeat_at = st.Text(3);
+  c.expires_at_s = st.Real(4);
+  return c;
+}
+
+FrameStatus ReadStatus(const Statement& st) {
+  FrameStatus s;
+  s.frame = frame_id_t(st.Int(0));
+  s.state = StateFrom(st.Text(1));
+  s.annotator = st.Text(2);
+  s.updated_at = st.Text(3);
+  s.submitted_at = st.Text(4);
+  s.detector_cleared = st.Int(5) != 0;
+  return s;
+}
+
+bool AllNaN(const Keypoints2d& p) {
+  for (float v : p)
+    if (!std::isnan(v)) return false;
+  return true;
+}
+
+}  // namespace
+
+double UnixNow() { return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(); }
+
+const char* ToString(AnnotationState state) {
+  switch (state) {
+    case AnnotationState::kInProgress:
+      return "in_progress";
+    case AnnotationState::kSubmitted:
+      return "submitted";
+    case AnnotationState::kNone:
+      break;
+  }
+  return "none";
+}
+
+FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& annotator, double ttl_s, double now_s) {
+  HR_CHECK(ttl_s > 0, "claim ttl {}", ttl_s);
+  auto tx = catalog.Begin();
+  {
+    Statement held(catalog,
+                   "SELECT frame_id, annotator, claimed_at, heartbeat_at, expires_at FROM frame_claims "
+                   "WHERE frame_id = ?1");
+    held.Bind(1, frame);
+    if (held.Step()) {
+      FrameClaim c = ReadClaim(held);
+      if (c.annotator != annotator && c.expires_at_s > now_s) {
+        held.Reset();
+        tx.Commit();
+        return c;
+      }
+    }
+  }
+  const std::string now = NowUtc();
+  // A renewal keeps the original claimed_at; a new or expired claim starts again.
+  Statement put(catalog,
+                "INSERT INTO frame_claims(frame_id, annotator, claimed_at, heartbeat_at, expires_at) "
+                "VALUES(?1, ?2, ?3, ?3, ?4) ON CONFLICT(frame_id) DO UPDATE SET "
+                "claimed_at = CASE WHEN annotator = excluded.annotator THEN claimed_at ELSE excluded.claimed_at END, "
+                "annotator = excluded.annotator, heartbeat_at = excluded.heartbeat_at, "
+                "expires_at = excluded.expires_at");
+  put.Bind(1, frame).Bind(2, annotator).Bind(3, now).Bind(4, now_s + ttl_s).Run();
+  Statement back(catalog,
+                 "SELECT frame_id, annotator, claimed_at, heartbeat_at, expires_at FROM frame_claims "
+                 "WHERE frame_id = ?1");
+  back.Bind(1, frame);
+  HR_CHECK(back.Step(), "claim of frame {} not stored", frame.value);
+  FrameClaim c = ReadClaim(back);
+  back.Reset();
+  tx.Commit();
+  return c;
+}
+
+void ReleaseClaim(Catalog& catalog, frame_id_t frame, const std::string& annotator) {
+  Statement st(catalog, "DELETE FROM frame_claims WHERE frame_id = ?1 AND annotator = ?2");
+  st.Bind(1, frame).Bind(2, annotator).Run();
+}
+
+std::vector<FrameClaim> LiveClaimsOfSequence(const Catalog& catalog, sequence_id_t sequence, double now_s) {
+  Statement st(catalog,
+               "SELECT c.frame_id, c.annotator, c.claimed_at, c.heartbeat_at, c.expires_at FROM frame_claims c "
+               "JOIN frames f ON f.frame_id = c.frame_id WHERE f.sequence_id = ?1 AND c.expires_at > ?2 "
+               "ORDER BY f.frame_index");
+  st.Bind(1, sequence).Bind(2, now_s);
+  std::vector<FrameClaim> out;
+  while (st.Step()) out.push_back(ReadClaim(st));
+  return out;
+}
+
+void PutFrameStatus(Catalog& catalog, const FrameStatus& s) {
+  if (s.state == AnnotationState::kNone) {
+    Statement st(catalog, "DELETE FROM frame_status WHERE frame_id = ?1");
+    st.Bind(1, s.frame).Run();
+    return;
+  }
+  const std::string now = NowUtc();
+  std::optional<std::string> submitted;
+  if (s.state == AnnotationState::kSubmitted) submitted = s.submitted_at.empty() ? now : s.submitted_at;
+  Statement st(catalog,
+               "INSERT OR REPLACE INTO frame_status(frame_id, state, annotator, updated_at, submitted_at, "
+               "detector_cleared) VALUES(?1, ?2, ?3, ?4, ?5, ?6)");
+  st.Bind(1, s.frame)
+      .Bind(2, ToString(s.state))
+      .Bind(3, s.annotator)
+      .Bind(4, s.updated_at.empty() ? now : s.updated_at)
+      .Bind(5, submitted)
+      .Bind(6, s.detector_cleared ? 1 : 0)
+      .Run();
+}
+
+std::optional<FrameStatus> FrameStatusOf(const Catalog& catalog, frame_id_t frame) {
+  Statement st(catalog,
+               "SELECT frame_id, state, annotator, updated_at, submitted_at, detector_cleared FROM frame_status "
+               "WHERE frame_id = ?1");
+  st.Bind(1, frame);
+  if (!st.Step()) return std::nullopt;
+  return ReadStatus(st);
+}
+
+std::vector<FrameStatus> FrameStatusesOfSequence(const Catalog& catalog, sequence_id_t sequence) {
+  Statement st(catalog,
+               "SELECT s.frame_id, s.state, s.annotator, s.updated_at, s.submitted_at, s.detector_cleared "
+               "FROM frame_status s JOIN frames f ON f.frame_id = s.frame_id WHERE f.sequence_id = ?1 "
+               "ORDER BY f.frame_index");
+  st.Bind(1, sequence);
+  std::vector<FrameStatus> out;
+  while (st.Step()) out.push_back(ReadStatus(st));
+  return out;
+}
+
+void PutViewChoice(Catalog& catalog, const ViewChoice& c) {
+  if (c.slot < 1 || c.slot > 6) ThrowInput("view choice of frame {}: slot {} is not 1..6", c.frame.value, c.slot);
+  Statement st(catalog,
+               "INSERT OR REPLACE INTO view_choices(frame_id, slot, camera_id, annotator, chosen_at) "
+               "VALUES(?1, ?2, ?3, ?4, ?5)");
+  st.Bind(1, c.frame).Bind(2, c.slot).Bind(3, c.camera).Bind(4, c.annotator);
+  st.Bind(5, c.chosen_at.empty() ? NowUtc() : c.chosen_at).Run();
+}
+
+std::vector<ViewChoice> ViewChoicesOfFrame(const Catalog& catalog, frame_id_t frame) {
+  Statement st(catalog,
+               "SELECT frame_id, slot, camera_id, annotator, chosen_at FROM view_choices WHERE frame_id = ?1 "
+               "ORDER BY slot");
+  st.Bind(1, frame);
+  std::vector<ViewChoice> out;
+  while (st.Step())
+    out.push_back({frame_id_t(st.Int(0)), static_cast<int>(st.Int(1)), camera_id_t(st.Int(2)), st.Text(3), st.Text(4)});
+  return out;
+}
+
+void PutManualEdit(Catalog& catalog, const Keypoints2dRow& manual, const AnnotationRow& log) {
+  HR_CHECK(manual.source == KeypointSource::kManual, "a manual edit must be a source 1 row");
+  HR_CHECK(log.frame == manual.frame, "annotation of frame {} logged on frame {}", manual.frame.value, log.frame.value);
+  auto tx = catalog.Begin();
+  if (AllNaN(manual.points)) {
+    Statement st(catalog, "DELETE FROM keypoints2d WHERE frame_id = ?1 AND camera_id = ?2 AND source = 1");
+    st.Bind(1, manual.frame).Bind(2, manual.camera).Run();
+  } else {
+    catalog.PutKeypoints2d(std::span<const Keypoints2dRow>(&manual, 1));
+  }
+  catalog.AddAnnotation(log);
+  tx.Commit();
+}
+
+bool TryWrite(Catalog& catalog, int wait_ms, const std::function<void()>& body) {
+  HR_CHECK(wait_ms >= 0, "wait {}", wait_ms);
+  sqlite3* db = catalog.handle();
+  struct Restore {
+    sqlite3* db;
+    ~Restore() { sqlite3_busy_timeout(db, kDefaultBusyTimeoutMs); }
+  } restore{db};
+  sqlite3_busy_timeout(db, wait_ms);
+  std::optional<Catalog::Transaction> tx;
+  try {
+    tx.emplace(&catalog);
+  } catch (const InputError&) {
+    // Only the lock may fail this way here; anything else is the caller's to see.
+    const int code = sqlite3_errcode(db) & 0xff;
+    if (code == SQLITE_BUSY || code == SQLITE_LOCKED) return false;
+    throw;
+  }
+  sqlite3_busy_timeout(db, kDefaultBusyTimeoutMs);
+  body();
+  tx->Commit();
+  return true;
+}
+
+namespace {
+AnnotationProgress ReadProgress(Statement& st) {
+  AnnotationProgress p;
+  if (st.Step()) {
+    p.frames = st.Int(0);
+    p.needs_review = st.Int(1);
+    p.in_progress = st.Int(2);
+    p.submitted = st.Int(3);
+    p.to_review = st.Int(4);
+  }
+  return p;
+}
+}  // namespace
+
+AnnotationProgress ProgressOfSequence(const Catalog& catalog, sequence_id_t sequence) {
+  Statement st(catalog,
+               "SELECT count(*), coalesce(sum(f.needs_review != 0), 0), coalesce(sum(s.state = 'in_progress'), 0), "
+               "coalesce(sum(s.state = 'submitted'), 0), "
+               "coalesce(sum(f.needs_review != 0 OR s.state IS NOT NULL), 0) "
+               "FROM frames f LEFT JOIN frame_status s ON s.frame_id = f.frame_id WHERE f.sequence_id = ?1");
+  st.Bind(1, sequence);
+  return ReadProgress(st);
+}
+
+AnnotationProgress ProgressOfSession(const Catalog& catalog, session_id_t session) {
+  Statement st(catalog,
+               "SELECT count(*), coalesce(sum(f.needs_review != 0), 0), coalesce(sum(s.state = 'in_progress'), 0), "
+               "coalesce(sum(s.state = 'submitted'), 0), "
+               "coalesce(sum(f.needs_review != 0 OR s.state IS NOT NULL), 0) "
+               "FROM frames f JOIN sequences q ON q.sequence_id = f.sequence_id "
+               "LEFT JOIN frame_status s ON s.frame_id = f.frame_id WHERE q.session_id = ?1");
+  st.Bind(1, session);
+  return ReadProgress(st);
+}
+
+}  // namespace handrig

@@ -1,0 +1,81 @@
+// Catalogue queries of the annotator (schema v2): frame claims, annotation status, view-picker choices,
+// manual edits written with their log row, and progress counts.
+#pragma once
+
+#include <functional>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/catalog.h"
+
+namespace handrig {
+
+// Seconds since the Unix epoch (claims expire on this clock).
+double UnixNow();
+
+// Who holds a frame. A claim lives until expires_at_s unless renewed (a heartbeat) or released.
+struct FrameClaim {
+  frame_id_t frame;
+  std::string annotator;
+  std::string claimed_at;    // ISO 8601 UTC
+  std::string heartbeat_at;  // ISO 8601 UTC, last renewal
+  double expires_at_s = 0;   // UnixNow() clock
+};
+
+// Claims `frame` for `annotator` for ttl_s seconds (renews the caller's own claim). Returns the claim that
+// holds afterwards: the caller's when granted, another annotator's live claim otherwise.
+FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& annotator, double ttl_s,
+                      double now_s = UnixNow());
+// Drops `annotator`'s claim on `frame` (another's claim stays).
+void ReleaseClaim(Catalog& catalog, frame_id_t frame, const std::string& annotator);
+// Claims of a sequence's frames that have not expired at now_s.
+std::vector<FrameClaim> LiveClaimsOfSequence(const Catalog& catalog, sequence_id_t sequence, double now_s = UnixNow());
+
+enum class AnnotationState { kNone, kInProgress, kSubmitted };
+const char* ToString(AnnotationState state);
+
+struct FrameStatus {
+  frame_id_t frame;
+  AnnotationState state = AnnotationState::kNone;
+  std::string annotator;  // who last changed it
+  std::string updated_at;
+  std::string submitted_at;       // empty unless submitted
+  bool detector_cleared = false;  // Clear Auto: the detector's points of this frame are not used
+};
+
+// Sets a frame's status (kNone deletes the row); updated_at (and submitted_at) are set when empty.
+void PutFrameStatus(Catalog& catalog, const FrameStatus& status);
+std::optional<FrameStatus> FrameStatusOf(const Catalog& catalog, frame_id_t frame);
+std::vector<FrameStatus> FrameStatusesOfSequence(const Catalog& catalog, sequence_id_t sequence);
+
+// The view picker: camera shown in slot 1..6 of a frame instead of the ranked one.
+struct ViewChoice {
+  frame_id_t frame;
+  int slot = 1;
+  camera_id_t camera;
+  std::string annotator;
+  std::string chosen_at;  // set when empty
+};
+void PutViewChoice(Catalog& catalog, const ViewChoice& choice);
+std::vector<ViewChoice> ViewChoicesOfFrame(const Catalog& catalog, frame_id_t frame);
+
+// One annotator edit in one transaction: the frame × camera manual row (source must be kManual; a row with
+// no point and no mark, every value NaN, is deleted) and its annotations log row.
+void PutManualEdit(Catalog& catalog, const Keypoints2dRow& manual, const AnnotationRow& log);
+
+// Runs `body` in one write transaction, waiting at most wait_ms for another process's write lock. Returns
+// false (nothing written) when the lock stayed taken; other errors propagate.
+bool TryWrite(Catalog& catalog, int wait_ms, const std::function<void()>& body);
+
+struct AnnotationProgress {
+  int64_t frames = 0;
+  int64_t to_review = 0;  // frames flagged needs_review or already annotated (submit clears the flag)
+  int64_t needs_review = 0;
+  int64_t in_progress = 0;
+  int64_t submitted = 0;
+};
+AnnotationProgress ProgressOfSequence(const Catalog& catalog, sequence_id_t sequence);
+AnnotationProgress ProgressOfSession(const Catalog& catalog, session_id_t session);
+
+}  // namespace handrig

@@ -1,0 +1,513 @@
+// The annotation model without a window: edits written at once, undo/redo, claims, a busy catalogue, the
+// view picker, Check Label, the Clear buttons, Submit, Download, and the end-to-end MPJPE gain.
+#include <sqlite3.h>
+
+#include <QElapsedTimer>
+#include <QThread>
+#include <algorithm>
+#include <cmath>
+#include <nlohmann/json.hpp>
+
+#include "annotator/annotation_model.h"
+#include "capture/frame_images.h"
+#include "core/catalog_annotation.h"
+#include "tests/annotator/annotator_fixture.h"
+
+namespace handrig {
+namespace {
+
+using test::TempDir;
+namespace fs = std::filesystem;
+
+AnnotationModelOptions Options(const std::string& who = "alice") {
+  AnnotationModelOptions o;
+  o.session = "ann";
+  o.annotator = who;
+  o.save_wait_ms = 20;
+  o.retry_ms = 20;
+  return o;
+}
+
+int ViewOf(const AnnotationModel& m, const std::string& name) {
+  for (size_t c = 0; c < m.cameras().size(); ++c)
+    if (m.cameras()[c].name == name) return static_cast<int>(c);
+  return -1;
+}
+
+// True joints of a frame (from the catalogue's ground truth).
+std::array<Eigen::Vector3d, kFrameJoints> Truth(Catalog& c, const AnnotationModel& m, frame_id_t frame) {
+  std::array<Eigen::Vector3d, kFrameJoints> out;
+  for (const auto& g : c.GroundTruthOfSequence(m.sequence().id))
+    if (g.frame == frame)
+      for (int j = 0; j < kFrameJoints; ++j)
+        out[j] = Eigen::Vector3d(g.joints[j * 3], g.joints[j * 3 + 1], g.joints[j * 3 + 2]);
+  return out;
+}
+
+// Mean joint error (mm) over joints present in both, and how many.
+std::pair<double, int> Mpjpe(const Keypoints3dRow& row, const std::array<Eigen::Vector3d, kFrameJoints>& truth) {
+  double sum = 0;
+  int n = 0;
+  for (int j = 0; j < kFrameJoints; ++j) {
+    if (!std::isfinite(row.joints[j * 5])) continue;
+    sum += (Eigen::Vector3d(row.joints[j * 5], row.joints[j * 5 + 1], row.joints[j * 5 + 2]) - truth[j]).norm();
+    ++n;
+  }
+  return {n ? 1000 * sum / n : 0, n};
+}
+
+void WaitUntil(const std::function<bool()>& done, int ms = 5000) {
+  QElapsedTimer t;
+  t.start();
+  while (!done() && t.elapsed() < ms) {
+    QCoreApplication::processEvents(QEventLoop::AllEvents, 10);
+    QThread::msleep(5);
+  }
+}
+
+TEST_CASE("every edit is in the catalogue at once: its manual row and its log row", "[annotator][model]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(1);
+  const frame_id_t f = m.frame().info.id;
+  const int v = m.frame().slots[0];
+  REQUIRE(m.PlacePoint(v, 5, 100.5f, 60.25f));
+  auto rows = catalog.Keypoints2dOfFrame(f, KeypointSource::kManual);
+  REQUIRE(rows.size() == 1);
+  CHECK(rows[0].camera == m.cameras()[v].id);
+  CHECK(rows[0].points[5 * 3] == 100.5f);
+  CHECK(rows[0].points[5 * 3 + 1] == 60.25f);
+  auto log = catalog.AnnotationsOfFrame(f);
+  REQUIRE(log.size() == 1);
+  CHECK(log[0].action == "place");
+  CHECK(log[0].annotator == "alice");
+  CHECK_FALSE(log[0].before);
+  REQUIRE(log[0].after);
+  CHECK((*log[0].after)[0] == 100.5f);
+  REQUIRE(m.PlacePoint(v, 5, 110, 61));
+  log = catalog.AnnotationsOfFrame(f);
+  REQUIRE(log.size() == 2);
+  CHECK(log[1].action == "move");
+  CHECK((*log[1].before)[0] == 100.5f);
+  REQUIRE(m.MarkOccluded(v, 6));
+  rows = catalog.Keypoints2dOfFrame(f, KeypointSource::kManual);
+  CHECK(std::isnan(rows[0].points[6 * 3]));
+  CHECK(rows[0].points[6 * 3 + 2] == 0.0f);
+  CHECK(m.frame().views[v].State(6, m.min_confidence()) == PointState::kOccluded);
+  REQUIRE(m.DeletePoint(v, 5));
+  REQUIRE(m.DeletePoint(v, 6));
+  CHECK(catalog.Keypoints2dOfFrame(f, KeypointSource::kManual).empty());  // nothing left: the row went
+  CHECK(catalog.AnnotationsOfFrame(f).size() == 5);
+  const auto status = FrameStatusOf(catalog, f);
+  REQUIRE(status);
+  CHECK(status->state == AnnotationState::kInProgress);
+  CHECK(status->annotator == "alice");
+  CHECK(m.pending_writes() == 0);
+}
+
+TEST_CASE("undo and redo cover every edit, also across frames, and are written too", "[annotator][model]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(0);
+  const frame_id_t f0 = m.frame().info.id;
+  const int v = m.frame().slots[1];
+  REQUIRE(m.PlacePoint(v, 3, 50, 40));
+  REQUIRE(m.PlacePoint(v, 3, 55, 45));
+  m.GoToFrame(2);
+  REQUIRE(m.PlacePoint(v, 30, 200, 100));
+  const frame_id_t f2 = m.frame().info.id;
+  CHECK(m.undo_stack()->count() == 3);
+  m.undo_stack()->undo();  // frame 2's point
+  CHECK(catalog.Keypoints2dOfFrame(f2, KeypointSource::kManual).empty());
+  m.undo_stack()->undo();  // the move on frame 0: the model goes back to frame 0 to show it
+  CHECK(m.current() == 0);
+  auto rows = catalog.Keypoints2dOfFrame(f0, KeypointSource::kManual);
+  REQUIRE(rows.size() == 1);
+  CHECK(rows[0].points[9] == 50);
+  CHECK(m.frame().views[v].manual[9] == 50);
+  m.undo_stack()->redo();
+  rows = catalog.Keypoints2dOfFrame(f0, KeypointSource::kManual);
+  CHECK(rows[0].points[9] == 55);
+  m.undo_stack()->redo();
+  CHECK(m.current() == 2);
+  CHECK(catalog.Keypoints2dOfFrame(f2, KeypointSource::kManual).size() == 1);
+  const auto log = catalog.AnnotationsOfFrame(f0);
+  REQUIRE(log.size() == 4);
+  CHECK(log[2].action == "undo move");
+  CHECK(log[3].action == "move");
+}
+
+TEST_CASE("the six views shown are the six best-ranked; the view picker swaps one and it is remembered",
+          "[annotator][model][views]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  int swapped_in = -1;
+  {
+    Catalog catalog(db, OpenMode::kReadWrite);
+    AnnotationModel m(&catalog, Options());
+    m.GoToFrame(3);
+    const auto scores = catalog.ViewScoresOfFrame(m.frame().info.id);
+    for (const ViewScore& s : scores) {
+      if (!s.rank) continue;
+      const int view = ViewOf(m, [&] {
+        for (const auto& c : m.cameras())
+          if (c.id == s.camera) return c.name;
+        return std::string();
+      }());
+      CHECK(m.frame().slots[*s.rank - 1] == view);
+    }
+    int ranked = 0;
+    for (const ViewScore& s : scores) ranked += s.rank.has_value();
+    CHECK(ranked == kAnnotatorViews);
+    // The best unranked camera goes into slot 4.
+    for (size_t c = 0; c < m.cameras().size(); ++c)
+      if (std::find(m.frame().slots.begin(), m.frame().slots.end(), static_cast<int>(c)) == m.frame().slots.end())
+        swapped_in = static_cast<int>(c);
+    REQUIRE(swapped_in >= 0);
+    REQUIRE(m.ChooseView(3, swapped_in));
+    CHECK(m.frame().slots[3] == swapped_in);
+    CHECK(m.frame().ranked[3] != swapped_in);
+  }
+  Catalog catalog(db, OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(2);
+  CHECK(m.frame().slots[3] != swapped_in);  // kept for that frame only
+  m.GoToFrame(3);
+  CHECK(m.frame().slots[3] == swapped_in);
+  m.undo_stack()->clear();
+}
+
+TEST_CASE("a frame claimed by another annotator is read only until the claim goes", "[annotator][model][claims]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog a_cat(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  Catalog b_cat(dir / "c.db", OpenMode::kReadWrite);
+  auto a = std::make_unique<AnnotationModel>(&a_cat, Options("alice"));
+  AnnotationModel b(&b_cat, Options("bob"));
+  a->GoToFrame(1);
+  b.GoToFrame(1);
+  const int v = b.frame().slots[0];
+  CHECK_FALSE(b.frame().Editable("bob"));
+  REQUIRE(b.frame().claim);
+  CHECK(b.frame().claim->annotator == "alice");
+  CHECK_FALSE(b.PlacePoint(v, 2, 10, 10));
+  CHECK(b.last_message().find("in progress by alice") != std::string::npos);
+  CHECK(a->PlacePoint(v, 2, 20, 20));
+  // Bob sees Alice's claim in the sequence's claims; a stale claim (expired) is free again.
+  const auto claims = b.Claims();
+  REQUIRE(claims.size() == 1);
+  CHECK(claims[0].annotator == "alice");
+  ClaimFrame(a_cat, a->frame().info.id, "alice", 1, UnixNow() - 10);  // Alice's heartbeat stopped long ago
+  CHECK(b.PlacePoint(v, 2, 30, 30));
+  // Alice leaves frame 1 (her claim is gone): Bob's frame 2 is his once he goes there.
+  a.reset();
+  b.GoToFrame(2);
+  CHECK(b.frame().Editable("bob"));
+  const auto rows = b_cat.Keypoints2dOfFrame(b_cat.Frames(b.sequence().id)[1].id, KeypointSource::kManual);
+  REQUIRE(rows.size() == 1);
+  CHECK(rows[0].points[2 * 3] == 30);  // both edits were kept in order
+}
+
+TEST_CASE("a busy catalogue makes an edit wait as 'saving…' and it is written once the lock goes",
+          "[annotator][model][busy]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  Catalog catalog(db, OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(0);
+  const int v = m.frame().slots[0];
+  sqlite3* other = nullptr;
+  REQUIRE(sqlite3_open(db.c_str(), &other) == SQLITE_OK);
+  REQUIRE(sqlite3_exec(other, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) == SQLITE_OK);
+  bool saving_seen = false;
+  QObject::connect(&m, &AnnotationModel::savingChanged, [&](bool s) { saving_seen |= s; });
+  REQUIRE(m.PlacePoint(v, 7, 120, 80));
+  REQUIRE(m.PlacePoint(v, 8, 121, 81));
+  CHECK(m.saving());
+  CHECK(m.pending_writes() == 2);
+  CHECK(saving_seen);
+  CHECK(m.last_message().find("saving") != std::string::npos);
+  CHECK(m.frame().views[v].manual[7 * 3] == 120);  // shown at once
+  WaitUntil([&] { return false; }, 150);           // retries while the lock is held
+  CHECK(m.pending_writes() == 2);
+  REQUIRE(sqlite3_exec(other, "COMMIT", nullptr, nullptr, nullptr) == SQLITE_OK);
+  sqlite3_close(other);
+  WaitUntil([&] { return !m.saving(); });
+  CHECK_FALSE(m.saving());
+  const auto rows = catalog.Keypoints2dOfFrame(m.frame().info.id, KeypointSource::kManual);
+  REQUIRE(rows.size() == 1);
+  CHECK(rows[0].points[7 * 3] == 120);
+  CHECK(rows[0].points[8 * 3] == 121);
+  CHECK(catalog.AnnotationsOfFrame(m.frame().info.id).size() == 2);
+}
+
+TEST_CASE("Check Label flags a joint moved 3 cm off and a left/right mix-up", "[annotator][model][check]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(2);
+  const auto truth = Truth(catalog, m, m.frame().info.id);
+  const int joint = FrameIndex(Hand::kLeft, Joint::kIndexPip);
+  // The index PIP placed 3 cm off in every slot view (an annotator's systematic mistake).
+  const Eigen::Vector3d off = truth[joint] + Eigen::Vector3d(0.03, 0, 0);
+  // Its neighbours (index MCP and DIP) are placed where they are, so that both bones are measured.
+  for (int view : m.frame().slots) {
+    const Camera& cam = m.rig().cameras[view];
+    for (const auto& [j, X] : {std::pair{joint, off}, std::pair{joint - 1, truth[joint - 1]},
+                               std::pair{joint + 1, truth[joint + 1]}}) {
+      const Eigen::Vector2d p = cam.Project(X);
+      REQUIRE(m.PlacePoint(view, j, static_cast<float>(p.x()), static_cast<float>(p.y())));
+    }
+  }
+  REQUIRE(m.Triangulate());
+  auto problems = m.CheckLabel();
+  const bool bone = std::any_of(problems.begin(), problems.end(), [&](const LabelProblem& p) {
+    return p.kind == LabelProblem::kBoneLength && p.joint == joint;
+  });
+  CHECK(bone);
+  // The left wrist placed on the right wrist in one view: a left/right mix-up.
+  m.ClearAll();
+  REQUIRE(m.Triangulate());
+  problems = m.CheckLabel();
+  CHECK(std::none_of(problems.begin(), problems.end(),
+                     [&](const LabelProblem& p) { return p.kind == LabelProblem::kBoneLength && p.joint == joint; }));
+  const int view = m.frame().slots[0];
+  const int wrist = FrameIndex(Hand::kLeft, Joint::kWrist);
+  const Eigen::Vector2d right = m.rig().cameras[view].Project(truth[OtherHandJoint(wrist)]);
+  REQUIRE(m.PlacePoint(view, wrist, static_cast<float>(right.x()), static_cast<float>(right.y())));
+  problems = m.CheckLabel();
+  const bool mixup = std::any_of(problems.begin(), problems.end(), [&](const LabelProblem& p) {
+    return p.kind == LabelProblem::kLeftRight && p.joint == wrist && p.view == view;
+  });
+  CHECK(mixup);
+  // A point outside the image.
+  REQUIRE(m.PlacePoint(view, 12, -40, 10));
+  problems = m.CheckLabel();
+  CHECK(std::any_of(problems.begin(), problems.end(), [&](const LabelProblem& p) {
+    return p.kind == LabelProblem::kOutsideImage && p.joint == 12 && p.view == view;
+  }));
+}
+
+TEST_CASE("Clear current, Clear Auto and Clear All; handrig-triangulate honours what Clear Auto left",
+          "[annotator][model][clear]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  frame_id_t frame;
+  {
+    Catalog catalog(db, OpenMode::kReadWrite);
+    AnnotationModel m(&catalog, Options());
+    m.GoToFrame(4);
+    frame = m.frame().info.id;
+    const auto truth = Truth(catalog, m, frame);
+    const int joint = FrameIndex(Hand::kRight, Joint::kThumbTip);
+    for (int s = 0; s < 3; ++s) {
+      const int view = m.frame().slots[s];
+      const Eigen::Vector2d p = m.rig().cameras[view].Project(truth[joint]);
+      REQUIRE(m.PlacePoint(view, joint, static_cast<float>(p.x()), static_cast<float>(p.y())));
+      REQUIRE(m.PlacePoint(view, 0, static_cast<float>(m.rig().cameras[view].Project(truth[0]).x()),
+                           static_cast<float>(m.rig().cameras[view].Project(truth[0]).y())));
+    }
+    REQUIRE(m.ClearCurrent(joint));
+    for (int s = 0; s < 3; ++s) CHECK(std::isnan(m.frame().views[m.frame().slots[s]].manual[joint * 3]));
+    CHECK(std::isfinite(m.frame().views[m.frame().slots[0]].manual[0]));
+    // Clear Auto: only the three manual wrist points count; every other joint goes untriangulated.
+    REQUIRE(m.ClearAuto());
+    CHECK(m.frame().status.detector_cleared);
+    REQUIRE(m.Triangulate());
+    int measured = 0;
+    for (int j = 0; j < kFrameJoints; ++j) measured += std::isfinite(m.frame().joints3d->joints[j * 5]);
+    CHECK(measured == 1);
+    CHECK(std::isfinite(m.frame().joints3d->joints[0]));
+    CHECK(catalog.Keypoints2dOfFrame(frame, KeypointSource::kDetector).size() == m.cameras().size());  // kept
+    m.undo_stack()->undo();  // Clear Auto undone
+    CHECK_FALSE(m.frame().status.detector_cleared);
+    m.undo_stack()->redo();
+    REQUIRE(m.Submit());
+  }
+  // The stage re-run over the catalogue sees the same: the detector is ignored in this frame.
+  std::string out;
+  REQUIRE(test::Run(test::Bin("handrig-triangulate") + " --quiet --catalog " + db.string() + " --session ann", &out) ==
+          0);
+  Catalog catalog(db, OpenMode::kReadOnly);
+  const auto k = catalog.Keypoints3dOfFrame(frame);
+  REQUIRE(k);
+  int measured = 0;
+  for (int j = 0; j < kFrameJoints; ++j) measured += std::isfinite(k->joints[j * 5]);
+  CHECK(measured == 1);
+  CHECK((k->flags[0] & kJointAnnotated) != 0);
+  // Clear All takes the manual points and the marks.
+  Catalog rw(db, OpenMode::kReadWrite);
+  AnnotationModel m(&rw, Options());
+  m.GoToFrame(4);
+  CHECK(m.frame().status.detector_cleared);
+  REQUIRE(m.ClearAll());
+  for (const ViewPoints& v : m.frame().views)
+    for (int j = 0; j < kFrameJoints; ++j) CHECK_FALSE(std::isfinite(v.manual[j * 3]));
+}
+
+TEST_CASE("Submit stores the joints as annotated and clears needs_review; Download writes JSON and NPZ",
+          "[annotator][model][submit]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  const int first = m.NextNeedingReview();
+  m.GoToFrame(first >= 0 ? first : 0);
+  catalog.SetNeedsReview(m.frame().info.id, true);
+  const int v = m.frame().slots[0];
+  const auto before = ProgressOfSequence(catalog, m.sequence().id);
+  REQUIRE(m.PlacePoint(v, 1, 100, 100));
+  REQUIRE(m.Submit());
+  const auto k = catalog.Keypoints3dOfFrame(m.frame().info.id);
+  REQUIRE(k);
+  CHECK(k->method == "annotated");
+  int annotated = 0;
+  for (uint8_t f : k->flags) {
+    annotated += (f & kJointAnnotated) != 0;
+    if (f & kJointMeasured) CHECK((f & kJointAnnotated) != 0);  // every measured joint was checked by a person
+  }
+  CHECK(annotated > 5);
+  const auto frames = catalog.Frames(m.sequence().id);
+  CHECK_FALSE(frames[m.current()].needs_review);
+  const auto st = FrameStatusOf(catalog, m.frame().info.id);
+  REQUIRE(st);
+  CHECK(st->state == AnnotationState::kSubmitted);
+  CHECK_FALSE(st->submitted_at.empty());
+  const auto after = ProgressOfSequence(catalog, m.sequence().id);
+  CHECK(after.submitted == before.submitted + 1);
+  const auto files = m.Download(dir / "download");
+  REQUIRE(files.size() == 3);
+  for (const auto& f : files) CHECK(fs::exists(f));
+  const auto doc = nlohmann::json::parse(test::ReadFile(dir / "download" / (m.sequence().name + ".annotations.json")));
+  REQUIRE(doc["frames"].size() == 1);
+  CHECK(doc["frames"][0]["state"] == "submitted");
+  CHECK(doc["frames"][0]["points"][0]["x"] == 100.0);
+  CHECK(doc["frames"][0]["log"].size() == 2);  // place, submit
+  // handrig-catalog export reads the same catalogue the same way.
+  std::string out;
+  CHECK(test::Run(test::Bin("handrig-catalog") + " export --catalog " + catalog.path().string() + " --sequence " +
+                      m.sequence().name + " --format json --out " + (dir / "export").string(),
+                  &out) == 0);
+}
+
+TEST_CASE("a missing or truncated recording gives a placeholder with the reason, never a crash",
+          "[annotator][model][footage]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  // A session whose footage folder is a copy with one camera's file removed and another's cut short.
+  const fs::path root = dir / "footage";
+  fs::copy(test::SharedSession().folder, root, fs::copy_options::recursive);
+  const auto session = *catalog.FindSession("ann");
+  catalog.SetSessionRoot(session.id, root.string());
+  const auto recordings = catalog.Recordings(session.id);
+  std::string removed, truncated;
+  for (const auto& r : recordings) {
+    if (r.kind != "motion") continue;
+    if (removed.empty()) {
+      removed = r.path;
+      fs::remove(root / r.path);
+    } else if (truncated.empty()) {
+      truncated = r.path;
+      fs::resize_file(root / r.path, fs::file_size(root / r.path) / 3);
+    }
+  }
+  REQUIRE(!truncated.empty());
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(static_cast<int>(m.frames().size()) - 1);
+  int shown = 0, placeholders = 0;
+  for (size_t v = 0; v < m.cameras().size(); ++v) {
+    const FrameImageResult r = m.Image(static_cast<int>(v));
+    if (!r.image.empty()) {
+      ++shown;
+      CHECK(r.image.cols == 480);
+      continue;
+    }
+    ++placeholders;
+    INFO(r.problem);
+    const bool named = r.problem.find(fs::path(removed).filename().string()) != std::string::npos ||
+                       r.problem.find(fs::path(truncated).filename().string()) != std::string::npos;
+    CHECK(named);
+  }
+  CHECK(placeholders == 2);
+  CHECK(shown == static_cast<int>(m.cameras().size()) - 2);
+}
+
+TEST_CASE(
+    "clicking the true projections of the detector's outliers lowers the frames' MPJPE, also after "
+    "handrig-triangulate re-runs",
+    "[annotator][model][e2e]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  std::vector<frame_id_t> fixed;
+  std::vector<double> before_mm, model_mm;
+  {
+    Catalog catalog(db, OpenMode::kReadWrite);
+    AnnotationModel m(&catalog, Options());
+    // The three worst frames of the stored triangulation.
+    std::vector<std::pair<double, int>> worst;
+    for (size_t i = 0; i < m.frames().size(); ++i) {
+      const auto k = catalog.Keypoints3dOfFrame(m.frames()[i].id);
+      REQUIRE(k);
+      worst.push_back({Mpjpe(*k, Truth(catalog, m, m.frames()[i].id)).first, static_cast<int>(i)});
+    }
+    std::sort(worst.rbegin(), worst.rend());
+    for (int w = 0; w < 3; ++w) {
+      m.GoToFrame(worst[w].second);
+      const auto truth = Truth(catalog, m, m.frame().info.id);
+      before_mm.push_back(worst[w].first);
+      // In the six views, every joint whose detection is off by more than 3 px (or missing, or below the
+      // filter) is clicked at its true projection.
+      int clicks = 0;
+      for (int view : m.frame().slots) {
+        const Camera& cam = m.rig().cameras[view];
+        const ViewPoints& vp = m.frame().views[view];
+        for (int j = 0; j < kFrameJoints; ++j) {
+          const auto p = cam.ProjectIfInFront(truth[j]);
+          if (!p || !cam.InImage(*p)) continue;
+          const auto counted = vp.Point(j, m.min_confidence());
+          if (counted && (Eigen::Vector2d((*counted)[0], (*counted)[1]) - *p).norm() < 3) continue;
+          REQUIRE(m.PlacePoint(view, j, static_cast<float>(p->x()), static_cast<float>(p->y())));
+          ++clicks;
+        }
+      }
+      CHECK(clicks > 0);
+      REQUIRE(m.Submit());
+      model_mm.push_back(Mpjpe(*m.frame().joints3d, truth).first);
+      fixed.push_back(m.frame().info.id);
+    }
+  }
+  std::string out;
+  REQUIRE(test::Run(test::Bin("handrig-triangulate") + " --quiet --catalog " + db.string() + " --session ann", &out) ==
+          0);
+  REQUIRE(test::Run(test::Bin("handrig-fit") + " --log-level warn --catalog " + db.string() + " --session ann", &out) ==
+          0);
+  Catalog catalog(db, OpenMode::kReadOnly);
+  AnnotationModelOptions o = Options();
+  for (size_t i = 0; i < fixed.size(); ++i) {
+    const auto k = catalog.Keypoints3dOfFrame(fixed[i]);
+    REQUIRE(k);
+    std::array<Eigen::Vector3d, kFrameJoints> truth;
+    for (const auto& g : catalog.GroundTruthOfSequence(catalog.Sequences()[0].id))
+      if (g.frame == fixed[i])
+        for (int j = 0; j < kFrameJoints; ++j)
+          truth[j] = Eigen::Vector3d(g.joints[j * 3], g.joints[j * 3 + 1], g.joints[j * 3 + 2]);
+    const double after = Mpjpe(*k, truth).first;
+    WARN("frame " << i << ": MPJPE " << before_mm[i] << " mm -> annotator " << model_mm[i] << " mm -> re-run " << after
+                  << " mm");
+    CHECK(model_mm[i] < before_mm[i]);
+    CHECK(after < before_mm[i]);
+  }
+}
+
+}  // namespace
+}  // namespace handrig

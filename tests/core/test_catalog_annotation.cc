@@ -1,0 +1,236 @@
+#include <sqlite3.h>
+
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <limits>
+#include <thread>
+
+#include "core/catalog.h"
+#include "core/catalog_annotation.h"
+#include "core/catalog_schema.h"
+#include "core/error.h"
+#include "tests/core/catalog_fixture.h"
+#include "tests/test_util.h"
+
+using namespace handrig;
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+
+void ExecOrFail(sqlite3* db, const char* sql) {
+  char* err = nullptr;
+  const int rc = sqlite3_exec(db, sql, nullptr, nullptr, &err);
+  INFO((err ? err : ""));
+  sqlite3_free(err);
+  REQUIRE(rc == SQLITE_OK);
+}
+
+// A v1 catalogue as handrig v1 wrote it: the v1 SQL, its application id and version, a session with a frame.
+void WriteV1Catalogue(const fs::path& path) {
+  sqlite3* db = nullptr;
+  REQUIRE(sqlite3_open(path.c_str(), &db) == SQLITE_OK);
+  ExecOrFail(db, "PRAGMA journal_mode=WAL");
+  ExecOrFail(db, schema::kV1);
+  ExecOrFail(db, "PRAGMA application_id=1213352263; PRAGMA user_version=1");
+  ExecOrFail(db,
+             "INSERT INTO sessions(name, source, created_at) VALUES('old', 'synth', '2026-01-01T00:00:00Z');"
+             "INSERT INTO sequences(session_id, name) VALUES(1, 'old_seq');"
+             "INSERT INTO frames(sequence_id, frame_index, needs_review) VALUES(1, 0, 1);"
+             "INSERT INTO frames(sequence_id, frame_index, needs_review) VALUES(1, 1, 0);");
+  sqlite3_close(db);
+}
+
+bool HasTable(const Catalog& catalog, const char* name) {
+  sqlite3_stmt* st = nullptr;
+  sqlite3_prepare_v2(catalog.handle(), "SELECT count(*) FROM sqlite_master WHERE type='table' AND name=?1", -1, &st,
+                     nullptr);
+  sqlite3_bind_text(st, 1, name, -1, SQLITE_STATIC);
+  sqlite3_step(st);
+  const bool has = sqlite3_column_int(st, 0) == 1;
+  sqlite3_finalize(st);
+  return has;
+}
+
+}  // namespace
+
+TEST_CASE("a v1 catalogue opened read-write migrates to v2 and keeps its rows", "[catalog][annotation]") {
+  test::TempDir dir;
+  const fs::path path = dir / "v1.db";
+  WriteV1Catalogue(path);
+  {
+    Catalog ro(path, OpenMode::kReadOnly);  // a read-only open never migrates
+    CHECK(ro.schema_version() == 1);
+    CHECK_FALSE(HasTable(ro, "frame_claims"));
+    CHECK(ro.TableCounts().size() == 20);
+  }
+  {
+    Catalog rw(path, OpenMode::kReadWrite);
+    CHECK(rw.schema_version() == 2);
+    CHECK(HasTable(rw, "frame_claims"));
+    CHECK(HasTable(rw, "frame_status"));
+    CHECK(HasTable(rw, "view_choices"));
+    const auto seq = rw.FindSequence("old_seq");
+    REQUIRE(seq);
+    const auto frames = rw.Frames(seq->id);
+    REQUIRE(frames.size() == 2);
+    CHECK(frames[0].needs_review);
+    CHECK(rw.Check().problems.empty());
+    // The new tables work on the migrated file.
+    PutFrameStatus(rw, {frames[0].id, AnnotationState::kSubmitted, "ann", "", "", false});
+  }
+  // Reopening a v2 file does not run the migration again (its CREATE TABLEs would fail).
+  Catalog again(path, OpenMode::kReadWrite);
+  CHECK(again.schema_version() == 2);
+  const auto seq = again.FindSequence("old_seq");
+  CHECK(FrameStatusesOfSequence(again, seq->id).size() == 1);
+}
+
+TEST_CASE("two processes' opens of one v1 catalogue migrate it once", "[catalog][annotation]") {
+  test::TempDir dir;
+  for (int round = 0; round < 5; ++round) {
+    const fs::path path = dir / ("race" + std::to_string(round) + ".db");
+    WriteV1Catalogue(path);
+    std::string errors[2];
+    std::thread threads[2];
+    for (int t = 0; t < 2; ++t)
+      threads[t] = std::thread([&, t] {
+        try {
+          Catalog c(path, OpenMode::kReadWrite);
+          if (c.schema_version() != 2) errors[t] = "not migrated";
+        } catch (const std::exception& e) {
+          errors[t] = e.what();
+        }
+      });
+    for (auto& th : threads) th.join();
+    CHECK(errors[0] == "");
+    CHECK(errors[1] == "");
+  }
+}
+
+TEST_CASE("a frame claim is exclusive until it expires or is released", "[catalog][annotation]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  const frame_id_t f = small.frames[2];
+  const double t0 = 1000.0;
+  FrameClaim a = ClaimFrame(catalog, f, "alice", 60, t0);
+  CHECK(a.annotator == "alice");
+  CHECK(a.expires_at_s == Approx(t0 + 60));
+  // Bob is refused while Alice's claim lives, and is told who holds it.
+  FrameClaim b = ClaimFrame(catalog, f, "bob", 60, t0 + 30);
+  CHECK(b.annotator == "alice");
+  // Alice's heartbeat renews it.
+  a = ClaimFrame(catalog, f, "alice", 60, t0 + 50);
+  CHECK(a.expires_at_s == Approx(t0 + 110));
+  CHECK(ClaimFrame(catalog, f, "bob", 60, t0 + 100).annotator == "alice");
+  CHECK(LiveClaimsOfSequence(catalog, small.sequence, t0 + 100).size() == 1);
+  // Stale: after expiry Bob gets it.
+  CHECK(LiveClaimsOfSequence(catalog, small.sequence, t0 + 111).empty());
+  b = ClaimFrame(catalog, f, "bob", 60, t0 + 111);
+  CHECK(b.annotator == "bob");
+  // Alice's release does not drop Bob's claim; Bob's does.
+  ReleaseClaim(catalog, f, "alice");
+  CHECK(LiveClaimsOfSequence(catalog, small.sequence, t0 + 112).size() == 1);
+  ReleaseClaim(catalog, f, "bob");
+  CHECK(LiveClaimsOfSequence(catalog, small.sequence, t0 + 112).empty());
+}
+
+TEST_CASE("frame status, view choices and progress round trip", "[catalog][annotation]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  for (int i = 0; i < 4; ++i) catalog.SetNeedsReview(small.frames[i], true);
+  PutFrameStatus(catalog, {small.frames[0], AnnotationState::kInProgress, "alice", "", "", true});
+  PutFrameStatus(catalog, {small.frames[1], AnnotationState::kSubmitted, "bob", "", "", false});
+  catalog.SetNeedsReview(small.frames[1], false);  // as Submit does
+  const auto s0 = FrameStatusOf(catalog, small.frames[0]);
+  REQUIRE(s0);
+  CHECK(s0->state == AnnotationState::kInProgress);
+  CHECK(s0->detector_cleared);
+  CHECK(s0->submitted_at.empty());
+  const auto s1 = FrameStatusOf(catalog, small.frames[1]);
+  REQUIRE(s1);
+  CHECK(s1->state == AnnotationState::kSubmitted);
+  CHECK(s1->annotator == "bob");
+  CHECK_FALSE(s1->submitted_at.empty());
+  CHECK_FALSE(FrameStatusOf(catalog, small.frames[5]));
+
+  const AnnotationProgress p = ProgressOfSequence(catalog, small.sequence);
+  CHECK(p.frames == 10);
+  CHECK(p.needs_review == 3);
+  CHECK(p.in_progress == 1);
+  CHECK(p.submitted == 1);
+  CHECK(p.to_review == 4);
+  CHECK(ProgressOfSession(catalog, small.session).submitted == 1);
+
+  PutViewChoice(catalog, {small.frames[0], 3, small.cameras[1], "alice", ""});
+  PutViewChoice(catalog, {small.frames[0], 3, small.cameras[2], "alice", ""});  // replaces
+  const auto choices = ViewChoicesOfFrame(catalog, small.frames[0]);
+  REQUIRE(choices.size() == 1);
+  CHECK(choices[0].slot == 3);
+  CHECK(choices[0].camera == small.cameras[2]);
+  CHECK_THROWS_AS(PutViewChoice(catalog, {small.frames[0], 7, small.cameras[2], "alice", ""}), InputError);
+  CHECK(catalog.Check().problems.empty());
+}
+
+TEST_CASE("a manual edit stores its row and its log entry together", "[catalog][annotation]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  Keypoints2dRow row{small.frames[0], small.cameras[1], KeypointSource::kManual, {}};
+  row.points.fill(kNaN);
+  row.points[5 * 3] = 100;
+  row.points[5 * 3 + 1] = 50;
+  row.points[5 * 3 + 2] = 1;
+  AnnotationRow log;
+  log.frame = small.frames[0];
+  log.camera = small.cameras[1];
+  log.joint = 5;
+  log.annotator = "alice";
+  log.action = "place";
+  log.after = std::array<float, 3>{100, 50, 1};
+  PutManualEdit(catalog, row, log);
+  auto manual = catalog.Keypoints2dOfFrame(small.frames[0], KeypointSource::kManual);
+  REQUIRE(manual.size() == 1);
+  CHECK(manual[0].points[15] == 100);
+  auto logs = catalog.AnnotationsOfFrame(small.frames[0]);
+  REQUIRE(logs.size() == 1);
+  CHECK(logs[0].action == "place");
+  // Deleting the last point removes the row.
+  row.points.fill(kNaN);
+  log.action = "delete";
+  log.before = log.after;
+  log.after.reset();
+  PutManualEdit(catalog, row, log);
+  CHECK(catalog.Keypoints2dOfFrame(small.frames[0], KeypointSource::kManual).empty());
+  CHECK(catalog.AnnotationsOfFrame(small.frames[0]).size() == 2);
+}
+
+TEST_CASE("TryWrite gives up while another connection holds the write lock and writes after", "[catalog][annotation]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  sqlite3* other = nullptr;
+  REQUIRE(sqlite3_open((dir / "c.db").c_str(), &other) == SQLITE_OK);
+  ExecOrFail(other, "BEGIN IMMEDIATE");
+  bool ran = false;
+  CHECK_FALSE(TryWrite(catalog, 20, [&] {
+    ran = true;
+    catalog.SetNeedsReview(small.frames[0], true);
+  }));
+  CHECK_FALSE(ran);
+  ExecOrFail(other, "COMMIT");
+  sqlite3_close(other);
+  CHECK(TryWrite(catalog, 20, [&] { catalog.SetNeedsReview(small.frames[0], true); }));
+  CHECK(catalog.Frames(small.sequence)[0].needs_review);
+  // A failure inside the body rolls back and propagates.
+  CHECK_THROWS_AS(TryWrite(catalog, 20,
+                           [&] {
+                             catalog.SetNeedsReview(small.frames[1], true);
+                             ThrowInput("boom");
+                           }),
+                  InputError);
+  CHECK_FALSE(catalog.Frames(small.sequence)[1].needs_review);
+}
