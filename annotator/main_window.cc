@@ -236,6 +236,7 @@ void MainWindow::BuildUi() {
   rdock->setObjectName("joints_dock");
   rdock->setFeatures(QDockWidget::NoDockWidgetFeatures);
   rdock->setWidget(right);
+  right->setMinimumWidth(340);
   addDockWidget(Qt::RightDockWidgetArea, rdock);
 
   saving_ = new QLabel;
@@ -460,7 +461,8 @@ void MainWindow::RefreshStatus() {
   if (model_->current() < 0) return;
   const FrameState& f = model_->frame();
   QString label = QString("frame %1 / %2").arg(f.info.index).arg(model_->frames().back().index);
-  label += QString("  ·  %1").arg(ToString(f.status.state));
+  label += f.status.state == AnnotationState::kNone ? QString("  ·  not annotated")
+                                                    : QString("  ·  %1").arg(ToString(f.status.state));
   if (f.info.needs_review) label += "  ·  needs review";
   if (f.status.detector_cleared) label += "  ·  detector cleared";
   frame_label_->setText(label);

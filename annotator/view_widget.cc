@@ -15,7 +15,8 @@ constexpr double kPickRadiusPx = 10;  // widget pixels
 bool Finite(double v) { return std::isfinite(v); }
 }  // namespace
 
-QColor HandColour(int hand) { return hand == 0 ? QColor(255, 150, 40) : QColor(60, 190, 255); }
+// Far from the footage's skin tone, blue and grey, so that overlays stand out (and tests can find them).
+QColor HandColour(int hand) { return hand == 0 ? QColor(255, 70, 50) : QColor(0, 235, 150); }
 
 ViewWidget::ViewWidget(AnnotationModel* model, int slot, QWidget* parent)
     : QWidget(parent), model_(model), slot_(slot) {
@@ -30,11 +31,12 @@ void ViewWidget::SetView(int view, const QImage& image, const std::string& probl
   view_ = view;
   image_ = image;
   problem_ = problem;
-  if (!fitted_once_ || ImageSize() != old) {
-    ResetZoom();
+  const bool first = !fitted_once_ || ImageSize() != old;
+  UpdateOverlays();
+  if (first) {
+    FitToHands();  // later frames keep the annotator's zoom and pan
     fitted_once_ = true;
   }
-  UpdateOverlays();
 }
 
 void ViewWidget::SetSelectedJoint(int joint) {
@@ -375,6 +377,6 @@ void ViewWidget::wheelEvent(QWheelEvent* e) {
   update();
 }
 
-void ViewWidget::resizeEvent(QResizeEvent*) { ResetZoom(); }
+void ViewWidget::resizeEvent(QResizeEvent*) { FitToHands(); }
 
 }  // namespace handrig

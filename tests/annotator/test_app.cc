@@ -20,7 +20,7 @@ using test::TempDir;
 namespace fs = std::filesystem;
 
 std::string Annotate(const fs::path& db, const std::string& who) {
-  return "QT_QPA_PLATFORM=offscreen " + test::Bin("handrig-annotate") + " --log-level warn --catalog " + db.string() +
+  return "env QT_QPA_PLATFORM=offscreen " + test::Bin("handrig-annotate") + " --log-level warn --catalog " + db.string() +
          " --session ann --annotator " + who;
 }
 
@@ -186,8 +186,8 @@ TEST_CASE("handrig-annotate --screenshot writes the main window as PNG", "[annot
   for (int y = 0; y < shot.height(); y += 2)
     for (int x = 0; x < shot.width(); x += 2) {
       const QColor c = shot.pixelColor(x, y);
-      orange += c.red() > 220 && c.green() > 120 && c.green() < 180 && c.blue() < 80;
-      blue += c.red() < 100 && c.green() > 160 && c.blue() > 220;
+      orange += c.red() > 215 && c.green() < 110 && c.blue() < 90 && c.green() > 30;  // left-hand overlays
+      blue += c.red() < 40 && c.green() > 195 && c.blue() > 110 && c.blue() < 190;    // right-hand overlays
     }
   CHECK(orange > 50);
   CHECK(blue > 50);

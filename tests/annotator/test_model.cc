@@ -260,8 +260,8 @@ TEST_CASE("Check Label flags a joint moved 3 cm off and a left/right mix-up", "[
   // Its neighbours (index MCP and DIP) are placed where they are, so that both bones are measured.
   for (int view : m.frame().slots) {
     const Camera& cam = m.rig().cameras[view];
-    for (const auto& [j, X] : {std::pair{joint, off}, std::pair{joint - 1, truth[joint - 1]},
-                               std::pair{joint + 1, truth[joint + 1]}}) {
+    for (const auto& [j, X] :
+         {std::pair{joint, off}, std::pair{joint - 1, truth[joint - 1]}, std::pair{joint + 1, truth[joint + 1]}}) {
       const Eigen::Vector2d p = cam.Project(X);
       REQUIRE(m.PlacePoint(view, j, static_cast<float>(p.x()), static_cast<float>(p.y())));
     }

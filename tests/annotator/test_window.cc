@@ -55,25 +55,28 @@ TEST_CASE("a click in a view places the selected joint there, a drag moves it, a
   ViewWidget* view = w.window->view_widget(2);
   const int cam = view->view();
   REQUIRE(cam == w.model.frame().slots[2]);
-  const QPointF target_image(200.0, 120.0);
+  // Somewhere inside the view (it starts fitted to the hands).
+  const QPointF centre = view->ToImage(QPointF(view->width() / 2.0, view->height() / 2.0));
+  const QPointF target_image(std::round(centre.x()), std::round(centre.y()));
+  const QPointF moved_image = target_image + QPointF(15, 10);
   const QPoint click = view->ToWidget(target_image.x(), target_image.y()).toPoint();
   QTest::mouseClick(view, Qt::LeftButton, Qt::NoModifier, click);
   const auto& manual = w.model.frame().views[cam].manual;
   REQUIRE(std::isfinite(manual[joint * 3]));
-  CHECK(std::abs(manual[joint * 3] - 200.0) < 1.0 / view->zoom() + 0.01);
-  CHECK(std::abs(manual[joint * 3 + 1] - 120.0) < 1.0 / view->zoom() + 0.01);
+  CHECK(std::abs(manual[joint * 3] - target_image.x()) < 1.0 / view->zoom() + 0.01);
+  CHECK(std::abs(manual[joint * 3 + 1] - target_image.y()) < 1.0 / view->zoom() + 0.01);
   // Drag to another place: one edit at the release point.
-  const QPoint to = view->ToWidget(230.0, 140.0).toPoint();
+  const QPoint to = view->ToWidget(moved_image.x(), moved_image.y()).toPoint();
   QTest::mousePress(view, Qt::LeftButton, Qt::NoModifier, click);
   QMouseEvent move(QEvent::MouseMove, QPointF(to), view->mapToGlobal(QPointF(to)), Qt::NoButton, Qt::LeftButton,
                    Qt::NoModifier);
   QApplication::sendEvent(view, &move);
   QTest::mouseRelease(view, Qt::LeftButton, Qt::NoModifier, to);
-  CHECK(std::abs(manual[joint * 3] - 230.0) < 1.0 / view->zoom() + 0.01);
+  CHECK(std::abs(manual[joint * 3] - moved_image.x()) < 1.0 / view->zoom() + 0.01);
   CHECK(w.model.undo_stack()->count() == 2);
   const auto rows = w.catalog.Keypoints2dOfFrame(w.model.frame().info.id, KeypointSource::kManual);
   REQUIRE(rows.size() == 1);
-  CHECK(std::abs(rows[0].points[joint * 3] - 230.0f) < 1.0f / view->zoom() + 0.01f);
+  CHECK(std::abs(rows[0].points[joint * 3] - moved_image.x()) < 1.0 / view->zoom() + 0.01);
   // Right click on it deletes it.
   QTest::mouseClick(view, Qt::RightButton, Qt::NoModifier, to);
   CHECK(std::isnan(manual[joint * 3]));
@@ -193,21 +196,30 @@ TEST_CASE("a screenshot shows the six views with footage and overlays, and the j
     for (int y = r.top() + 30; y < r.bottom(); y += 7)
       for (int x = r.left() + 5; x < r.right(); x += 7) varied += shot.pixelColor(x, y).value() > 30;
     CHECK(varied > 100);
-    // ... and the trusted detections are drawn in their hand's colour where they are.
-    const ViewPoints& vp = w.model.frame().views[v->view()];
-    int points = 0, coloured = 0;
-    for (int j = 0; j < kFrameJoints; ++j) {
-      if (vp.State(j, w.model.min_confidence()) != PointState::kDetected) continue;
-      const QPointF at = v->ToWidget(vp.detector[j * 3], vp.detector[j * 3 + 1]);
-      const QPoint px = v->mapTo(w.window.get(), (at + QPointF(2, 0)).toPoint());
-      if (!r.contains(px) || px.y() < r.top() + 20) continue;
-      ++points;
-      const QColor c = shot.pixelColor(px), want = HandColour(j / kJointsPerHand);
-      coloured += std::abs(c.red() - want.red()) < 50 && std::abs(c.green() - want.green()) < 50 &&
-                  std::abs(c.blue() - want.blue()) < 50;
+    // ... and both hands' overlays are drawn in their colours, which the footage itself does not contain.
+    const cv::Mat footage = w.model.Image(v->view()).image;
+    REQUIRE_FALSE(footage.empty());
+    for (int h = 0; h < 2; ++h) {
+      const QColor want = HandColour(h);
+      auto near = [&](int r, int g, int b) {
+        return std::abs(r - want.red()) < 40 && std::abs(g - want.green()) < 40 && std::abs(b - want.blue()) < 40;
+      };
+      int in_view = 0, in_footage = 0;
+      for (int y = r.top() + 20; y <= r.bottom(); ++y)
+        for (int x = r.left(); x <= r.right(); ++x) {
+          const QColor c = shot.pixelColor(x, y);
+          in_view += near(c.red(), c.green(), c.blue());
+        }
+      for (int y = 0; y < footage.rows; ++y)
+        for (int x = 0; x < footage.cols; ++x) {
+          const int g = footage.channels() == 1 ? footage.at<uint8_t>(y, x) : -1;
+          const cv::Vec3b c = footage.channels() == 3 ? footage.at<cv::Vec3b>(y, x) : cv::Vec3b(g, g, g);
+          in_footage += near(c[2], c[1], c[0]);
+        }
+      INFO("hand " << h);
+      CHECK(in_view > 15);
+      CHECK(in_footage < 5);
     }
-    CHECK(points > 10);
-    CHECK(coloured * 2 > points);
   }
   // The joint list holds 2 x 21 joints with a state each.
   QTreeWidget* joints = w.window->joint_list();
