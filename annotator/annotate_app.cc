@@ -161,6 +161,10 @@ nlohmann::json RunScript(const fs::path& path, AnnotationModel& model, MainWindo
       ss >> state;
       if (state != ToString(model.frame().status.state))
         fail(fmt::format("expected state {}, the frame is {}", state, ToString(model.frame().status.state)));
+    } else if (cmd == "select") {
+      window.SelectJoint(joint(ss));
+    } else if (cmd == "check-label") {
+      window.RunCheckLabel();
     } else if (cmd == "refresh") {
       model.Refresh();
     } else if (cmd == "hold") {

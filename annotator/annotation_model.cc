@@ -232,14 +232,19 @@ void AnnotationModel::GoToFrame(int index) {
   LoadFrame(index);
   ClaimCurrent();
   if (images_) {
-    // The neighbours' views are decoded in the background while the annotator works on this one.
-    std::vector<FrameImage> ahead;
-    for (int d : {1, -1, 2}) {
-      const int n = index + d;
-      if (n < 0 || n >= static_cast<int>(frames_.size())) continue;
-      for (const FrameImage& fi : ViewsOfSlots(n)) ahead.push_back(fi);
-    }
-    images_->Prefetch(std::move(ahead));
+    // This frame's six views at once (decoded beside the window's own Get, which waits for one in flight);
+    // the neighbours' a moment later, so that their decoding does not compete with drawing this frame.
+    images_->Prefetch(ViewsOfSlots(index));
+    QTimer::singleShot(40, this, [this, index] {
+      if (current_ != index || !images_) return;
+      std::vector<FrameImage> ahead;
+      for (int d : {1, -1, 2}) {
+        const int n = index + d;
+        if (n < 0 || n >= static_cast<int>(frames_.size())) continue;
+        for (const FrameImage& fi : ViewsOfSlots(n)) ahead.push_back(fi);
+      }
+      images_->Prefetch(std::move(ahead));
+    });
   }
   Q_EMIT frameChanged();
   Q_EMIT framesChanged();

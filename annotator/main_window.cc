@@ -44,13 +44,15 @@ QString StateName(PointState s) {
   return "missing";
 }
 
+// Wraps the decoded image without copying it: the QImage keeps a reference to the cv::Mat's buffer (shared
+// with the image cache, never written to).
 QImage ToQImage(const cv::Mat& m) {
-  if (m.empty()) return QImage();
-  if (m.type() == CV_8UC1)
-    return QImage(m.data, m.cols, m.rows, static_cast<int>(m.step), QImage::Format_Grayscale8).copy();
-  if (m.type() == CV_8UC3)
-    return QImage(m.data, m.cols, m.rows, static_cast<int>(m.step), QImage::Format_BGR888).copy();
-  return QImage();
+  if (m.empty() || (m.type() != CV_8UC1 && m.type() != CV_8UC3)) return QImage();
+  auto* keep = new cv::Mat(m);
+  return QImage(
+      keep->data, keep->cols, keep->rows, static_cast<qsizetype>(keep->step),
+      m.type() == CV_8UC1 ? QImage::Format_Grayscale8 : QImage::Format_BGR888,
+      [](void* p) { delete static_cast<cv::Mat*>(p); }, keep);
 }
 
 }  // namespace

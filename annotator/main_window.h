@@ -48,7 +48,8 @@ class MainWindow : public QMainWindow {
   void SelectJoint(int joint);
   void ActivateSlot(int slot);
   void ShowHelp();
-  void RefreshAll();  // frame list, views, joint list, status
+  void RunCheckLabel();  // fills the Check Label list
+  void RefreshAll();     // frame list, views, joint list, status
 
  private:
   void BuildUi();
@@ -58,7 +59,6 @@ class MainWindow : public QMainWindow {
   void RefreshJoints();
   void RefreshFrames();
   void RefreshStatus();
-  void RunCheckLabel();
   void Download();
 
   AnnotationModel* model_;

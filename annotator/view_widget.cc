@@ -6,6 +6,7 @@
 #include <QWheelEvent>
 #include <algorithm>
 #include <cmath>
+#include <opencv2/imgproc.hpp>
 
 namespace handrig {
 
@@ -190,9 +191,20 @@ void ViewWidget::paintEvent(QPaintEvent*) {
       // Downscaled once per zoom level: a drag repaints with a blit, not a 2-8 MP smooth scale.
       const QSize target(std::max(1, int(std::lround(size.width() * scale_))),
                          std::max(1, int(std::lround(size.height() * scale_))));
-      if (scaled_.size() != target || scaled_key_ != image_.cacheKey())
-        scaled_ = image_.scaled(target, Qt::IgnoreAspectRatio, Qt::SmoothTransformation),
+      if (scaled_.size() != target || scaled_key_ != image_.cacheKey()) {
+        // OpenCV's area resampling: a 4-8 MP image in a few ms, where QImage::scaled takes ~100 ms.
+        const bool gray = image_.format() == QImage::Format_Grayscale8;
+        const cv::Mat src(image_.height(), image_.width(), gray ? CV_8UC1 : CV_8UC3,
+                          const_cast<uchar*>(image_.constBits()), static_cast<size_t>(image_.bytesPerLine()));
+        // Area averaging by a whole factor (OpenCV's fast path), then bilinear to the exact size: the generic
+        // non-integer INTER_AREA took most of a frame switch.
+        cv::Mat dst, reduced = src;
+        const int k = static_cast<int>(std::floor(1.0 / std::max(scale_, 1e-3)));
+        if (k >= 2) cv::resize(src, reduced, cv::Size(src.cols / k, src.rows / k), 0, 0, cv::INTER_AREA);
+        cv::resize(reduced, dst, cv::Size(target.width(), target.height()), 0, 0, cv::INTER_LINEAR);
+        scaled_ = QImage(dst.data, dst.cols, dst.rows, static_cast<int>(dst.step), image_.format()).copy();
         scaled_key_ = image_.cacheKey();
+      }
       p.drawImage(image_rect.topLeft(), scaled_);
     } else {
       p.drawImage(image_rect, image_);  // magnified: nearest pixels, clipped to the widget

@@ -19,14 +19,15 @@ namespace handrig::test {
 inline std::string Bin(const char* name) { return (BinDir() / name).string(); }
 
 // The one QApplication of the test process (offscreen).
+// Never destroyed: a QApplication torn down among the static destructors, after Qt's own globals, crashes.
 inline void EnsureQtApp() {
-  static std::unique_ptr<QApplication> app;
+  static QApplication* app = nullptr;
   if (app) return;
   setenv("QT_QPA_PLATFORM", "offscreen", 1);
   static int argc = 1;
   static char name[] = "test_annotator";
   static char* argv[] = {name, nullptr};
-  app = std::make_unique<QApplication>(argc, argv);
+  app = new QApplication(argc, argv);
 }
 
 struct AnnotatorSession {

@@ -146,7 +146,8 @@ TEST_CASE("two annotator processes on one catalogue: both edits kept, claims res
                                      b_done + "\n");
   const pid_t a = Spawn(Annotate(db, "alice") + " --script " + (dir / "a.txt").string() + " --summary-json " +
                         (dir / "a.json").string());
-  const pid_t b = Spawn(Annotate(db, "bob") + " --script " + (dir / "b.txt").string() + " --summary-json " +
+  // Bob opens on another frame: at start-up the tool claims its first frame, which must not race Alice's.
+  const pid_t b = Spawn(Annotate(db, "bob") + " --frame 5 --script " + (dir / "b.txt").string() + " --summary-json " +
                         (dir / "b.json").string());
   int sa = 0, sb = 0;
   waitpid(b, &sb, 0);
@@ -157,6 +158,7 @@ TEST_CASE("two annotator processes on one catalogue: both edits kept, claims res
   CHECK(WEXITSTATUS(sb) == 0);
   const auto bs = nlohmann::json::parse(test::ReadFile(dir / "b.json"));
   CHECK(bs["script"]["refused"] == 1);  // frame 0 was alice's
+  REQUIRE(bs["script"]["refusals"].size() == 1);
   CHECK(bs["script"]["refusals"][0]["message"].get<std::string>().find("in progress by alice") != std::string::npos);
   const auto as = nlohmann::json::parse(test::ReadFile(dir / "a.json"));
   CHECK(as["script"]["refused"] == 0);
