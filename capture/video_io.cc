@@ -3,6 +3,7 @@
 extern "C" {
 #include <libavcodec/avcodec.h>
 #include <libavformat/avformat.h>
+#include <libavutil/crc.h>
 #include <libavutil/imgutils.h>
 #include <libavutil/opt.h>
 #include <libswscale/swscale.h>
@@ -11,13 +12,12 @@ extern "C" {
 #include <fcntl.h>
 #include <unistd.h>
 
-#include <opencv2/imgproc.hpp>
-
 #include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <opencv2/imgproc.hpp>
 #include <vector>
 
 #include "core/error.h"
@@ -124,8 +124,8 @@ struct VideoWriter::Impl {
       codec->global_quality = FF_QP2LAMBDA * qscale;
       codec->color_range = AVCOL_RANGE_JPEG;
       sws = sws_getContext(options.width, options.height, options.channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24,
-                           options.width, options.height, AV_PIX_FMT_YUVJ420P, SWS_BICUBIC | SWS_ACCURATE_RND |
-                           SWS_BITEXACT, nullptr, nullptr, nullptr);
+                           options.width, options.height, AV_PIX_FMT_YUVJ420P,
+                           SWS_BICUBIC | SWS_ACCURATE_RND | SWS_BITEXACT, nullptr, nullptr, nullptr);
       if (!sws) ThrowInput("{}: cannot set up the colour conversion for mjpeg", path.string());
     }
     if (format->oformat->flags & AVFMT_GLOBALHEADER) codec->flags |= AV_CODEC_FLAG_GLOBAL_HEADER;
@@ -345,6 +345,8 @@ struct VideoReader::Impl {
   bool indexed = false;
   std::vector<int64_t> index_ts;
   int64_t raw_frame_bytes = 0;
+  int64_t packets_read = 0;
+  int64_t frames_decoded = 0;
 
   ~Impl() {
     avcodec_free_context(&codec);
@@ -367,6 +369,7 @@ struct VideoReader::Impl {
     if (!codec) ThrowBug("out of memory allocating a decoder");
     avcodec_parameters_to_context(codec, stream->codecpar);
     codec->thread_count = 1;
+    if (decoder->id != AV_CODEC_ID_FFV1) ffv1_crcs = 0;
     rc = avcodec_open2(codec, decoder, nullptr);
     if (rc < 0) ThrowInput("{}: cannot open the decoder: {}", path.string(), AvError(rc));
     width = codec->width;
@@ -393,25 +396,46 @@ struct VideoReader::Impl {
       return true;
     }
     if (channels == 3 && (fmt == AV_PIX_FMT_0RGB32 || fmt == AV_PIX_FMT_RGB32)) {
-      for (int y = 0; y < height; ++y) {
-        const uint8_t* src = frame->data[0] + y * frame->linesize[0];
-        uint8_t* dst = out->ptr(y);
-        for (int x = 0; x < width; ++x) {
-          dst[3 * x] = src[4 * x];
-          dst[3 * x + 1] = src[4 * x + 1];
-          dst[3 * x + 2] = src[4 * x + 2];
-        }
-      }
+      // B, G, R, padding in memory: dropping the padding is OpenCV's (vectorised) BGRA to BGR.
+      const cv::Mat bgr0(height, width, CV_8UC4, frame->data[0], static_cast<size_t>(frame->linesize[0]));
+      cv::cvtColor(bgr0, *out, cv::COLOR_BGRA2BGR);
       return true;
     }
     const AVPixelFormat want = channels == 1 ? AV_PIX_FMT_GRAY8 : AV_PIX_FMT_BGR24;
-    sws = sws_getCachedContext(sws, width, height, fmt, width, height, want, SWS_BICUBIC | SWS_ACCURATE_RND,
-                               nullptr, nullptr, nullptr);
+    sws = sws_getCachedContext(sws, width, height, fmt, width, height, want, SWS_BICUBIC | SWS_ACCURATE_RND, nullptr,
+                               nullptr, nullptr);
     if (!sws) ThrowInput("{}: cannot convert pixel format {}", path.string(), av_get_pix_fmt_name(fmt));
     uint8_t* dst[1] = {out->data};
     const int stride[1] = {static_cast<int>(out->step[0])};
     sws_scale(sws, frame->data, frame->linesize, 0, height, dst, stride);
     return true;
+  }
+
+  // FFV1 level 3 with slice CRCs: each slice ends in a 24-bit size, a byte of error status and a CRC-32 that
+  // makes the slice's CRC zero. libav 5.1 logs a mismatch but conceals the slice from the previous frame
+  // and hands the frame back as good; the reader checks the chain itself. -1: not known yet (no packet has
+  // passed), 1: the file's frames carry CRCs, 0: not FFV1.
+  int ffv1_crcs = -1;
+
+  static bool SliceCrcsHold(const uint8_t* data, int size) {
+    const AVCRC* table = av_crc_get_table(AV_CRC_32_IEEE);
+    int end = size;
+    while (end > 0) {
+      if (end < 8) return false;
+      const int v = ((data[end - 8] << 16) | (data[end - 7] << 8) | data[end - 6]) + 8;
+      if (v > end) return false;
+      if (av_crc(table, 0, data + end - v, static_cast<size_t>(v)) != 0) return false;
+      end -= v;
+    }
+    return true;
+  }
+
+  // False when the packet is known to be damaged.
+  bool PacketSound(const AVPacket* p) {
+    if (ffv1_crcs == 0) return true;
+    const bool holds = SliceCrcsHold(p->data, p->size);
+    if (holds) ffv1_crcs = 1;
+    return holds || ffv1_crcs < 0;
   }
 
   static int64_t TimestampOf(const AVPacket* p) { return p->pts != AV_NOPTS_VALUE ? p->pts : p->dts; }
@@ -435,6 +459,7 @@ struct VideoReader::Impl {
     while (true) {
       if (av_read_frame(format, packet) < 0) return false;
       if (packet->stream_index == stream_index) {
+        ++packets_read;
         if (packet->flags & AV_PKT_FLAG_CORRUPT) {
           av_packet_unref(packet);
           return false;
@@ -447,14 +472,15 @@ struct VideoReader::Impl {
 
   // Builds the index once: the demuxer's entries (the Matroska cues of a finished file; a crashed file has
   // none, only what probing read), extended by reading packets, without decoding, from the last entry on. A
-  // finished file thus reads one cluster, a recovered one every packet once. A last frame that does not
-  // decode (cut inside its packet) is dropped.
+  // finished file thus reads one cluster, a recovered one every packet once. In a file without cues the last
+  // frame is decoded once and dropped when it does not decode (the file was cut inside its packet).
   void BuildIndex() {
     if (indexed) return;
     indexed = true;
     sequential = false;
     AVStream* stream = format->streams[stream_index];
     const int64_t start = stream->start_time != AV_NOPTS_VALUE ? stream->start_time : 0;
+    const int probed = avformat_index_get_entries_count(stream);  // what probing and reading added
     Seek(start);  // also makes the Matroska demuxer read cues it deferred
     const int entries = avformat_index_get_entries_count(stream);
     for (int i = 0; i < entries; ++i) {
@@ -462,8 +488,11 @@ struct VideoReader::Impl {
       if (e && (e->flags & AVINDEX_KEYFRAME) && (index_ts.empty() || e->timestamp > index_ts.back()))
         index_ts.push_back(e->timestamp);
     }
-    if (!index_ts.empty()) Seek(index_ts.back());
-    else Seek(start);
+    if (!index_ts.empty())
+      Seek(index_ts.back());
+    else
+      Seek(start);
+    const size_t from_entries = index_ts.size();
     while (NextPacket()) {
       const int64_t ts = TimestampOf(packet);
       av_packet_unref(packet);
@@ -471,7 +500,10 @@ struct VideoReader::Impl {
       if (index_ts.empty() || ts > index_ts.back()) index_ts.push_back(ts);
     }
     demux_next = -1;
-    for (int tries = 0; tries < 3 && !index_ts.empty(); ++tries) {
+    // Cues are written when the file is finished, so a file with cues and nothing after them is complete;
+    // any other may end inside a packet.
+    const bool complete = entries > probed && index_ts.size() == from_entries;
+    for (int tries = 0; tries < 3 && !complete && !index_ts.empty(); ++tries) {
       cv::Mat probe;
       if (DecodeAt(static_cast<int64_t>(index_ts.size()) - 1, &probe)) break;
       index_ts.pop_back();
@@ -501,11 +533,16 @@ struct VideoReader::Impl {
           break;
         }
         demux_next = position + 1;
+        if (!PacketSound(packet)) {
+          av_packet_unref(packet);
+          return false;
+        }
         int rc = avcodec_send_packet(codec, packet);
         av_packet_unref(packet);
         if (rc < 0) return false;
         rc = avcodec_receive_frame(codec, frame);
         if (rc < 0) return false;
+        ++frames_decoded;
         const bool damaged = frame->decode_error_flags || (frame->flags & AV_FRAME_FLAG_CORRUPT);
         const bool ok = !damaged && Convert(out);
         av_frame_unref(frame);
@@ -531,6 +568,7 @@ struct VideoReader::Impl {
     while (!finished) {
       int rc = avcodec_receive_frame(codec, frame);
       if (rc == 0) {
+        ++frames_decoded;
         // A frame the decoder flags as damaged (a truncated last packet) ends the file: never show it.
         if (frame->decode_error_flags || (frame->flags & AV_FRAME_FLAG_CORRUPT)) {
           finished = true;
@@ -567,7 +605,9 @@ struct VideoReader::Impl {
         av_packet_unref(packet);
         continue;
       }
-      const bool corrupt = packet->flags & AV_PKT_FLAG_CORRUPT;
+      ++packets_read;
+      if (demux_next >= 0) ++demux_next;
+      const bool corrupt = (packet->flags & AV_PKT_FLAG_CORRUPT) || !PacketSound(packet);
       rc = corrupt ? AVERROR_INVALIDDATA : avcodec_send_packet(codec, packet);
       av_packet_unref(packet);
       if (rc < 0) {
@@ -608,6 +648,7 @@ bool VideoReader::Read(cv::Mat* frame) {
   impl_->raw.read(reinterpret_cast<char*>(image.data), bytes);
   if (impl_->raw.gcount() != bytes) return false;  // end, or a partial last frame after a crash
   *frame = image;
+  ++impl_->frames_decoded;
   ++impl_->next_read;
   return true;
 }
@@ -620,6 +661,9 @@ bool VideoReader::ReadAt(int64_t position, cv::Mat* frame) {
   impl_->next_read = position;
   return Read(frame);
 }
+
+int64_t VideoReader::packets_read() const { return impl_->packets_read; }
+int64_t VideoReader::frames_decoded() const { return impl_->frames_decoded; }
 
 int64_t VideoReader::frame_count() {
   if (impl_->format) {
