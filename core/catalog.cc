@@ -100,6 +100,8 @@ bool ProbeExisting(const fs::path& path) {
     sqlite3_close(db);
     ThrowInput("{}: cannot open ({})", path.string(), msg);
   }
+  // Another process may be opening (recovering the WAL, migrating) at the same moment: wait as writes do.
+  sqlite3_busy_timeout(db, 15000);
   auto pragma_int = [&](const char* sql) -> int64_t {
     sqlite3_stmt* st = nullptr;
     int r = sqlite3_prepare_v2(db, sql, -1, &st, nullptr);
