@@ -1,0 +1,464 @@
+#include "generation/model.h"
+
+#include <cmath>
+#include <fstream>
+
+#include "core/error.h"
+
+namespace handrig {
+
+void DenoiserOptions::Check() const {
+  if (features < 1) ThrowInput("denoiser features: {} must be positive", features);
+  if (d_model < 8 || d_model % 2 != 0) ThrowInput("--d-model: {} must be even and at least 8", d_model);
+  if (heads < 1 || d_model % heads != 0) ThrowInput("--heads: {} must divide --d-model {}", heads, d_model);
+  if (layers < 1) ThrowInput("--layers: {} must be at least 1", layers);
+  if (ff < 1) ThrowInput("--ff: {} must be positive", ff);
+  if (dropout < 0 || dropout >= 1) ThrowInput("--dropout: {} is outside [0, 1)", dropout);
+  if (max_frames < 2) ThrowInput("max_frames: {} must be at least 2", max_frames);
+}
+
+nlohmann::json DenoiserOptions::ToJson() const {
+  return {{"features", features}, {"d_model", d_model},      {"layers", layers}, {"heads", heads}, {"ff", ff},
+          {"dropout", dropout},   {"max_frames", max_frames}};
+}
+
+DenoiserOptions DenoiserOptions::FromJson(const nlohmann::json& j) {
+  DenoiserOptions o;
+  o.features = j.at("features");
+  o.d_model = j.at("d_model");
+  o.layers = j.at("layers");
+  o.heads = j.at("heads");
+  o.ff = j.at("ff");
+  o.dropout = j.at("dropout");
+  o.max_frames = j.at("max_frames");
+  return o;
+}
+
+torch::Tensor SinusoidTable(int64_t n, int64_t d) {
+  auto pos = torch::arange(n, torch::kFloat64).unsqueeze(1);
+  auto k = torch::arange(0, d, 2, torch::kFloat64);
+  auto omega = torch::exp(-std::log(10000.0) * k / static_cast<double>(d));
+  auto table = torch::zeros({n, d}, torch::kFloat64);
+  table.index_put_({torch::indexing::Slice(), torch::indexing::Slice(0, torch::indexing::None, 2)},
+                   torch::sin(pos * omega));
+  table.index_put_({torch::indexing::Slice(), torch::indexing::Slice(1, torch::indexing::None, 2)},
+                   torch::cos(pos * omega));
+  return table.to(torch::kFloat32);
+}
+
+DenoiserImpl::DenoiserImpl(const DenoiserOptions& o) : options_(o) {
+  o.Check();
+  input_ = register_module("input", torch::nn::Linear(o.features, o.d_model));
+  output_ = register_module("output", torch::nn::Linear(o.d_model, o.features));
+  time1_ = register_module("time1", torch::nn::Linear(o.d_model, o.d_model));
+  time2_ = register_module("time2", torch::nn::Linear(o.d_model, o.d_model));
+  auto layer = torch::nn::TransformerEncoderLayer(torch::nn::TransformerEncoderLayerOptions(o.d_model, o.heads)
+                                                      .dim_feedforward(o.ff)
+                                                      .dropout(o.dropout)
+                                                      .activation(torch::kGELU));
+  encoder_ =
+      register_module("encoder", torch::nn::TransformerEncoder(torch::nn::TransformerEncoderOptions(layer, o.layers)));
+  // TransformerEncoder clones its layer: without this every layer would start with the same weights.
+  torch::NoGradGuard no_grad;
+  for (auto& p : encoder_->named_parameters()) {
+    if (p.value().dim() > 1) {
+      torch::nn::init::xavier_uniform_(p.value());
+    } else {
+      p.value().zero_();
+    }
+  }
+  for (auto& l : encoder_->layers->children()) {
+    for (auto& p : l->named_parameters()) {
+      if (p.key().find("norm") != std::string::npos && p.key().find("weight") != std::string::npos)
+        p.value().fill_(1.0);
+    }
+  }
+  positions_ = register_buffer("positions", SinusoidTable(o.max_frames + 1, o.d_model));
+}
+
+torch::Tensor DenoiserImpl::forward(const torch::Tensor& x_t, const torch::Tensor& t) {
+  const int64_t F = x_t.size(1);
+  HR_CHECK(F <= options_.max_frames, "{} frames exceed the positional table ({})", F, options_.max_frames);
+  auto h = input_->forward(x_t).transpose(0, 1);                            // [F, B, d]
+  auto temb = positions_.index_select(0, t.to(torch::kLong));               // [B, d]
+  temb = time2_->forward(torch::silu(time1_->forward(temb))).unsqueeze(0);  // [1, B, d]
+  auto seq = torch::cat({temb, h}, 0) + positions_.slice(0, 0, F + 1).unsqueeze(1);
+  auto out = encoder_->forward(seq).slice(0, 1);  // [F, B, d]
+  return output_->forward(out).transpose(0, 1);   // [B, F, D]
+}
+
+double CosineSchedule::AlphaBarClosedForm(double s, int T) {
+  const double off = 0.008;
+  auto f = [&](double x) {
+    const double c = std::cos((x / T + off) / (1 + off) * M_PI / 2);
+    return c * c;
+  };
+  return f(s) / f(0);
+}
+
+CosineSchedule::CosineSchedule(int T_) : T(T_) {
+  HR_CHECK(T >= 1);
+  std::vector<double> b(T), ac(T);
+  double prod = 1.0;
+  for (int i = 0; i < T; ++i) {
+    b[i] = std::min(1.0 - AlphaBarClosedForm(i + 1, T) / AlphaBarClosedForm(i, T), 0.999);
+    prod *= 1.0 - b[i];
+    ac[i] = prod;
+  }
+  betas = torch::tensor(b, torch::kFloat64);
+  alphas_cumprod = torch::tensor(ac, torch::kFloat64);
+}
+
+torch::Tensor CosineSchedule::QSample(const torch::Tensor& x0, const torch::Tensor& t,
+                                      const torch::Tensor& noise) const {
+  auto ac = alphas_cumprod.to(x0.device()).index_select(0, t).to(x0.scalar_type()).view({-1, 1, 1});
+  return torch::sqrt(ac) * x0 + torch::sqrt(1.0 - ac) * noise;
+}
+
+namespace {
+
+torch::Tensor Impute(const torch::Tensor& x0, const Imputation* imp) {
+  if (imp == nullptr) return x0;
+  return x0 * (1.0 - imp->mask) + imp->values * imp->mask;
+}
+
+torch::Tensor Predict(Denoiser& model, const torch::Tensor& x, int64_t t, const Imputation* imp) {
+  auto tt = torch::full({x.size(0)}, t, torch::TensorOptions().dtype(torch::kLong).device(x.device()));
+  return Impute(model->forward(x, tt), imp);
+}
+
+}  // namespace
+
+torch::Tensor SampleDdpm(Denoiser& model, const CosineSchedule& s, std::vector<int64_t> shape, at::Generator& gen,
+                         const Imputation* imp) {
+  torch::NoGradGuard no_grad;
+  const auto device = model->parameters().front().device();
+  auto opts = torch::TensorOptions().dtype(torch::kFloat32);
+  auto x = torch::randn(shape, gen, opts).to(device);
+  const auto* b = s.betas.data_ptr<double>();
+  const auto* ac = s.alphas_cumprod.data_ptr<double>();
+  torch::Tensor x0;
+  for (int t = s.T - 1; t >= 0; --t) {
+    x0 = Predict(model, x, t, imp);
+    if (t == 0) break;
+    const double ac_prev = ac[t - 1];
+    const double c1 = b[t] * std::sqrt(ac_prev) / (1 - ac[t]);
+    const double c2 = (1 - ac_prev) * std::sqrt(1 - b[t]) / (1 - ac[t]);
+    const double var = b[t] * (1 - ac_prev) / (1 - ac[t]);
+    x = c1 * x0 + c2 * x + std::sqrt(var) * torch::randn(shape, gen, opts).to(device);
+  }
+  return x0;
+}
+
+torch::Tensor SampleDdim(Denoiser& model, const CosineSchedule& s, int steps, std::vector<int64_t> shape,
+                         at::Generator& gen, const Imputation* imp) {
+  HR_CHECK(steps >= 1 && steps <= s.T);
+  torch::NoGradGuard no_grad;
+  const auto device = model->parameters().front().device();
+  auto x = torch::randn(shape, gen, torch::TensorOptions().dtype(torch::kFloat32)).to(device);
+  std::vector<int> ts(steps);
+  for (int i = 0; i < steps; ++i) {
+    ts[i] = steps == 1 ? s.T - 1
+                       : static_cast<int>(std::lround(static_cast<double>(s.T - 1) * (steps - 1 - i) / (steps - 1)));
+  }
+  const auto* ac = s.alphas_cumprod.data_ptr<double>();
+  torch::Tensor x0;
+  for (int i = 0; i < steps; ++i) {
+    const int t = ts[i];
+    x0 = Predict(model, x, t, imp);
+    if (i + 1 == steps) break;
+    const double ac_prev = ac[ts[i + 1]];
+    auto eps = (x - std::sqrt(ac[t]) * x0) / std::sqrt(1 - ac[t]);
+    x = std::sqrt(ac_prev) * x0 + std::sqrt(1 - ac_prev) * eps;
+  }
+  return x0;
+}
+
+namespace {
+
+using torch::indexing::Slice;
+
+// [..., 4] (w, x, y, z), any norm → [..., 3, 3].
+torch::Tensor MatrixOfQuaternion(const torch::Tensor& q_in) {
+  auto q = q_in / torch::sqrt((q_in * q_in).sum(-1, true) + 1e-12);
+  auto w = q.select(-1, 0), x = q.select(-1, 1), y = q.select(-1, 2), z = q.select(-1, 3);
+  auto r0 = torch::stack({1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)}, -1);
+  auto r1 = torch::stack({2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)}, -1);
+  auto r2 = torch::stack({2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)}, -1);
+  return torch::stack({r0, r1, r2}, -2);
+}
+
+}  // namespace
+
+torch::Tensor JointsOfFeatures(Representation r, const torch::Tensor& x) {
+  const int64_t B = x.size(0), F = x.size(1);
+  const FeatureLayout l = LayoutOf(r);
+  std::vector<torch::Tensor> hands;
+  for (int h = 0; h < 2; ++h) {
+    auto J = x.slice(2, l.joints[h], l.joints[h] + 63).reshape({B, F, kJointsPerHand, 3});
+    if (r == Representation::kGlobal) {
+      hands.push_back(J);
+      continue;
+    }
+    auto dR = MatrixOfQuaternion(x.slice(2, l.root_angular_velocity[h], l.root_angular_velocity[h] + 4));
+    auto dT = x.slice(2, l.root_linear_velocity[h], l.root_linear_velocity[h] + 3);
+    torch::Tensor R, T0;
+    if (h == 0) {
+      R = torch::eye(3, x.options()).expand({B, 3, 3});
+      T0 = torch::zeros({B, 1, 3}, x.options());
+    } else {
+      R = MatrixOfQuaternion(x.slice(2, l.right_init_rotation, l.right_init_rotation + 4).mean(1));
+      T0 = x.slice(2, l.right_init_translation, l.right_init_translation + 3).mean(1, true);
+    }
+    std::vector<torch::Tensor> roots;
+    for (int64_t f = 0; f < F; ++f) {
+      R = torch::matmul(R, dR.select(1, f));
+      roots.push_back(R);
+    }
+    auto Rs = torch::stack(roots, 1);                       // [B, F, 3, 3]
+    auto T = T0 + torch::cumsum(dT, 1);                     // [B, F, 3]
+    auto rotated = torch::matmul(J, Rs.transpose(-1, -2));  // rows: R · j
+    auto world = rotated.slice(2, 1) + T.unsqueeze(2);
+    hands.push_back(torch::cat({T.unsqueeze(2), world}, 2));
+  }
+  return torch::cat(hands, 2);
+}
+
+torch::Tensor ContactPoints(const torch::Tensor& joints) {
+  const auto sizes = joints.sizes();
+  auto j = joints.reshape({sizes[0], sizes[1], 2, kJointsPerHand, 3});
+  auto wrist = j.select(3, Index(Joint::kWrist));
+  std::vector<torch::Tensor> palm;
+  for (Joint m : {Joint::kIndexMcp, Joint::kMiddleMcp, Joint::kRingMcp, Joint::kPinkyMcp}) {
+    palm.push_back(0.5 * (wrist + j.select(3, Index(m))));
+  }
+  return torch::cat({j, torch::stack(palm, 3)}, 3);
+}
+
+namespace {
+// Left-right difference vectors [B, F, 25, 25, 3].
+torch::Tensor PairVectors(const torch::Tensor& joints) {
+  auto c = ContactPoints(joints);
+  return c.select(2, 0).unsqueeze(3) - c.select(2, 1).unsqueeze(2);
+}
+}  // namespace
+
+torch::Tensor InteractionLoss(const torch::Tensor& pred_joints, const torch::Tensor& gt_joints, double K, double tau) {
+  auto dp = PairVectors(pred_joints), dg = PairVectors(gt_joints);
+  auto np = torch::sqrt((dp * dp).sum(-1) + 1e-12), ng = torch::sqrt((dg * dg).sum(-1) + 1e-12);
+  auto pp = 0.5 * K * torch::relu(tau - np).pow(2);
+  auto pg = 0.5 * K * torch::relu(tau - ng).pow(2);
+  auto cos = (dp * dg).sum(-1) / (np * ng);
+  return (torch::abs(pp - pg) * (1.0 + 0.5 * (1.0 - cos))).mean();
+}
+
+torch::Tensor ShapeLoss(const torch::Tensor& pred_joints, const torch::Tensor& gt_joints) {
+  std::vector<int64_t> parent, child;
+  for (const Bone& b : Bones()) parent.push_back(b.parent), child.push_back(b.child);
+  auto pi = torch::tensor(parent, torch::kLong).to(pred_joints.device());
+  auto ci = torch::tensor(child, torch::kLong).to(pred_joints.device());
+  auto lengths = [&](const torch::Tensor& joints) {
+    auto j = joints.reshape({joints.size(0), joints.size(1), 2, kJointsPerHand, 3});
+    auto d = j.index_select(3, ci) - j.index_select(3, pi);
+    return 100.0 * torch::sqrt((d * d).sum(-1) + 1e-12);  // [B, F, 2, 20], cm
+  };
+  auto bp = lengths(pred_joints), bg = lengths(gt_joints);
+  return torch::abs(bp.select(2, 0) - bp.select(2, 1)).mean() + torch::abs(bp - bg).mean();
+}
+
+void LossOptions::Check() const {
+  for (double w : {w_x0, w_velocity, w_interaction, w_shape}) {
+    if (!(w >= 0)) ThrowInput("loss weights must be non-negative (got {})", w);
+  }
+  if (!(K > 0)) ThrowInput("--contact-k: {} must be positive", K);
+  if (!(tau > 0)) ThrowInput("--contact-tau: {} m must be positive", tau);
+  if (!x0 && !velocity && !interaction && !shape) ThrowInput("every loss is switched off: nothing to train");
+}
+
+nlohmann::json LossOptions::ToJson() const {
+  return {{"x0", x0},
+          {"velocity", velocity},
+          {"interaction", interaction},
+          {"shape", shape},
+          {"w_x0", w_x0},
+          {"w_velocity", w_velocity},
+          {"w_shape", w_shape},
+          {"w_interaction", w_interaction},
+          {"K", K},
+          {"tau", tau}};
+}
+
+LossOptions LossOptions::FromJson(const nlohmann::json& j) {
+  LossOptions o;
+  o.x0 = j.at("x0");
+  o.velocity = j.at("velocity");
+  o.interaction = j.at("interaction");
+  o.shape = j.at("shape");
+  o.w_x0 = j.at("w_x0");
+  o.w_velocity = j.at("w_velocity");
+  o.w_interaction = j.at("w_interaction");
+  o.w_shape = j.at("w_shape");
+  o.K = j.at("K");
+  o.tau = j.at("tau");
+  return o;
+}
+
+LossTerms ComputeLosses(Representation r, const LossOptions& o, const torch::Tensor& pred_norm,
+                        const torch::Tensor& gt_norm, const torch::Tensor& gt_joints, const torch::Tensor& mean,
+                        const torch::Tensor& std) {
+  LossTerms out;
+  out.total = torch::zeros({}, pred_norm.options());
+  if (o.x0) {
+    auto l = torch::mse_loss(pred_norm, gt_norm);
+    out.x0 = l.item<double>();
+    out.total = out.total + o.w_x0 * l;
+  }
+  if (!o.velocity && !o.interaction && !o.shape) return out;
+  auto pred_joints = JointsOfFeatures(r, pred_norm * std + mean);
+  if (o.velocity) {
+    auto vp = pred_joints.slice(1, 1) - pred_joints.slice(1, 0, -1);
+    auto vg = gt_joints.slice(1, 1) - gt_joints.slice(1, 0, -1);
+    auto l = torch::mse_loss(100.0 * vp, 100.0 * vg);
+    out.velocity = l.item<double>();
+    out.total = out.total + o.w_velocity * l;
+  }
+  if (o.interaction) {
+    auto l = InteractionLoss(pred_joints, gt_joints, o.K, o.tau);
+    out.interaction = l.item<double>();
+    out.total = out.total + o.w_interaction * l;
+  }
+  if (o.shape) {
+    auto l = ShapeLoss(pred_joints, gt_joints);
+    out.shape = l.item<double>();
+    out.total = out.total + o.w_shape * l;
+  }
+  return out;
+}
+
+namespace {
+
+nlohmann::json MetaJson(const CheckpointMeta& m) {
+  return {{"format", kCheckpointFormatVersion},
+          {"kind", "handrig-generator"},
+          {"name", m.name},
+          {"representation", RepresentationName(m.representation)},
+          {"window", m.window},
+          {"diffusion_steps", m.diffusion_steps},
+          {"denoiser", m.denoiser.ToJson()},
+          {"train_options", m.train_options},
+          {"metrics", m.metrics},
+          {"step", m.step}};
+}
+
+}  // namespace
+
+void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& meta, Denoiser& model,
+                    const torch::Tensor& mean, const torch::Tensor& std, bool fp16,
+                    torch::optim::Optimizer* optimizer) {
+  torch::serialize::OutputArchive archive;
+  archive.write("meta", c10::IValue(MetaJson(meta).dump()));
+  archive.write("fp16", c10::IValue(fp16));
+  archive.write("mean", mean.detach().cpu().to(torch::kFloat32));
+  archive.write("std", std.detach().cpu().to(torch::kFloat32));
+  for (const auto& p : model->named_parameters()) {
+    auto v = p.value().detach().cpu();
+    archive.write("w." + p.key(), fp16 ? v.to(torch::kFloat16) : v);
+  }
+  if (optimizer != nullptr) {
+    torch::serialize::OutputArchive opt;
+    optimizer->save(opt);
+    archive.write("optimizer", opt);
+  }
+  const std::filesystem::path tmp = path.string() + ".partial";
+  try {
+    archive.save_to(tmp.string());
+  } catch (const c10::Error& e) {
+    ThrowInput("{}: cannot write the checkpoint ({})", path.string(), e.what_without_backtrace());
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) ThrowInput("{}: cannot write the checkpoint ({})", path.string(), ec.message());
+}
+
+LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::Device& device) {
+  if (!std::filesystem::is_regular_file(path)) ThrowInput("{}: no such checkpoint file", path.string());
+  LoadedCheckpoint out;
+  try {
+    torch::serialize::InputArchive archive;
+    archive.load_from(path.string());
+    c10::IValue meta_value, fp16_value;
+    if (!archive.try_read("meta", meta_value) || !meta_value.isString()) {
+      ThrowInput("{}: not a handrig generator checkpoint (no meta record)", path.string());
+    }
+    const auto j = nlohmann::json::parse(meta_value.toStringRef());
+    if (j.value("kind", "") != "handrig-generator") {
+      ThrowInput("{}: not a handrig generator checkpoint (kind '{}')", path.string(), j.value("kind", ""));
+    }
+    if (j.value("format", 0) > kCheckpointFormatVersion) {
+      ThrowInput("{}: checkpoint format {} is newer than this program's {}", path.string(), j.value("format", 0),
+                 kCheckpointFormatVersion);
+    }
+    CheckpointMeta& m = out.meta;
+    m.name = j.at("name");
+    m.representation = ParseRepresentation(j.at("representation"));
+    m.window = j.at("window");
+    m.diffusion_steps = j.at("diffusion_steps");
+    m.denoiser = DenoiserOptions::FromJson(j.at("denoiser"));
+    m.train_options = j.at("train_options");
+    m.metrics = j.at("metrics");
+    m.step = j.at("step");
+    if (m.denoiser.features != FeatureCount(m.representation)) {
+      ThrowInput("{}: {} features do not match the {} representation", path.string(), m.denoiser.features,
+                 RepresentationName(m.representation));
+    }
+    c10::IValue mean_value, std_value;
+    archive.read("mean", mean_value);
+    archive.read("std", std_value);
+    out.mean = mean_value.toTensor().to(torch::kFloat32).to(device);
+    out.std = std_value.toTensor().to(torch::kFloat32).to(device);
+    if (out.mean.numel() != m.denoiser.features || out.std.numel() != m.denoiser.features) {
+      ThrowInput("{}: normalisation statistics have the wrong size", path.string());
+    }
+    out.model = Denoiser(m.denoiser);
+    torch::NoGradGuard no_grad;
+    for (auto& p : out.model->named_parameters()) {
+      c10::IValue v;
+      if (!archive.try_read("w." + p.key(), v) || !v.isTensor()) {
+        ThrowInput("{}: weight '{}' is missing", path.string(), p.key());
+      }
+      const auto t = v.toTensor();
+      if (t.sizes() != p.value().sizes()) ThrowInput("{}: weight '{}' has the wrong shape", path.string(), p.key());
+      p.value().copy_(t.to(torch::kFloat32));
+    }
+    out.model->to(device);
+  } catch (const c10::Error& e) {
+    ThrowInput("{}: cannot read the checkpoint ({})", path.string(), e.what_without_backtrace());
+  } catch (const nlohmann::json::exception& e) {
+    ThrowInput("{}: damaged checkpoint metadata ({})", path.string(), e.what());
+  }
+  return out;
+}
+
+void LoadOptimizerState(const std::filesystem::path& path, torch::optim::Optimizer* optimizer) {
+  try {
+    torch::serialize::InputArchive archive;
+    archive.load_from(path.string());
+    torch::serialize::InputArchive opt;
+    if (!archive.try_read("optimizer", opt))
+      ThrowInput("{}: holds no optimizer state (not a resume file)", path.string());
+    optimizer->load(opt);
+  } catch (const c10::Error& e) {
+    ThrowInput("{}: cannot read the optimizer state ({})", path.string(), e.what_without_backtrace());
+  }
+}
+
+torch::Device ParseDevice(const std::string& name) {
+  if (name == "cpu") return torch::kCPU;
+  if (name == "cuda") {
+    if (!torch::cuda::is_available()) ThrowInput("--device cuda: this libtorch has no CUDA or no GPU is present");
+    return torch::kCUDA;
+  }
+  ThrowInput("--device: '{}' is not cpu or cuda", name);
+}
+
+}  // namespace handrig

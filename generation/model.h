@@ -1,0 +1,140 @@
+// The generator's libtorch parts: the MDM-style denoiser, the cosine diffusion schedule with DDPM and
+// respaced DDIM sampling, the training losses, and the checkpoint file. Includes torch/torch.h: only the
+// generation module's own .cc files include this header.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+
+#include "generation/representation.h"
+
+namespace handrig {
+
+struct DenoiserOptions {
+  int features = kGlobalFeatures;  // D, per frame
+  int d_model = 128;
+  int layers = 4;
+  int heads = 4;
+  int ff = 256;
+  double dropout = 0.1;
+  int max_frames = 1000;  // longest sequence the positional table covers
+  void Check() const;     // InputError naming the field
+  nlohmann::json ToJson() const;
+  static DenoiserOptions FromJson(const nlohmann::json& j);
+};
+
+// Encoder-only transformer predicting x0: per-frame Linear(D→d) in, the timestep's sinusoid through
+// Linear–SiLU–Linear prepended as a token, sinusoidal positions on all F+1 tokens, post-norm GELU encoder
+// layers (each initialised on its own), token 0 dropped, Linear(d→D) out.
+class DenoiserImpl : public torch::nn::Module {
+ public:
+  explicit DenoiserImpl(const DenoiserOptions& options);
+  // x_t [B, F, D], t [B] (int64, 0..T-1) → x̂0 [B, F, D].
+  torch::Tensor forward(const torch::Tensor& x_t, const torch::Tensor& t);
+  const DenoiserOptions& options() const { return options_; }
+
+ private:
+  DenoiserOptions options_;
+  torch::nn::Linear input_{nullptr}, output_{nullptr}, time1_{nullptr}, time2_{nullptr};
+  torch::nn::TransformerEncoder encoder_{nullptr};
+  torch::Tensor positions_;  // [max_frames + 1, d] buffer
+};
+TORCH_MODULE(Denoiser);
+
+// Sinusoidal table rows (MDM/Transformer): [n, d], row p = (sin(p·ω_k), cos(p·ω_k)) interleaved.
+torch::Tensor SinusoidTable(int64_t n, int64_t d);
+
+// ᾱ(t) = f(t)/f(0), f(t) = cos²((t/T + s)/(1 + s) · π/2), s = 0.008 (Nichol & Dhariwal); β_t = 1 − ᾱ_t/ᾱ_{t−1}
+// capped at 0.999. Index t = 0..T-1 is the diffusion step t+1 of the paper's 1..T.
+struct CosineSchedule {
+  explicit CosineSchedule(int T = 1000);
+  int T;
+  torch::Tensor betas;           // [T] float64
+  torch::Tensor alphas_cumprod;  // [T] float64
+  // The closed form ᾱ at continuous step s in [0, T] (ᾱ(0) = 1).
+  static double AlphaBarClosedForm(double s, int T);
+  // x_t = √ᾱ_t x0 + √(1 − ᾱ_t) ε, t [B].
+  torch::Tensor QSample(const torch::Tensor& x0, const torch::Tensor& t, const torch::Tensor& noise) const;
+};
+
+// Sampling-time replacement (MDM's imputation): x̂0 ← x̂0·(1 − mask) + values·mask at every step.
+struct Imputation {
+  torch::Tensor mask;    // [B or 1, F, D] float, 1 where given
+  torch::Tensor values;  // [B or 1, F, D] normalised features
+};
+
+// Ancestral DDPM over all T steps with the fixed-small posterior variance, or DDIM (η = 0) over `steps`
+// evenly respaced steps. Deterministic for a generator seeded the same. Returns x̂0 [B, F, D].
+torch::Tensor SampleDdpm(Denoiser& model, const CosineSchedule& schedule, std::vector<int64_t> shape,
+                         at::Generator& gen, const Imputation* imputation);
+torch::Tensor SampleDdim(Denoiser& model, const CosineSchedule& schedule, int steps, std::vector<int64_t> shape,
+                         at::Generator& gen, const Imputation* imputation);
+
+// Joint-space views of features (both differentiable): [B, F, D] de-normalised → joints [B, F, 42, 3]
+// in the aligned frame (local: root velocities integrated from the first frame as DecodeMotion does).
+torch::Tensor JointsOfFeatures(Representation r, const torch::Tensor& features);
+// The 25 points per hand of the Interaction Loss: 21 joints and 4 palm samples (midpoints of the wrist and
+// the index, middle, ring and pinky MCPs). joints [B, F, 42, 3] → [B, F, 2, 25, 3].
+torch::Tensor ContactPoints(const torch::Tensor& joints);
+// Contact potential loss (eq. 1–2): P = ½K·relu(τ − ‖D‖)² over the 25×25 left-right distance vectors D,
+// mean of |P_pred − P_gt|·(1 + ½(1 − D̂_pred·D̂_gt)). Zero where both are beyond τ. Joints in metres.
+torch::Tensor InteractionLoss(const torch::Tensor& pred_joints, const torch::Tensor& gt_joints, double K, double tau);
+// Shape Loss (eq. 3): mean |BL_left − BL_right| + |BL_pred − BL_gt| over the 20 bones and all frames, in
+// centimetres.
+torch::Tensor ShapeLoss(const torch::Tensor& pred_joints, const torch::Tensor& gt_joints);
+
+struct LossOptions {
+  bool x0 = true, velocity = true, interaction = true, shape = true;  // each can be switched off
+  double w_x0 = 1.0, w_velocity = 1.0, w_interaction = 1.0, w_shape = 0.1;
+  double K = 2000.0;   // spring constant, per m²
+  double tau = 0.02;   // contact threshold, metres
+  void Check() const;  // InputError naming the field
+  nlohmann::json ToJson() const;
+  static LossOptions FromJson(const nlohmann::json& j);
+};
+
+struct LossTerms {
+  torch::Tensor total;
+  double x0 = 0, velocity = 0, interaction = 0, shape = 0;  // unweighted values, 0 where off
+};
+// x0 loss on normalised features (MSE); velocity loss (MSE of joint velocities, cm per frame) and the hand
+// losses on joints decoded from de-normalised features. mean/std [D].
+LossTerms ComputeLosses(Representation r, const LossOptions& options, const torch::Tensor& pred_norm,
+                        const torch::Tensor& gt_norm, const torch::Tensor& gt_joints, const torch::Tensor& mean,
+                        const torch::Tensor& std);
+
+// A generator checkpoint: options, normalisation statistics and weights (fp32 or fp16 storage).
+struct CheckpointMeta {
+  std::string name;
+  Representation representation = Representation::kGlobal;
+  int window = 120;
+  int diffusion_steps = 1000;
+  DenoiserOptions denoiser;
+  nlohmann::json train_options = nlohmann::json::object();  // every option of the run
+  nlohmann::json metrics = nlohmann::json::object();
+  int64_t step = 0;
+};
+inline constexpr int kCheckpointFormatVersion = 1;
+
+// Writes atomically (temporary file, then rename). fp16 halves the file; loading converts back to fp32.
+// With `optimizer`, its state is stored too (the resume file of a training run).
+void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& meta, Denoiser& model,
+                    const torch::Tensor& mean, const torch::Tensor& std, bool fp16,
+                    torch::optim::Optimizer* optimizer = nullptr);
+struct LoadedCheckpoint {
+  CheckpointMeta meta;
+  Denoiser model{nullptr};
+  torch::Tensor mean, std;
+};
+// InputError naming the file when missing, damaged or not a generator checkpoint.
+LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::Device& device);
+// Restores the optimizer state a resume file holds; InputError when it has none.
+void LoadOptimizerState(const std::filesystem::path& path, torch::optim::Optimizer* optimizer);
+// Parses `--device`: cpu, or cuda when libtorch was built with it and a GPU is present; InputError otherwise.
+torch::Device ParseDevice(const std::string& name);
+
+}  // namespace handrig
