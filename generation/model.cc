@@ -305,7 +305,7 @@ LossOptions LossOptions::FromJson(const nlohmann::json& j) {
 
 LossTerms ComputeLosses(Representation r, const LossOptions& o, const torch::Tensor& pred_norm,
                         const torch::Tensor& gt_norm, const torch::Tensor& gt_joints, const torch::Tensor& mean,
-                        const torch::Tensor& std) {
+                        const torch::Tensor& stdev) {
   LossTerms out;
   out.total = torch::zeros({}, pred_norm.options());
   if (o.x0) {
@@ -314,7 +314,7 @@ LossTerms ComputeLosses(Representation r, const LossOptions& o, const torch::Ten
     out.total = out.total + o.w_x0 * l;
   }
   if (!o.velocity && !o.interaction && !o.shape) return out;
-  auto pred_joints = JointsOfFeatures(r, pred_norm * std + mean);
+  auto pred_joints = JointsOfFeatures(r, pred_norm * stdev + mean);
   if (o.velocity) {
     auto vp = pred_joints.slice(1, 1) - pred_joints.slice(1, 0, -1);
     auto vg = gt_joints.slice(1, 1) - gt_joints.slice(1, 0, -1);
@@ -353,13 +353,13 @@ nlohmann::json MetaJson(const CheckpointMeta& m) {
 }  // namespace
 
 void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& meta, Denoiser& model,
-                    const torch::Tensor& mean, const torch::Tensor& std, bool fp16,
+                    const torch::Tensor& mean, const torch::Tensor& stdev, bool fp16,
                     torch::optim::Optimizer* optimizer) {
   torch::serialize::OutputArchive archive;
   archive.write("meta", c10::IValue(MetaJson(meta).dump()));
   archive.write("fp16", c10::IValue(fp16));
   archive.write("mean", mean.detach().cpu().to(torch::kFloat32));
-  archive.write("std", std.detach().cpu().to(torch::kFloat32));
+  archive.write("stdev", stdev.detach().cpu().to(torch::kFloat32));
   for (const auto& p : model->named_parameters()) {
     auto v = p.value().detach().cpu();
     archive.write("w." + p.key(), fp16 ? v.to(torch::kFloat16) : v);
@@ -413,10 +413,10 @@ LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::
     }
     c10::IValue mean_value, std_value;
     archive.read("mean", mean_value);
-    archive.read("std", std_value);
+    archive.read("stdev", std_value);
     out.mean = mean_value.toTensor().to(torch::kFloat32).to(device);
-    out.std = std_value.toTensor().to(torch::kFloat32).to(device);
-    if (out.mean.numel() != m.denoiser.features || out.std.numel() != m.denoiser.features) {
+    out.stdev = std_value.toTensor().to(torch::kFloat32).to(device);
+    if (out.mean.numel() != m.denoiser.features || out.stdev.numel() != m.denoiser.features) {
       ThrowInput("{}: normalisation statistics have the wrong size", path.string());
     }
     out.model = Denoiser(m.denoiser);

@@ -102,10 +102,10 @@ struct LossTerms {
   double x0 = 0, velocity = 0, interaction = 0, shape = 0;  // unweighted values, 0 where off
 };
 // x0 loss on normalised features (MSE); velocity loss (MSE of joint velocities, cm per frame) and the hand
-// losses on joints decoded from de-normalised features. mean/std [D].
+// losses on joints decoded from de-normalised features. mean/stdev [D].
 LossTerms ComputeLosses(Representation r, const LossOptions& options, const torch::Tensor& pred_norm,
                         const torch::Tensor& gt_norm, const torch::Tensor& gt_joints, const torch::Tensor& mean,
-                        const torch::Tensor& std);
+                        const torch::Tensor& stdev);
 
 // A generator checkpoint: options, normalisation statistics and weights (fp32 or fp16 storage).
 struct CheckpointMeta {
@@ -123,12 +123,12 @@ inline constexpr int kCheckpointFormatVersion = 1;
 // Writes atomically (temporary file, then rename). fp16 halves the file; loading converts back to fp32.
 // With `optimizer`, its state is stored too (the resume file of a training run).
 void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& meta, Denoiser& model,
-                    const torch::Tensor& mean, const torch::Tensor& std, bool fp16,
+                    const torch::Tensor& mean, const torch::Tensor& stdev, bool fp16,
                     torch::optim::Optimizer* optimizer = nullptr);
 struct LoadedCheckpoint {
   CheckpointMeta meta;
   Denoiser model{nullptr};
-  torch::Tensor mean, std;
+  torch::Tensor mean, stdev;
 };
 // InputError naming the file when missing, damaged or not a generator checkpoint.
 LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::Device& device);

@@ -1,0 +1,55 @@
+// `handrig-generate train`: the generator trained on catalogue windows, checkpointed and resumable.
+#pragma once
+
+#include <cstdint>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "generation/dataset.h"
+
+namespace handrig {
+
+struct TrainOptions {
+  MotionWindowOptions data;  // sessions, sequences, source, window, stride
+  std::string representation = "global";
+  std::string name = "handdiffuse";  // the models row
+  std::string out;                   // checkpoint path (.pt); the resume file is out + ".resume"
+  // Denoiser.
+  int d_model = 128, layers = 4, heads = 4, ff = 256;
+  double dropout = 0.1;
+  int diffusion_steps = 1000;  // T
+  // Losses: each switchable off for the ablation (see LossOptions in model.h).
+  bool loss_x0 = true, loss_velocity = true, loss_interaction = true, loss_shape = true;
+  double w_x0 = 1.0, w_velocity = 1.0, w_interaction = 1.0, w_shape = 0.1;
+  double contact_k = 2000.0, contact_tau = 0.02;
+  // Optimisation.
+  int batch = 32;
+  double lr = 1e-4, weight_decay = 0.01;
+  int64_t steps = 1000;  // stop after this many steps in total (over resumes)
+  double minutes = 0;    // and/or after this many minutes of this run (0 = no limit)
+  uint64_t seed = 1;
+  int threads = 0;  // torch::set_num_threads; 0 = every core
+  std::string device = "cpu";
+  // Checkpoints: every `checkpoint_minutes` and every `checkpoint_steps` steps (0 = off), and at the end.
+  double checkpoint_minutes = 3.0;
+  int64_t checkpoint_steps = 0;
+  double progress_seconds = 10.0;  // progress line interval
+  bool resume = false;             // continue out + ".resume" (options must match)
+  bool fp16 = false;               // store the checkpoint's weights as fp16
+  void Check() const;              // InputError naming the field
+  nlohmann::json ToJson() const;   // every option
+};
+
+struct TrainSummary {
+  int64_t start_step = 0, end_step = 0;
+  double seconds = 0, steps_per_s = 0;
+  double last_loss = 0;  // mean total loss over the last progress interval
+  bool interrupted = false;
+  int64_t model_id = -1;  // the models row
+};
+
+// Trains on the catalogue's windows; records the model in its `models` table.
+TrainSummary Train(Catalog& catalog, const TrainOptions& options);
+
+}  // namespace handrig

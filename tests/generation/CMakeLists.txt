@@ -1,0 +1,6 @@
+handrig_add_test(test_generation
+  SOURCES
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_representation.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_model.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_generate_stage.cc
+  DEPS handrig_generation handrig_synth)
