@@ -10,6 +10,7 @@
 #include "capture/ground_truth_io.h"
 #include "capture/register_session.h"
 #include "capture/session_layout.h"
+#include "capture/synth/synth_corpus.h"
 #include "capture/video_io.h"
 #include "core/catalog.h"
 #include "core/cli.h"
@@ -347,12 +348,14 @@ int RunSynth(int argc, char** argv) {
   AddCommonOptions(app, &common, /*catalog_required=*/false);
   SynthOptions o;
   std::string out, resolution = fmt::format("{}x{}", o.width, o.height);
-  app.add_option("--out", out, "Session folder to write")->required();
+  app.add_option("--out", out, "Session folder to write (not with --no-footage)");
   app.add_option("--session", o.session, "Session name")->capture_default_str();
   app.add_option("--cameras", o.cameras, "Number of cameras on the dome")->capture_default_str();
   app.add_option("--frames", o.frames, "Motion frames")->capture_default_str();
   app.add_option("--seed", o.seed, "Random seed (same seed, same bytes)")->capture_default_str();
-  app.add_option("--category", o.category, "random_interaction | daily_communication | finger_tutting | sign_language")
+  app.add_option("--category", o.category,
+                 "random_interaction | daily_communication | finger_tutting | sign_language (with --no-footage also "
+                 "all, the default there)")
       ->capture_default_str();
   app.add_option("--resolution", resolution, "WIDTHxHEIGHT of every camera")->capture_default_str();
   app.add_option("--fps", o.fps, "Frame rate")->capture_default_str();
@@ -371,7 +374,37 @@ int RunSynth(int argc, char** argv) {
   app.add_option("--calibration-frames", o.calibration_frames, "Board poses of the calibration footage (0: none)")
       ->capture_default_str();
   app.add_flag("--overwrite", o.overwrite, "Replace an existing synthetic session folder");
+  bool no_footage = false;
+  SynthCorpusOptions corpus;
+  app.add_flag("--no-footage", no_footage,
+               "Write only motion, ground truth and catalogue rows (no folder, cameras or detections) into --catalog: "
+               "a generator training corpus of --sequences sequences");
+  app.add_option("--sequences", corpus.sequences, "With --no-footage: sequences in the session")->capture_default_str();
+  app.add_option("--shape-sigma", corpus.shape_sigma, "With --no-footage: spread of each sequence's subject shape (β sigma)")
+      ->capture_default_str();
+  app.add_option("--threads", corpus.threads, "With --no-footage: motion generation threads (0: all cores)")
+      ->capture_default_str();
   return RunStage(app, argc, argv, common, [&]() -> int {
+    if (no_footage) {
+      if (!out.empty()) ThrowInput("--out: --no-footage writes no session folder; leave --out out");
+      if (common.catalog.empty()) ThrowInput("--catalog: --no-footage writes into a catalogue; give --catalog PATH");
+      corpus.session = o.session;
+      if (app.count("--frames")) corpus.frames = o.frames;  // else the corpus default (150)
+      corpus.seed = o.seed;
+      // The corpus cycles through the four categories unless one is named.
+      corpus.category = app.count("--category") ? o.category : "all";
+      corpus.fps = o.fps;
+      corpus.Check();
+      Catalog catalog(common.catalog, OpenMode::kCreate);
+      nlohmann::json summary = WriteSynthCorpus(catalog, corpus);
+      spdlog::info("{}: session '{}', {} sequences x {} frames ({} frames) in {:.1f} s", common.catalog, corpus.session,
+                   corpus.sequences, corpus.frames, summary["frames"].get<int64_t>(), summary["seconds"].get<double>());
+      WriteSummaryJson(common.summary_json, summary);
+      return 0;
+    }
+    if (out.empty()) ThrowInput("--out: a session folder is required (or --no-footage with --catalog)");
+    if (app.count("--sequences") && corpus.sequences != 1)
+      ThrowInput("--sequences: a session with footage holds one motion sequence; use --no-footage for a corpus");
     o.color = !gray;
     o.out_dir = out;
     int w = 0, h = 0;
