@@ -142,7 +142,7 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
   if (so.videos < 0) ThrowInput("--videos: {} must not be negative", so.videos);
   if (so.threads < 0) ThrowInput("--threads: {} must not be negative", so.threads);
   if (so.threads > 0) at::set_num_threads(so.threads);
-  const std::string model_path = so.model.empty() ? ShippedGeneratorPath().string() : so.model;
+  const std::string model_path = so.model.empty() ? ShippedGeneratorPath(o.task).string() : so.model;
   const Generator g(model_path, so.device);
   std::unique_ptr<Catalog> catalog;
   if (!common.catalog.empty()) catalog = std::make_unique<Catalog>(common.catalog, OpenMode::kReadWrite);
@@ -286,7 +286,9 @@ int RunGenerate(int argc, char** argv) {
   SampleStageOptions so;
   std::string task = "unconstrained";
   auto* sample = app.add_subcommand("sample", "Sample motion: unconstrained, in-betweening or trajectory control");
-  sample->add_option("--model", so.model, "Checkpoint (default: the shipped model)");
+  sample->add_option("--model", so.model,
+                     "Checkpoint (default: the shipped handdiffuse_local.pt for trajectory control, "
+                     "handdiffuse_global.pt otherwise)");
   sample->add_option("--task", task, "unconstrained | inbetween | trajectory")->capture_default_str();
   sample->add_option("--sequence", so.sequence, "Conditioning sequence (inbetween, trajectory)");
   sample->add_option("--source", so.source, "Conditioning data: auto | fits | ground_truth")->capture_default_str();

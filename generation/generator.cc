@@ -150,11 +150,12 @@ SampleResult Generator::Sample(const SampleOptions& options, const TwoHandMotion
   return result;
 }
 
-std::filesystem::path ShippedGeneratorPath() {
+std::filesystem::path ShippedGeneratorPath(GenerationTask task) {
+  const char* file = task == GenerationTask::kTrajectory ? "handdiffuse_local.pt" : "handdiffuse_global.pt";
 #ifdef HANDRIG_SOURCE_DIR
-  return std::filesystem::path(HANDRIG_SOURCE_DIR) / "data-samples/models/handdiffuse_generator.pt";
+  return std::filesystem::path(HANDRIG_SOURCE_DIR) / "data-samples/models" / file;
 #else
-  return "data-samples/models/handdiffuse_generator.pt";
+  return std::filesystem::path("data-samples/models") / file;
 #endif
 }
 

@@ -78,7 +78,9 @@ class Generator {
   std::unique_ptr<Impl> impl_;
 };
 
-// Default location of the shipped model, relative to the source tree (data-samples/models/).
-std::filesystem::path ShippedGeneratorPath();
+// The shipped models in the source tree's data-samples/models/: handdiffuse_global.pt (unconstrained
+// generation and in-betweening) and handdiffuse_local.pt (trajectory control), as the paper pairs
+// representations with tasks.
+std::filesystem::path ShippedGeneratorPath(GenerationTask task = GenerationTask::kUnconstrained);
 
 }  // namespace handrig

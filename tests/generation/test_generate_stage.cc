@@ -1,7 +1,7 @@
+#include <fmt/format.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include <catch2/catch.hpp>
 #include <chrono>
 #include <csignal>
 #include <fstream>
@@ -10,10 +10,15 @@
 
 #include "capture/video_io.h"
 #include "core/catalog.h"
+#include "core/error.h"
 #include "core/npy.h"
 #include "generation/model.h"
 #include "motion_fixture.h"
 #include "tests/test_util.h"
+
+// libtorch brings glog's CHECK macro: Catch's must win.
+#undef CHECK
+#include <catch2/catch.hpp>
 
 namespace handrig {
 namespace {
@@ -53,12 +58,13 @@ TEST_CASE("a training run killed with SIGKILL and resumed continues the same run
   CHECK(log.find("steps/s") != std::string::npos);  // the progress line
   CHECK(log.find("left") != std::string::npos);
 
-  // The same run, killed with SIGKILL once a checkpoint is stored, then resumed.
+  // The same run, killed with SIGKILL once a checkpoint is stored, then resumed to 60 steps.
   const fs::path killed = dir / "killed.pt";
   const pid_t pid = fork();
   REQUIRE(pid >= 0);
   if (pid == 0) {
-    execl("/bin/sh", "sh", "-c", (TrainCommand(catalog, killed, 60) + " >/dev/null 2>&1").c_str(), nullptr);
+    // Far more steps than it will live for; --steps is not part of the run's identity.
+    execl("/bin/sh", "sh", "-c", (TrainCommand(catalog, killed, 100000) + " >/dev/null 2>&1").c_str(), nullptr);
     _exit(127);
   }
   const fs::path resume = killed.string() + ".resume";
@@ -134,17 +140,17 @@ TEST_CASE("handrig-generate samples the three tasks to the catalogue, NPZ files 
         Exe(), catalog.string(), (dir / "m.pt").string(), task, names[1], folder.string(), (dir / "s.json").string());
     REQUIRE(test::Run(cmd, &out) == 0);
     const auto npz = ReadNpz(folder / fmt::format("resumable_{}_seed3_000.npz", task));
-    const int F = task == "unconstrained" ? 16 : 16;  // the window; the 24-frame sequence is longer
-    CHECK(npz.at("fit_joints").shape == std::vector<size_t>{size_t(F), 2, 21, 3});
-    CHECK(npz.at("global_orient").shape == std::vector<size_t>{size_t(F), 2, 3});
-    CHECK(npz.at("hand_pose").shape == std::vector<size_t>{size_t(F), 2, 45});
-    CHECK(npz.at("transl").shape == std::vector<size_t>{size_t(F), 2, 3});
-    CHECK(npz.at("betas").shape == std::vector<size_t>{size_t(F), 2, 10});
+    const size_t F = 16;  // the window; the 24-frame sequence is longer
+    CHECK(npz.at("fit_joints").shape == std::vector<size_t>({F, 2, 21, 3}));
+    CHECK(npz.at("global_orient").shape == std::vector<size_t>({F, 2, 3}));
+    CHECK(npz.at("hand_pose").shape == std::vector<size_t>({F, 2, 45}));
+    CHECK(npz.at("transl").shape == std::vector<size_t>({F, 2, 3}));
+    CHECK(npz.at("betas").shape == std::vector<size_t>({F, 2, 10}));
     CHECK(npz.at("fit_joints").descr == "<f4");
     // The video: one frame per motion frame, three panels.
     VideoReader video(folder / fmt::format("resumable_{}_seed3_000.mkv", task));
     CHECK(video.width() == 960);
-    CHECK(CountVideoFrames(folder / fmt::format("resumable_{}_seed3_000.mkv", task)) == F);
+    CHECK(CountVideoFrames(folder / fmt::format("resumable_{}_seed3_000.mkv", task)) == int64_t(F));
     CHECK_FALSE(fs::exists(folder / fmt::format("resumable_{}_seed3_001.mkv", task)));  // --videos 1
   }
   Catalog c(catalog, OpenMode::kReadOnly);

@@ -1,12 +1,15 @@
-#include <catch2/catch.hpp>
-
 #include "core/catalog.h"
+#include "core/error.h"
 #include "generation/dataset.h"
 #include "generation/generator.h"
 #include "generation/model.h"
 #include "generation/train.h"
 #include "motion_fixture.h"
 #include "tests/test_util.h"
+
+// libtorch brings glog's CHECK macro: Catch's must win.
+#undef CHECK
+#include <catch2/catch.hpp>
 
 namespace handrig {
 namespace {
@@ -47,7 +50,7 @@ torch::Tensor HandsApart(const TwoHandMotionClip& clip, double dx) {
 
 TEST_CASE("the Interaction Loss is zero far apart, positive when hands interpenetrate, and its gradient is right",
           "[losses]") {
-  const TwoHandMotionClip clip = test::SyntheticClip(1, 3);
+  const TwoHandMotionClip clip = test::SyntheticClip(2, 3);
   const auto far = HandsApart(clip, 0.5), far2 = HandsApart(clip, 0.6);
   CHECK(InteractionLoss(far, far2, 2000, 0.02).item<double>() == 0.0);
   // Prediction: the right hand inside the left (1 cm apart); truth: far apart.
@@ -88,7 +91,7 @@ TEST_CASE("the Interaction Loss is zero far apart, positive when hands interpene
 }
 
 TEST_CASE("the Shape Loss is zero for equal hands matching the truth and grows with a wrong bone", "[losses]") {
-  const TwoHandMotionClip clip = test::SyntheticClip(1, 4);
+  const TwoHandMotionClip clip = test::SyntheticClip(2, 4);
   const auto j = HandsApart(clip, 0.3);
   CHECK(ShapeLoss(j, j).item<double>() == Approx(0).margin(1e-6));
   auto longer = j.clone();
@@ -132,7 +135,7 @@ TEST_CASE("the denoiser's encoder layers start with different weights and keep t
 // A catalogue with a few short synthetic sequences and a tiny model trained on it, shared by the tests.
 struct TinyModel {
   test::TempDir dir;
-  std::filesystem::path catalog_path, model_path;
+  std::filesystem::path catalog_path, model_path, untrained_path;
   std::vector<std::string> sequences;
   TrainSummary summary;
   double first_loss = 0;
@@ -145,10 +148,10 @@ const TinyModel& Tiny(Representation r) {
   m = std::make_unique<TinyModel>();
   m->catalog_path = m->dir / "catalog.sqlite";
   Catalog catalog(m->catalog_path, OpenMode::kCreate);
-  m->sequences = test::AddSyntheticSession(catalog, "synthA", 2, 40, 21);
+  m->sequences = test::AddSyntheticSession(catalog, "synthA", 1, 32, 21);
   TrainOptions o;
   o.data.frames = 24;
-  o.data.stride = 16;
+  o.data.stride = 8;
   o.representation = RepresentationName(r);
   o.name = "tiny_" + RepresentationName(r);
   o.out = (m->dir / "tiny.pt").string();
@@ -159,27 +162,26 @@ const TinyModel& Tiny(Representation r) {
   o.dropout = 0.0;
   o.diffusion_steps = 100;
   o.batch = 4;
-  o.lr = 2e-3;
+  o.lr = 1e-3;
   o.steps = 1;
   o.threads = 1;
   o.checkpoint_minutes = 0;
   o.progress_seconds = 1e9;
   o.seed = 5;
   m->first_loss = Train(catalog, o).last_loss;
+  m->untrained_path = m->dir / "untrained.pt";
+  std::filesystem::copy_file(o.out, m->untrained_path);
   o.resume = true;
-  o.steps = 400;
+  // The local model only serves the trajectory test, which needs no quality.
+  o.steps = r == Representation::kGlobal ? 800 : 100;
   m->summary = Train(catalog, o);
   m->model_path = o.out;
   return *m;
 }
 
-TEST_CASE("a tiny model overfits a tiny set", "[train]") {
-  const TinyModel& m = Tiny(Representation::kGlobal);
-  INFO("first loss " << m.first_loss << ", last " << m.summary.last_loss);
-  CHECK(m.summary.end_step == 400);
-  CHECK(m.summary.last_loss < 0.25 * m.first_loss);
-  // Its samples come close to the training windows (it has memorised four of them).
-  const Generator g(m.model_path);
+// Mean joint distance (m) of each sample to its nearest training window, aligned as the model sees them.
+std::vector<double> NearestWindow(const TinyModel& m, const std::filesystem::path& model) {
+  const Generator g(model);
   SampleOptions so;
   so.count = 4;
   so.steps = 20;
@@ -187,7 +189,7 @@ TEST_CASE("a tiny model overfits a tiny set", "[train]") {
   Catalog catalog(m.catalog_path, OpenMode::kReadOnly);
   MotionWindowOptions wo;
   wo.frames = 24;
-  wo.stride = 16;
+  wo.stride = 8;
   const MotionWindows w = LoadMotionWindows(catalog, wo);
   std::vector<float> aligned;
   for (int64_t k = 0; k < w.count(); ++k) {
@@ -196,11 +198,25 @@ TEST_CASE("a tiny model overfits a tiny set", "[train]") {
     aligned.insert(aligned.end(), a.joints.begin(), a.joints.end());
   }
   auto train = torch::from_blob(aligned.data(), {w.count(), 24, kFrameJoints, 3}, torch::kFloat32);
+  std::vector<double> out;
   for (int s = 0; s < 4; ++s) {
-    auto d = (train - r.joints[s].unsqueeze(0)).pow(2).sum(-1).sqrt().mean({1, 2});  // mean joint error per window
-    const double nearest = d.min().item<double>();
-    INFO("sample " << s << " nearest training window " << nearest << " m");
-    CHECK(nearest < 0.03);
+    auto d = (train - r.joints[s].unsqueeze(0)).pow(2).sum(-1).sqrt().mean({1, 2});
+    out.push_back(d.min().item<double>());
+  }
+  return out;
+}
+
+TEST_CASE("a tiny model overfits a tiny set", "[train]") {
+  const TinyModel& m = Tiny(Representation::kGlobal);
+  INFO("first loss " << m.first_loss << ", last " << m.summary.last_loss);
+  CHECK(m.summary.end_step == 800);
+  CHECK(m.summary.last_loss < 0.25 * m.first_loss);
+  // Its samples reproduce the two training windows it memorised; the untrained model's do not.
+  const auto before = NearestWindow(m, m.untrained_path), after = NearestWindow(m, m.model_path);
+  for (int s = 0; s < 4; ++s) {
+    INFO("sample " << s << ": nearest training window " << after[s] << " m, untrained " << before[s] << " m");
+    CHECK(after[s] < 0.04);
+    CHECK(after[s] < 0.25 * before[s]);
   }
 }
 
@@ -302,10 +318,10 @@ TEST_CASE("training records every option in the checkpoint and the models row", 
     CHECK(opts.contains(key));
   }
   CHECK(opts["losses"]["interaction"] == true);
-  CHECK(nlohmann::json::parse(row->metrics_json)["step"] == 400);
+  CHECK(nlohmann::json::parse(row->metrics_json)["step"] == 800);
   const Generator g(m.model_path);
   CHECK(nlohmann::json::parse(g.info().options_json) == opts);
-  CHECK(g.info().train_step == 400);
+  CHECK(g.info().train_step == 800);
   CHECK(g.info().window == 24);
 }
 
