@@ -365,4 +365,12 @@ FeatureExtractor TrainExtractorFromCatalog(const Catalog& catalog, const Extract
   return FeatureExtractor::Train(clips, o.extractor, models, report);
 }
 
+std::filesystem::path ShippedFeatureExtractorPath() {
+#ifdef HANDRIG_SOURCE_DIR
+  return std::filesystem::path(HANDRIG_SOURCE_DIR) / "data-samples/models/handdiffuse_feature_extractor.pt";
+#else
+  return "data-samples/models/handdiffuse_feature_extractor.pt";
+#endif
+}
+
 }  // namespace handrig

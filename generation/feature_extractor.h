@@ -84,6 +84,9 @@ struct ExtractorTrainOptions {
 FeatureExtractor TrainExtractorFromCatalog(const Catalog& catalog, const ExtractorTrainOptions& options,
                                            nlohmann::json* report);
 
+// data-samples/models/handdiffuse_feature_extractor.pt of the source tree: the shipped extractor.
+std::filesystem::path ShippedFeatureExtractorPath();
+
 // The global representation of an aligned copy of each clip, [N, F, kGlobalFeatures]; every clip must
 // have F frames.
 at::Tensor EncodeGlobal(const std::vector<TwoHandMotionClip>& clips, const HandModels& models);

@@ -1,7 +1,9 @@
-# Torch's imported targets are local to the directory that finds it.
-find_package(Torch REQUIRED)
 handrig_add_test(test_generation
   SOURCES
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_representation.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_model.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_generate_stage.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/test_metrics.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/test_feature_extractor.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_eval.cc
   DEPS handrig_generation handrig_synth)
