@@ -9,6 +9,9 @@ handrig_add_library(handrig_generation
     ${CMAKE_CURRENT_SOURCE_DIR}/generator.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/train.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/generate_stage.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/metrics.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/feature_extractor.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/eval_stage.cc
   DEPS handrig_core handrig_capture ${TORCH_LIBRARIES})
 # Torch's headers are system headers for our warning flags.
 target_include_directories(handrig_generation SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})

@@ -12,6 +12,7 @@
 #include "core/error.h"
 #include "core/npy.h"
 #include "generation/dataset.h"
+#include "generation/eval_stage.h"
 #include "generation/train.h"
 
 namespace handrig {
@@ -233,6 +234,8 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
 }  // namespace
 
 int RunGenerate(int argc, char** argv) {
+  // `eval` has options of its own (generation/eval_stage.h).
+  if (argc > 1 && std::string(argv[1]) == "eval") return RunGenerateEval(argc, argv);
   CLI::App app{"handrig-generate: the two-hand motion diffusion generator (train, sample, info)"};
   CommonOptions common;
   AddCommonOptions(app, &common, /*catalog_required=*/false);
