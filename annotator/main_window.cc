@@ -28,22 +28,6 @@ namespace handrig {
 
 namespace {
 
-QString StateName(PointState s) {
-  switch (s) {
-    case PointState::kManual:
-      return "manual";
-    case PointState::kDetected:
-      return "detected";
-    case PointState::kDetectedLow:
-      return "low confidence";
-    case PointState::kOccluded:
-      return "occluded";
-    case PointState::kMissing:
-      break;
-  }
-  return "missing";
-}
-
 // Wraps the decoded image without copying it: the QImage keeps a reference to the cv::Mat's buffer (shared
 // with the image cache, never written to).
 QImage ToQImage(const cv::Mat& m) {
