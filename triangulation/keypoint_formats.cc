@@ -341,6 +341,25 @@ ParsedView ParseDetectionJson(const JsonDocument& doc, const ParseContext& ctx) 
 
 namespace {
 
+// Line by line over a CSV text: the line without its '\r', its 1-based number, and whether it ran to the
+// end of the text without a newline (a truncated last line, named in errors).
+struct CsvLines {
+  std::string_view text;
+  size_t pos = 0;
+  int line_no = 0;
+  bool Next(std::string_view* line, bool* last_line) {
+    if (pos >= text.size()) return false;
+    size_t end = text.find('\n', pos);
+    *last_line = end == std::string_view::npos;
+    if (*last_line) end = text.size();
+    *line = text.substr(pos, end - pos);
+    pos = end + 1;
+    ++line_no;
+    if (!line->empty() && line->back() == '\r') line->remove_suffix(1);
+    return true;
+  }
+};
+
 std::vector<std::string_view> SplitCsv(std::string_view line) {
   std::vector<std::string_view> out;
   size_t start = 0;
@@ -542,16 +561,11 @@ std::vector<CsvFrame> ParseDlcCsv(std::string_view text, const ParseContext& ctx
   std::vector<int64_t> frames;
   std::vector<double> values;
   std::vector<int> lines;
-  int line_no = 0;
-  size_t pos = 0;
-  while (pos < text.size()) {
-    size_t end = text.find('\n', pos);
-    const bool last_line = end == std::string_view::npos;
-    if (last_line) end = text.size();
-    std::string_view line = text.substr(pos, end - pos);
-    pos = end + 1;
-    ++line_no;
-    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+  CsvLines lines_in{text};
+  const int& line_no = lines_in.line_no;
+  std::string_view line;
+  bool last_line = false;
+  while (lines_in.Next(&line, &last_line)) {
     if (line.empty()) continue;
     const auto cells = SplitCsv(line);
     if (header.size() < 3) {
@@ -612,19 +626,14 @@ std::vector<CsvFrame> ParseDlcCsv(std::string_view text, const ParseContext& ctx
 std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContext& ctx) {
   if (text.starts_with("scorer,") || ctx.format == KeypointFormat::kDlc) return ParseDlcCsv(text, ctx);
   std::vector<CsvFrame> out;
-  int line_no = 0;
-  size_t pos = 0;
+  CsvLines lines_in{text};
+  const int& line_no = lines_in.line_no;
   int col_frame = -1, col_time = -1, col_hand = -1, col_joint = -1, col_x = -1, col_y = -1, col_conf = -1;
   size_t columns = 0;
   std::map<std::pair<int64_t, double>, size_t> index;  // (frame, timestamp) -> position in out
-  while (pos < text.size()) {
-    size_t end = text.find('\n', pos);
-    const bool last_line = end == std::string_view::npos;
-    if (last_line) end = text.size();
-    std::string_view line = text.substr(pos, end - pos);
-    pos = end + 1;
-    ++line_no;
-    if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
+  std::string_view line;
+  bool last_line = false;
+  while (lines_in.Next(&line, &last_line)) {
     if (line.empty() || line.front() == '#') continue;
     const auto cells = SplitCsv(line);
     if (columns == 0) {
