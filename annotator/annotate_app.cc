@@ -103,9 +103,9 @@ nlohmann::json RunScript(const fs::path& path, AnnotationModel& model, MainWindo
       if (!(ss >> slot) || slot < 1 || slot > kAnnotatorViews) fail("choose SLOT(1..6) CAMERA");
       count(model.ChooseView(slot - 1, camera(ss)));
     } else if (cmd == "undo") {
-      model.undo_stack()->undo();
+      count(model.Undo());
     } else if (cmd == "redo") {
-      model.undo_stack()->redo();
+      count(model.Redo());
     } else if (cmd == "triangulate") {
       count(model.Triangulate());
     } else if (cmd == "save") {
@@ -150,6 +150,10 @@ nlohmann::json RunScript(const fs::path& path, AnnotationModel& model, MainWindo
       const int v = camera(ss), j = joint(ss);
       if (model.frame().views[v].State(j, model.min_confidence()) != PointState::kOccluded)
         fail(fmt::format("expected joint {} marked occluded in {}", j, model.cameras()[v].name));
+    } else if (cmd == "expect-cleared") {
+      const int v = camera(ss), j = joint(ss);
+      if (model.frame().views[v].State(j, model.min_confidence()) != PointState::kCleared)
+        fail(fmt::format("expected joint {} cleared by Clear Auto in {}", j, model.cameras()[v].name));
     } else if (cmd == "expect-slot") {
       int slot = 0;
       if (!(ss >> slot) || slot < 1 || slot > kAnnotatorViews) fail("expect-slot SLOT(1..6) CAMERA");

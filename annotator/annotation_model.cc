@@ -23,9 +23,12 @@ namespace {
 
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
 
+// Marks without a point (core/catalog_annotation.h): occluded in the view, or the detector cleared.
 bool IsMark(const Keypoints2d& p, int j) {
-  return std::isnan(p[j * 3]) && std::isnan(p[j * 3 + 1]) && p[j * 3 + 2] == 0.0f;
+  return std::isnan(p[j * 3]) && std::isnan(p[j * 3 + 1]) && !std::isnan(p[j * 3 + 2]);
 }
+bool IsCleared(const Keypoints2d& p, int j) { return IsMark(p, j) && p[j * 3 + 2] == kMarkDetectorCleared; }
+bool IsOccluded(const Keypoints2d& p, int j) { return IsMark(p, j) && !IsCleared(p, j); }
 bool IsPlaced(const Keypoints2d& p, int j) { return std::isfinite(p[j * 3]) && std::isfinite(p[j * 3 + 1]); }
 std::array<float, 3> Slot(const Keypoints2d& p, int j) { return {p[j * 3], p[j * 3 + 1], p[j * 3 + 2]}; }
 bool SameSlot(const std::array<float, 3>& a, const std::array<float, 3>& b) {
@@ -34,7 +37,8 @@ bool SameSlot(const std::array<float, 3>& a, const std::array<float, 3>& b) {
   return true;
 }
 constexpr std::array<float, 3> kEmpty = {kNaN, kNaN, kNaN};
-constexpr std::array<float, 3> kMark = {kNaN, kNaN, 0.0f};
+constexpr std::array<float, 3> kOccludedMark = {kNaN, kNaN, kMarkOccluded};
+constexpr std::array<float, 3> kClearedMark = {kNaN, kNaN, kMarkDetectorCleared};
 
 std::optional<std::array<float, 3>> LogValue(const std::array<float, 3>& v) {
   if (std::isnan(v[0]) && std::isnan(v[1]) && std::isnan(v[2])) return std::nullopt;
@@ -51,12 +55,30 @@ std::string JointLabel(int j) {
          std::string(JointShortName(static_cast<Joint>(j % kJointsPerHand)));
 }
 
+}  // namespace
+
+// An undoable edit of one frame: Undo and Redo check that frame's claim before they apply it.
+class FrameCommand : public QUndoCommand {
+ public:
+  explicit FrameCommand(frame_id_t frame) : frame_(frame) {}
+  frame_id_t frame() const { return frame_; }
+
+ protected:
+  frame_id_t frame_;
+};
+
+namespace {
+
 // One undoable point edit (or a group of them, as one step).
-class PointsCommand : public QUndoCommand {
+class PointsCommand : public FrameCommand {
  public:
   PointsCommand(AnnotationModel* model, frame_id_t frame, std::vector<AnnotationModel::PointChange> changes,
                 std::optional<std::array<bool, 2>> cleared, std::string action)
-      : model_(model), frame_(frame), changes_(std::move(changes)), cleared_(cleared), action_(std::move(action)) {
+      : FrameCommand(frame),
+        model_(model),
+        changes_(std::move(changes)),
+        cleared_(cleared),
+        action_(std::move(action)) {
     setText(QString::fromStdString(action_));
   }
   void redo() override {
@@ -70,16 +92,15 @@ class PointsCommand : public QUndoCommand {
 
  private:
   AnnotationModel* model_;
-  frame_id_t frame_;
   std::vector<AnnotationModel::PointChange> changes_;
   std::optional<std::array<bool, 2>> cleared_;  // detector_cleared before, after
   std::string action_;
 };
 
-class ViewChoiceCommand : public QUndoCommand {
+class ViewChoiceCommand : public FrameCommand {
  public:
   ViewChoiceCommand(AnnotationModel* model, frame_id_t frame, int slot, int before, int after)
-      : model_(model), frame_(frame), slot_(slot), before_(before), after_(after) {
+      : FrameCommand(frame), model_(model), slot_(slot), before_(before), after_(after) {
     setText(QString("view %1").arg(slot + 1));
   }
   void redo() override { model_->ApplyViewChoice(frame_, slot_, after_); }
@@ -87,7 +108,6 @@ class ViewChoiceCommand : public QUndoCommand {
 
  private:
   AnnotationModel* model_;
-  frame_id_t frame_;
   int slot_, before_, after_;
 };
 
@@ -113,7 +133,8 @@ void AnnotationModelOptions::Check() const {
 
 PointState ViewPoints::State(int joint, double min_confidence) const {
   if (IsPlaced(manual, joint)) return PointState::kManual;
-  if (IsMark(manual, joint)) return PointState::kOccluded;
+  if (IsOccluded(manual, joint)) return PointState::kOccluded;
+  if (IsCleared(manual, joint)) return PointState::kCleared;
   if (has_detector && IsPlaced(detector, joint))
     return detector[joint * 3 + 2] >= min_confidence ? PointState::kDetected : PointState::kDetectedLow;
   return PointState::kMissing;
@@ -223,14 +244,11 @@ void AnnotationModel::Say(const std::string& text) {
 void AnnotationModel::GoToFrame(int index) {
   HR_CHECK(index >= 0 && index < static_cast<int>(frames_.size()), "frame {} of {}", index, frames_.size());
   if (index == current_) return;
-  if (current_ >= 0) {
-    const frame_id_t previous = state_.info.id;
-    if (state_.Editable(options_.annotator))
-      Enqueue([previous, who = options_.annotator](Catalog& c) { ReleaseClaim(c, previous, who); });
-  }
+  std::optional<frame_id_t> release;
+  if (current_ >= 0 && state_.Editable(options_.annotator)) release = state_.info.id;
   current_ = index;
   LoadFrame(index);
-  ClaimCurrent();
+  ClaimCurrent(release);
   if (images_) {
     // This frame's six views at once (decoded beside the window's own Get, which waits for one in flight);
     // the neighbours' a moment later, so that their decoding does not compete with drawing this frame.
@@ -343,11 +361,21 @@ void AnnotationModel::LoadFrame(int index) {
   state_ = std::move(s);
 }
 
-void AnnotationModel::ClaimCurrent() {
+void AnnotationModel::ClaimCurrent(std::optional<frame_id_t> release) {
   if (current_ < 0) return;
+  if (release && !pending_.empty()) {
+    // Edits of the frame left are still waiting: the release goes after them, in order.
+    Enqueue([frame = *release, who = options_.annotator](Catalog& c) { ReleaseClaim(c, frame, who); });
+    release.reset();
+  }
   try {
+    // The frame left and the frame entered in one transaction (one commit per frame switch).
+    auto tx = catalog_->Begin();
+    if (release) ReleaseClaim(*catalog_, *release, options_.annotator);
     state_.claim = ClaimFrame(*catalog_, state_.info.id, options_.annotator, options_.claim_ttl_s);
+    tx.Commit();
   } catch (const InputError& e) {
+    if (release) Enqueue([frame = *release, who = options_.annotator](Catalog& c) { ReleaseClaim(c, frame, who); });
     // A busy catalogue: keep the claim we had; the heartbeat tries again.
     Say(std::string("claim not renewed: ") + e.what());
   }
@@ -410,19 +438,20 @@ bool AnnotationModel::PlacePoint(int view, int joint, float x, float y) {
 bool AnnotationModel::DeletePoint(int view, int joint) {
   if (!Editable("delete")) return false;
   return PushPointChanges(
-      {{view, joint, Slot(state_.views[view].manual, joint), state_.status.detector_cleared ? kMark : kEmpty}},
+      {{view, joint, Slot(state_.views[view].manual, joint), state_.status.detector_cleared ? kClearedMark : kEmpty}},
       std::nullopt, "delete");
 }
 
 bool AnnotationModel::MarkOccluded(int view, int joint) {
   if (!Editable("occluded")) return false;
-  return PushPointChanges({{view, joint, Slot(state_.views[view].manual, joint), kMark}}, std::nullopt, "occluded");
+  return PushPointChanges({{view, joint, Slot(state_.views[view].manual, joint), kOccludedMark}}, std::nullopt,
+                          "occluded");
 }
 
 bool AnnotationModel::ClearCurrent(int joint) {
   if (!Editable("clear current")) return false;
   std::vector<PointChange> changes;
-  const auto empty = state_.status.detector_cleared ? kMark : kEmpty;
+  const auto empty = state_.status.detector_cleared ? kClearedMark : kEmpty;
   for (const ViewPoints& v : state_.views)
     if (IsPlaced(v.manual, joint)) changes.push_back({v.view, joint, Slot(v.manual, joint), empty});
   return PushPointChanges(std::move(changes), std::nullopt, "clear current");
@@ -430,24 +459,29 @@ bool AnnotationModel::ClearCurrent(int joint) {
 
 bool AnnotationModel::ClearAuto() {
   if (!Editable("clear auto")) return false;
-  // Every joint without a manual point gets the "absent" mark in every view the detector saw, so that
-  // handrig-triangulate, re-run later, ignores the detector here too.
+  // Every joint without a manual point or an occluded mark gets the "detector cleared" mark in every view
+  // the detector saw, so that handrig-triangulate, re-run later, ignores the detector here too; the mark
+  // differs from "occluded", so a reopened frame shows which joints the annotator saw occluded.
   std::vector<PointChange> changes;
   for (const ViewPoints& v : state_.views) {
     if (!v.has_detector) continue;
     for (int j = 0; j < kFrameJoints; ++j)
-      if (!IsPlaced(v.manual, j) && !IsMark(v.manual, j)) changes.push_back({v.view, j, Slot(v.manual, j), kMark});
+      if (!IsPlaced(v.manual, j) && !IsMark(v.manual, j))
+        changes.push_back({v.view, j, Slot(v.manual, j), kClearedMark});
   }
   return PushPointChanges(std::move(changes), std::array<bool, 2>{state_.status.detector_cleared, true}, "clear auto");
 }
 
 bool AnnotationModel::ClearAll() {
   if (!Editable("clear all")) return false;
+  // Points and occluded marks go; the detector-cleared marks stay while Clear Auto holds (undo it to bring
+  // the detector back), and take the place of what went.
   std::vector<PointChange> changes;
-  const auto empty = state_.status.detector_cleared ? kMark : kEmpty;
+  const bool cleared = state_.status.detector_cleared;
+  const auto empty = cleared ? kClearedMark : kEmpty;
   for (const ViewPoints& v : state_.views)
     for (int j = 0; j < kFrameJoints; ++j)
-      if (IsPlaced(v.manual, j) || (IsMark(v.manual, j) && !state_.status.detector_cleared))
+      if (IsPlaced(v.manual, j) || IsOccluded(v.manual, j) || (IsCleared(v.manual, j) && !cleared))
         changes.push_back({v.view, j, Slot(v.manual, j), empty});
   return PushPointChanges(std::move(changes), std::nullopt, "clear all");
 }
@@ -457,6 +491,28 @@ bool AnnotationModel::ChooseView(int slot, int view) {
   HR_CHECK(view >= 0 && view < static_cast<int>(cameras_.size()), "view {}", view);
   if (!Editable("choose view") || state_.slots[slot] == view) return false;
   undo_.push(new ViewChoiceCommand(this, state_.info.id, slot, state_.slots[slot], view));
+  return true;
+}
+
+bool AnnotationModel::Undo() { return UndoRedo(true); }
+bool AnnotationModel::Redo() { return UndoRedo(false); }
+
+bool AnnotationModel::UndoRedo(bool undo) {
+  const int at = undo ? undo_.index() - 1 : undo_.index();
+  if (at < 0 || at >= undo_.count()) return false;
+  const auto* command = dynamic_cast<const FrameCommand*>(undo_.command(at));
+  HR_CHECK(command != nullptr, "undo step {} is not an edit of a frame", at);
+  const int index = IndexOfFrame(command->frame());
+  HR_CHECK(index >= 0, "frame {} not in the sequence", command->frame().value);
+  // The edit's frame may have been claimed by someone else since (we left it, our claim went): go there
+  // (which claims it when free) and apply the step only if it is ours.
+  if (index != current_) GoToFrame(index);
+  const std::string what = (undo ? "undo " : "redo ") + command->text().toStdString();
+  if (!Editable(what.c_str())) return false;
+  if (undo)
+    undo_.undo();
+  else
+    undo_.redo();
   return true;
 }
 
@@ -747,7 +803,9 @@ std::vector<fs::path> AnnotationModel::Download(const fs::path& dir, const std::
                                   {"x", row.points[j * 3]},
                                   {"y", row.points[j * 3 + 1]}});
         else if (IsMark(row.points, j))
-          jf["points"].push_back({{"camera", camera_name[row.camera.value]}, {"joint", j}, {"absent", true}});
+          jf["points"].push_back({{"camera", camera_name[row.camera.value]},
+                                  {"joint", j},
+                                  {"mark", IsCleared(row.points, j) ? "detector_cleared" : "occluded"}});
       }
     jf["log"] = nlohmann::json::array();
     for (const auto& a : log)

@@ -44,15 +44,16 @@ struct AnnotationModelOptions {
   void Check() const;  // InputError naming the field
 };
 
-// What a joint is in one view, for the overlays and the joint list.
-enum class PointState { kMissing, kDetected, kDetectedLow, kManual, kOccluded };
+// What a joint is in one view, for the overlays and the joint list. kOccluded: the annotator marked it
+// occluded here; kCleared: Clear Auto took the detector's point away (no manual point).
+enum class PointState { kMissing, kDetected, kDetectedLow, kManual, kOccluded, kCleared };
 
 // A frame's 2D state of one camera.
 struct ViewPoints {
   int view = 0;  // camera index of the session
   bool has_detector = false;
   Keypoints2d detector;  // NaN where absent
-  Keypoints2d manual;    // NaN where absent; (NaN, NaN, 0) = marked absent in this view
+  Keypoints2d manual;    // NaN where absent; (NaN, NaN, kMarkOccluded or kMarkDetectorCleared): marks
   PointState State(int joint, double min_confidence) const;
   // The point that counts for the joint in this view (manual over trusted detector), if any.
   std::optional<std::array<float, 2>> Point(int joint, double min_confidence) const;
@@ -125,6 +126,10 @@ class AnnotationModel : public QObject {
   bool ClearAuto();                                        // the detector's points of this frame stop counting
   bool ClearAll();                                         // every manual point and mark of this frame
   bool ChooseView(int slot, int view);                     // view picker (slot 0..5)
+  // Undo / redo the last edit (of any frame of the session: it goes to that frame first). Refused, with a
+  // message naming who, when another annotator holds that frame now; the stack then stays where it is.
+  bool Undo();
+  bool Redo();
 
   // Actions.
   bool Triangulate();  // joints again from manual points + trusted detections (not stored until Save/Submit)
@@ -164,8 +169,9 @@ class AnnotationModel : public QObject {
   struct PendingWrite;
   int IndexOfFrame(frame_id_t frame) const;
   void LoadFrame(int index);
-  void ClaimCurrent();
+  void ClaimCurrent(std::optional<frame_id_t> release = std::nullopt);  // and release the frame left
   bool Editable(const char* what);
+  bool UndoRedo(bool undo);
   void Enqueue(std::function<void(Catalog&)> write);
   void Say(const std::string& text);
   std::vector<FrameImage> ViewsOfSlots(int index) const;

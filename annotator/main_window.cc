@@ -26,21 +26,6 @@
 
 namespace handrig {
 
-namespace {
-
-// Wraps the decoded image without copying it: the QImage keeps a reference to the cv::Mat's buffer (shared
-// with the image cache, never written to).
-QImage ToQImage(const cv::Mat& m) {
-  if (m.empty() || (m.type() != CV_8UC1 && m.type() != CV_8UC3)) return QImage();
-  auto* keep = new cv::Mat(m);
-  return QImage(
-      keep->data, keep->cols, keep->rows, static_cast<qsizetype>(keep->step),
-      m.type() == CV_8UC1 ? QImage::Format_Grayscale8 : QImage::Format_BGR888,
-      [](void* p) { delete static_cast<cv::Mat*>(p); }, keep);
-}
-
-}  // namespace
-
 MainWindow::MainWindow(AnnotationModel* model, QWidget* parent) : QMainWindow(parent), model_(model) {
   BuildUi();
   connect(model_, &AnnotationModel::frameChanged, this, [this] {
@@ -195,8 +180,8 @@ void MainWindow::BuildUi() {
              [this] { model_->ClearAuto(); });
   add_button("Clear All", "Remove every manual point and mark of this frame", 2, 0, [this] { model_->ClearAll(); });
   add_button("Clear cache", "Drop the decoded images", 2, 1, [this] { model_->ClearImageCache(); });
-  add_button("Undo", "Undo the last edit (Ctrl+Z)", 3, 0, [this] { model_->undo_stack()->undo(); });
-  add_button("Redo", "Redo (Ctrl+Shift+Z)", 3, 1, [this] { model_->undo_stack()->redo(); });
+  add_button("Undo", "Undo the last edit (Ctrl+Z)", 3, 0, [this] { model_->Undo(); });
+  add_button("Redo", "Redo (Ctrl+Shift+Z)", 3, 1, [this] { model_->Redo(); });
   add_button("Save", "Store the frame's joints as annotated; it stays in progress (Ctrl+S)", 4, 0,
              [this] { model_->Save(); });
   add_button("Submit", "Store the joints, mark the frame submitted and clear needs-review (Ctrl+Return)", 4, 1,
@@ -247,8 +232,8 @@ void MainWindow::BuildUi() {
   AddShortcut("Same joint, other hand", QKeySequence(Qt::Key_H),
               [this] { SelectJoint(OtherHandJoint(selected_joint_)); });
   AddShortcut("Next view", QKeySequence(Qt::Key_V), [this] { ActivateSlot((active_slot_ + 1) % kAnnotatorViews); });
-  AddShortcut("Undo", QKeySequence::Undo, [this] { model_->undo_stack()->undo(); });
-  AddShortcut("Redo", QKeySequence(Qt::CTRL | Qt::SHIFT | Qt::Key_Z), [this] { model_->undo_stack()->redo(); });
+  AddShortcut("Undo", QKeySequence::Undo, [this] { model_->Undo(); });
+  AddShortcut("Redo", QKeySequence(Qt::CTRL | Qt::SHIFT | Qt::Key_Z), [this] { model_->Redo(); });
   AddShortcut("Triangulation", QKeySequence(Qt::Key_T), [this] { model_->Triangulate(); });
   AddShortcut("Check Label", QKeySequence(Qt::Key_C), [this] { RunCheckLabel(); });
   AddShortcut("Mark selected joint occluded in the active view", QKeySequence(Qt::Key_O), [this] {
@@ -325,15 +310,16 @@ void MainWindow::RefreshViews() {
     pickers_[s]->setCurrentIndex(view);
     pickers_[s]->blockSignals(false);
     if (view < 0) {
-      views_[s]->SetView(-1, QImage(), "no camera");
+      FrameImageResult none;
+      none.problem = "no camera";
+      views_[s]->SetView(-1, none);
       continue;
     }
     if (views_[s]->view() != view || f.info.index != views_[s]->property("frame").toLongLong() ||
         views_[s]->property("frame_id").toLongLong() != f.info.id.value) {
-      const FrameImageResult r = model_->Image(view);
       views_[s]->setProperty("frame", QVariant::fromValue<qlonglong>(f.info.index));
       views_[s]->setProperty("frame_id", QVariant::fromValue<qlonglong>(f.info.id.value));
-      views_[s]->SetView(view, ToQImage(r.image), r.problem);
+      views_[s]->SetView(view, model_->Image(view));
     } else {
       views_[s]->UpdateOverlays();
     }
@@ -346,12 +332,13 @@ void MainWindow::RefreshJoints() {
   const int active_view = f.slots[active_slot_];
   const double min_conf = model_->min_confidence();
   for (int j = 0; j < kFrameJoints; ++j) {
-    int manual = 0, detected = 0, occluded = 0;
+    int manual = 0, detected = 0, occluded = 0, cleared = 0;
     for (const ViewPoints& v : f.views) {
       const PointState s = v.State(j, min_conf);
       manual += s == PointState::kManual;
       detected += s == PointState::kDetected;
       occluded += s == PointState::kOccluded;
+      cleared += s == PointState::kCleared;
     }
     QString state;
     const bool triangulated = f.joints3d && std::isfinite(f.joints3d->joints[j * 5]);
@@ -365,18 +352,23 @@ void MainWindow::RefreshJoints() {
       state = "detected";
     else if (occluded > 0)
       state = "occluded";
+    else if (cleared > 0)
+      state = "cleared (Clear Auto)";
     else
       state = "missing";
     if (triangulated && (f.joints3d->flags[j] & kJointNeedsReview)) state += " ⚠";
     QTreeWidgetItem* item = joint_items_[j];
-    item->setText(1, state);
-    item->setText(2, triangulated ? QString::number(f.joints3d->joints[j * 5 + 3], 'f', 1) : QString("–"));
-    item->setText(3, QString("%1m %2d").arg(manual).arg(detected));
+    const QString error = triangulated ? QString::number(f.joints3d->joints[j * 5 + 3], 'f', 1) : QString("–");
+    const QString views = QString("%1m %2d").arg(manual).arg(detected);
+    if (item->text(1) != state) item->setText(1, state);
+    if (item->text(2) != error) item->setText(2, error);
+    if (item->text(3) != views) item->setText(3, views);
     QColor c = state.startsWith("missing")    ? QColor(170, 60, 60)
                : state.startsWith("manual")   ? QColor(30, 120, 30)
                : state.startsWith("occluded") ? QColor(120, 100, 40)
+               : state.startsWith("cleared")  ? QColor(110, 110, 140)
                                               : QColor(40, 40, 40);
-    item->setForeground(1, c);
+    if (item->foreground(1).color() != c) item->setForeground(1, c);
   }
 }
 
@@ -414,19 +406,23 @@ void MainWindow::RefreshFrames() {
       text = "needs review";
     else
       text = "ok";
-    item->setText(0, QString::number(frames[i].index));
-    item->setText(1, text);
-    item->setText(2, by);
+    // Only what changed is set: every frame switch refreshes the list, and each change of an item makes the
+    // tree do work (a long take has thousands of rows).
+    const QString index = QString::number(frames[i].index);
+    if (item->text(0) != index) item->setText(0, index);
+    if (item->text(1) != text) item->setText(1, text);
+    if (item->text(2) != by) item->setText(2, by);
     const QColor colour = state == AnnotationState::kSubmitted ? QColor(30, 130, 30)
                           : text.startsWith("in progress")     ? QColor(170, 110, 0)
                           : frames[i].needs_review             ? QColor(190, 40, 40)
                                                                : QColor(90, 90, 90);
-    item->setForeground(1, colour);
+    if (item->foreground(1).color() != colour) item->setForeground(1, colour);
     bool shown = true;
     if (filter == 0) shown = frames[i].needs_review && state != AnnotationState::kSubmitted;
     if (filter == 1) shown = text.startsWith("in progress");
     if (filter == 2) shown = state == AnnotationState::kSubmitted;
-    item->setHidden(!shown && static_cast<int>(i) != model_->current());
+    const bool hidden = !shown && static_cast<int>(i) != model_->current();
+    if (item->isHidden() != hidden) item->setHidden(hidden);
   }
   if (model_->current() >= 0 && model_->current() < frames_->topLevelItemCount())
     frames_->setCurrentItem(frames_->topLevelItem(model_->current()));

@@ -27,11 +27,14 @@ ViewWidget::ViewWidget(AnnotationModel* model, int slot, QWidget* parent)
   setAttribute(Qt::WA_OpaquePaintEvent);
 }
 
-void ViewWidget::SetView(int view, const QImage& image, const std::string& problem) {
+void ViewWidget::SetView(int view, const FrameImageResult& image) {
   const QSize old = ImageSize();
   view_ = view;
-  image_ = image;
-  problem_ = problem;
+  const bool usable = image.image.type() == CV_8UC1 || image.image.type() == CV_8UC3;
+  image_ = usable ? image.image : cv::Mat();
+  reduced_ = usable ? image.reduced : std::vector<cv::Mat>();
+  ++image_serial_;
+  problem_ = image.problem.empty() && !usable && !image.image.empty() ? "unsupported image type" : image.problem;
   const bool first = !fitted_once_ || ImageSize() != old;
   UpdateOverlays();
   if (first) {
@@ -51,7 +54,7 @@ void ViewWidget::SetActive(bool active) {
 }
 
 QSize ViewWidget::ImageSize() const {
-  if (!image_.isNull()) return image_.size();
+  if (!image_.empty()) return QSize(image_.cols, image_.rows);
   if (view_ >= 0) {
     const CameraInfo& c = model_->cameras()[view_];
     return QSize(c.width, c.height);
@@ -117,11 +120,13 @@ void ViewWidget::UpdateOverlays() {
   const ViewPoints& v = f.views[view_];
   const double min_conf = model_->min_confidence();
   for (int j = 0; j < kFrameJoints; ++j) {
-    if (v.has_detector && Finite(v.detector[j * 3]) && Finite(v.detector[j * 3 + 1])) {
-      const QPointF p(v.detector[j * 3], v.detector[j * 3 + 1]);
-      (v.detector[j * 3 + 2] >= min_conf ? detected_ : detected_low_).push_back({j, p});
-    }
     const PointState s = v.State(j, min_conf);
+    if (v.has_detector && Finite(v.detector[j * 3]) && Finite(v.detector[j * 3 + 1])) {
+      // Dimmed when it does not count: below the confidence filter, or an occluded or Clear Auto mark.
+      const QPointF p(v.detector[j * 3], v.detector[j * 3 + 1]);
+      const bool marked = s == PointState::kOccluded || s == PointState::kCleared;
+      (v.detector[j * 3 + 2] >= min_conf && !marked ? detected_ : detected_low_).push_back({j, p});
+    }
     if (s == PointState::kManual) manual_.push_back({j, QPointF(v.manual[j * 3], v.manual[j * 3 + 1])});
     if (s == PointState::kOccluded) occluded_.push_back(j);
   }
@@ -186,28 +191,13 @@ void ViewWidget::paintEvent(QPaintEvent*) {
   p.fillRect(rect(), QColor(24, 26, 30));
   const QSize size = ImageSize();
   const QRectF image_rect(ToWidget(-0.5, -0.5), ToWidget(size.width() - 0.5, size.height() - 0.5));
-  if (!image_.isNull()) {
-    if (scale_ <= 1.0) {
-      // Downscaled once per zoom level: a drag repaints with a blit, not a 2-8 MP smooth scale.
-      const QSize target(std::max(1, int(std::lround(size.width() * scale_))),
-                         std::max(1, int(std::lround(size.height() * scale_))));
-      if (scaled_.size() != target || scaled_key_ != image_.cacheKey()) {
-        // OpenCV's area resampling: a 4-8 MP image in a few ms, where QImage::scaled takes ~100 ms.
-        const bool gray = image_.format() == QImage::Format_Grayscale8;
-        const cv::Mat src(image_.height(), image_.width(), gray ? CV_8UC1 : CV_8UC3,
-                          const_cast<uchar*>(image_.constBits()), static_cast<size_t>(image_.bytesPerLine()));
-        // Area averaging by a whole factor (OpenCV's fast path), then bilinear to the exact size: the generic
-        // non-integer INTER_AREA took most of a frame switch.
-        cv::Mat dst, reduced = src;
-        const int k = static_cast<int>(std::floor(1.0 / std::max(scale_, 1e-3)));
-        if (k >= 2) cv::resize(src, reduced, cv::Size(src.cols / k, src.rows / k), 0, 0, cv::INTER_AREA);
-        cv::resize(reduced, dst, cv::Size(target.width(), target.height()), 0, 0, cv::INTER_LINEAR);
-        scaled_ = QImage(dst.data, dst.cols, dst.rows, static_cast<int>(dst.step), image_.format()).copy();
-        scaled_key_ = image_.cacheKey();
-      }
-      p.drawImage(image_rect.topLeft(), scaled_);
-    } else {
-      p.drawImage(image_rect, image_);  // magnified: nearest pixels, clipped to the widget
+  if (!image_.empty()) {
+    PrepareShown();
+    if (!shown_.isNull()) {
+      if (shown_rect_.size() == QSizeF(shown_.size()))
+        p.drawImage(shown_rect_.topLeft(), shown_);
+      else
+        p.drawImage(shown_rect_, shown_);  // magnified: nearest pixels
     }
   } else {
     p.fillRect(image_rect, QColor(48, 40, 40));
@@ -318,6 +308,52 @@ void ViewWidget::paintEvent(QPaintEvent*) {
   p.setPen(QPen(active_ ? QColor(255, 60, 200) : QColor(70, 74, 82), active_ ? 2 : 1));
   p.setBrush(Qt::NoBrush);
   p.drawRect(rect().adjusted(0, 0, -1, -1));
+}
+
+void ViewWidget::PrepareShown() {
+  const auto key = std::make_tuple(image_serial_, scale_, offset_.x(), offset_.y(), width(), height());
+  if (key == shown_key_) return;
+  shown_key_ = key;
+  shown_ = QImage();
+  if (image_.empty() || !(scale_ > 0)) return;
+  // The visible part in image edge coordinates (pixel i covers [i, i + 1)).
+  const double ex0 = std::max(0.0, -offset_.x() / scale_), ey0 = std::max(0.0, -offset_.y() / scale_);
+  const double ex1 = std::min<double>(image_.cols, (width() - offset_.x()) / scale_);
+  const double ey1 = std::min<double>(image_.rows, (height() - offset_.y()) / scale_);
+  if (ex1 <= ex0 || ey1 <= ey0) return;
+  // The coarsest reduced copy whose pixels are still no larger than a widget pixel: scaling it touches
+  // about as many pixels as the view shows, whatever the footage's resolution.
+  size_t level = 0;
+  double factor = 1;
+  while (level < reduced_.size() && 2 * factor * scale_ <= 1.0) ++level, factor *= 2;
+  const cv::Mat& src = level == 0 ? image_ : reduced_[level - 1];
+  const int x0 = std::clamp(static_cast<int>(std::floor(ex0 / factor)), 0, src.cols - 1);
+  const int y0 = std::clamp(static_cast<int>(std::floor(ey0 / factor)), 0, src.rows - 1);
+  const int x1 = std::clamp(static_cast<int>(std::ceil(ex1 / factor)), x0 + 1, src.cols);
+  const int y1 = std::clamp(static_cast<int>(std::ceil(ey1 / factor)), y0 + 1, src.rows);
+  cv::Mat roi = src(cv::Rect(x0, y0, x1 - x0, y1 - y0));
+  const double s = scale_ * factor;  // widget pixels per source pixel
+  const QPointF top_left(x0 * s + offset_.x(), y0 * s + offset_.y());
+  cv::Mat out = roi;
+  if (s < 1) {
+    // Smaller than the source: to the exact size on screen, by area averaging over a whole factor (OpenCV's
+    // fast path; only when no reduced copy is small enough) and then bilinear.
+    const int k = static_cast<int>(std::floor(1 / s));
+    if (k >= 2 && roi.cols >= k && roi.rows >= k) {
+      roi = roi(cv::Rect(0, 0, roi.cols / k * k, roi.rows / k * k));
+      cv::resize(roi, out, cv::Size(roi.cols / k, roi.rows / k), 0, 0, cv::INTER_AREA);
+    }
+    const cv::Size size(std::max(1, static_cast<int>(std::lround(roi.cols * s))),
+                        std::max(1, static_cast<int>(std::lround(roi.rows * s))));
+    if (out.size() != size) cv::resize(cv::Mat(out), out, size, 0, 0, cv::INTER_LINEAR);
+    shown_rect_ = QRectF(top_left, QSizeF(size.width, size.height));
+  } else {
+    shown_rect_ = QRectF(top_left, QSizeF(roi.cols * s, roi.rows * s));
+  }
+  // RGB32 (B, G, R, 255 in memory): what the backing store holds, so drawing is a plain copy.
+  cv::cvtColor(out, shown_pixels_, out.channels() == 1 ? cv::COLOR_GRAY2BGRA : cv::COLOR_BGR2BGRA);
+  shown_ = QImage(shown_pixels_.data, shown_pixels_.cols, shown_pixels_.rows,
+                  static_cast<qsizetype>(shown_pixels_.step), QImage::Format_RGB32);
 }
 
 void ViewWidget::mousePressEvent(QMouseEvent* e) {

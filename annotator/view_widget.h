@@ -6,11 +6,14 @@
 #include <QImage>
 #include <QWidget>
 #include <array>
+#include <opencv2/core.hpp>
 #include <optional>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "annotator/annotation_model.h"
+#include "capture/frame_images.h"
 
 namespace handrig {
 
@@ -22,8 +25,8 @@ class ViewWidget : public QWidget {
 
   int slot() const { return slot_; }
   int view() const { return view_; }  // camera index shown, -1 none
-  // Sets what the slot shows: the camera, its image (empty: `problem` is drawn instead) and the selection.
-  void SetView(int view, const QImage& image, const std::string& problem);
+  // Sets what the slot shows: the camera and its image (no image: its `problem` is drawn instead).
+  void SetView(int view, const FrameImageResult& image);
   void SetSelectedJoint(int joint);
   void SetActive(bool active);
   // Recomputes the overlays from the model (after a frame change, an edit or a triangulation).
@@ -59,13 +62,20 @@ class ViewWidget : public QWidget {
   };
   void FitRect(const QRectF& image_rect);
   QSize ImageSize() const;
+  void PrepareShown();
 
   AnnotationModel* model_;
   int slot_;
   int view_ = -1;
-  QImage image_;
-  QImage scaled_;  // image_ at the current zoom when it is <= 1
-  qint64 scaled_key_ = 0;
+  cv::Mat image_;                 // the footage image, full resolution (CV_8UC1 or CV_8UC3)
+  std::vector<cv::Mat> reduced_;  // image_ reduced by 2, 4, ... (made by the store's decoding thread)
+  int64_t image_serial_ = 0;      // counts SetView calls
+  // What paint draws: the visible part of the image at the current zoom, as RGB32, rebuilt only when the
+  // image, zoom, pan or widget size changed (a drag or a selection repaints with one blit).
+  cv::Mat shown_pixels_;
+  QImage shown_;  // wraps shown_pixels_
+  QRectF shown_rect_;
+  std::tuple<int64_t, double, double, double, int, int> shown_key_{-1, 0, 0, 0, 0, 0};
   std::string problem_;
   int selected_ = 0;
   bool active_ = false;

@@ -3,12 +3,14 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <chrono>
 #include <condition_variable>
 #include <deque>
 #include <exception>
 #include <list>
 #include <map>
 #include <mutex>
+#include <opencv2/imgproc.hpp>
 #include <thread>
 #include <unordered_map>
 #include <utility>
@@ -25,6 +27,9 @@ void FrameImageStoreOptions::Check() const {
   if (cache_bytes < 0) ThrowInput("cache_bytes: {} must be >= 0", cache_bytes);
   if (prefetch_threads < 0 || prefetch_threads > 64)
     ThrowInput("prefetch_threads: {} must be within 0..64", prefetch_threads);
+  if (decode_threads < 0 || decode_threads > 64)
+    ThrowInput("decode_threads: {} must be within 0..64 (0: one per core)", decode_threads);
+  if (reduced_min_px < 0) ThrowInput("reduced_min_px: {} must be >= 0", reduced_min_px);
 }
 
 namespace {
@@ -35,6 +40,24 @@ using Key = std::pair<int64_t, int64_t>;  // recording id, position
 int64_t BytesOf(const cv::Mat& image) { return static_cast<int64_t>(image.total() * image.elemSize()); }
 
 }  // namespace
+
+// Each level halves the one before by OpenCV's area average by exactly 2 (its fast path: the sizes are
+// cropped to even first).
+std::vector<cv::Mat> ReducedCopies(const cv::Mat& image, int min_px) {
+  std::vector<cv::Mat> out;
+  if (min_px <= 0) return out;
+  cv::Mat from = image;
+  while (std::min(from.cols, from.rows) / 2 >= min_px) {
+    const cv::Mat even = from(cv::Rect(0, 0, from.cols / 2 * 2, from.rows / 2 * 2));
+    cv::Mat half;
+    cv::resize(even, half, cv::Size(even.cols / 2, even.rows / 2), 0, 0, cv::INTER_AREA);
+    out.push_back(half);
+    from = half;
+  }
+  return out;
+}
+
+namespace {}  // namespace
 
 struct FrameImageStore::Impl {
   fs::path root;
@@ -63,8 +86,11 @@ struct FrameImageStore::Impl {
   mutable std::mutex mutex;  // guards everything below
   std::condition_variable decoded_cv;
   std::condition_variable work_cv;
+  mutable std::condition_variable idle_cv;  // the queue ran empty with nothing in flight
   struct Entry {
     cv::Mat image;
+    std::vector<cv::Mat> reduced;
+    int64_t bytes = 0;
     std::list<Key>::iterator lru;
   };
   std::map<Key, Entry> cache;
@@ -110,7 +136,7 @@ struct FrameImageStore::Impl {
           if (ch != raw_channels.end()) channels = ch->second;
         }
       }
-      file->reader = std::make_unique<VideoReader>(path, width, height, channels);
+      file->reader = std::make_unique<VideoReader>(path, width, height, channels, options.decode_threads);
       file->frames = file->reader->frame_count();
     } catch (const std::exception& e) {
       file->reader.reset();
@@ -150,18 +176,23 @@ struct FrameImageStore::Impl {
   }
 
   // Stores a decoded image and evicts the least recently used ones over the budget (store lock held).
-  void Insert(const Key& key, const cv::Mat& image) {
-    const int64_t bytes = BytesOf(image);
+  void Insert(const Key& key, const FrameImageResult& r) {
+    int64_t bytes = BytesOf(r.image);
+    for (const cv::Mat& m : r.reduced) bytes += BytesOf(m);
     if (bytes > options.cache_bytes || cache.count(key)) return;
     lru.push_front(key);
-    cache.emplace(key, Entry{image, lru.begin()});
+    cache.emplace(key, Entry{r.image, r.reduced, bytes, lru.begin()});
     cached_bytes += bytes;
     while (cached_bytes > options.cache_bytes && !lru.empty()) {
       const auto it = cache.find(lru.back());
-      cached_bytes -= BytesOf(it->second.image);
+      cached_bytes -= it->second.bytes;
       cache.erase(it);
       lru.pop_back();
     }
+  }
+
+  void NotifyIfIdle() {
+    if (queue.empty() && in_flight.empty()) idle_cv.notify_all();
   }
 
   // Runs a decode registered in `in_flight` and hands its result to whoever waits (store lock released
@@ -170,17 +201,21 @@ struct FrameImageStore::Impl {
                        const std::shared_ptr<Pending>& pending) {
     lock->unlock();
     FrameImageResult result = Decode(rec, key.second);
+    // The reduced copies are made here, on the decoding thread (a prefetch thread, or the caller of Get),
+    // so that whoever draws the image never scales all its pixels.
+    if (!result.image.empty()) result.reduced = ReducedCopies(result.image, options.reduced_min_px);
     lock->lock();
     if (result.image.empty()) {
       ++counters.failed;
     } else {
       ++counters.decoded;
-      Insert(key, result.image);
+      Insert(key, result);
     }
     pending->result = result;
     pending->done = true;
     in_flight.erase(key);
     decoded_cv.notify_all();
+    NotifyIfIdle();
     return result;
   }
 
@@ -197,6 +232,7 @@ struct FrameImageStore::Impl {
       Run(lock, key, rec->second, pending);
       return true;
     }
+    NotifyIfIdle();
     return false;
   }
 
@@ -265,6 +301,7 @@ FrameImageResult FrameImageStore::Get(const FrameImage& view) {
     d.lru.splice(d.lru.begin(), d.lru, it->second.lru);
     ++d.counters.hits;
     result.image = it->second.image;
+    result.reduced = it->second.reduced;
     result.from_cache = true;
     return result;
   }
@@ -291,6 +328,7 @@ void FrameImageStore::Prefetch(std::vector<FrameImage> views) {
   {
     std::lock_guard lock(d.mutex);
     d.queue.clear();
+    d.NotifyIfIdle();
     if (d.workers.empty()) return;
     for (const auto& v : views) {
       if (!v.recording || !v.position || !d.recordings.count(v.recording->value)) continue;
@@ -314,7 +352,15 @@ FrameImageStats FrameImageStore::stats() const {
   FrameImageStats s = impl_->counters;
   s.cached_images = static_cast<int64_t>(impl_->cache.size());
   s.cached_bytes = impl_->cached_bytes;
+  s.queued = static_cast<int64_t>(impl_->queue.size());
+  s.in_flight = static_cast<int64_t>(impl_->in_flight.size());
   return s;
+}
+
+bool FrameImageStore::WaitIdle(int timeout_ms) const {
+  std::unique_lock lock(impl_->mutex);
+  return impl_->idle_cv.wait_for(lock, std::chrono::milliseconds(timeout_ms),
+                                 [&] { return impl_->queue.empty() && impl_->in_flight.empty(); });
 }
 
 }  // namespace handrig

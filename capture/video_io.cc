@@ -324,6 +324,7 @@ const fs::path& VideoWriter::path() const { return impl_->path; }
 struct VideoReader::Impl {
   fs::path path;
   int width = 0, height = 0, channels = 1;
+  int decode_threads = 1;
   // raw
   std::ifstream raw;
   // libav
@@ -368,7 +369,10 @@ struct VideoReader::Impl {
     codec = avcodec_alloc_context3(decoder);
     if (!codec) ThrowBug("out of memory allocating a decoder");
     avcodec_parameters_to_context(codec, stream->codecpar);
-    codec->thread_count = 1;
+    // Slice threads decode one frame's slices at once (a jump decodes one frame per view: frame threads,
+    // which pipeline consecutive frames, would only add latency there).
+    codec->thread_type = FF_THREAD_SLICE;
+    codec->thread_count = decoder->id == AV_CODEC_ID_FFV1 ? decode_threads : 1;
     if (decoder->id != AV_CODEC_ID_FFV1) ffv1_crcs = 0;
     rc = avcodec_open2(codec, decoder, nullptr);
     if (rc < 0) ThrowInput("{}: cannot open the decoder: {}", path.string(), AvError(rc));
@@ -620,9 +624,12 @@ struct VideoReader::Impl {
   }
 };
 
-VideoReader::VideoReader(const fs::path& path, int raw_width, int raw_height, int raw_channels)
+VideoReader::VideoReader(const fs::path& path, int raw_width, int raw_height, int raw_channels, int decode_threads)
     : impl_(std::make_unique<Impl>()) {
   impl_->path = path;
+  if (decode_threads < 0 || decode_threads > 64)
+    ThrowInput("{}: decode_threads {} must be within 0..64 (0: one per core)", path.string(), decode_threads);
+  impl_->decode_threads = decode_threads;
   if (!fs::exists(path)) ThrowInput("{}: no such video file", path.string());
   if (path.extension() == ".raw") {
     if (raw_width <= 0 || raw_height <= 0 || (raw_channels != 1 && raw_channels != 3))

@@ -49,10 +49,12 @@ class VideoWriter {
 };
 
 // Reads frames back in order or by position (FFV1/MJPEG .mkv through libav; .raw with the size given).
-// Not thread-safe: one reader per thread (or a lock around it).
+// Not thread-safe: one reader per thread (or a lock around it). `decode_threads`: threads that decode the
+// slices of one frame (FFV1 level 3 cuts a frame into slices; 0: one per core; MJPEG and raw ignore it).
 class VideoReader {
  public:
-  explicit VideoReader(const std::filesystem::path& path, int raw_width = 0, int raw_height = 0, int raw_channels = 1);
+  explicit VideoReader(const std::filesystem::path& path, int raw_width = 0, int raw_height = 0, int raw_channels = 1,
+                       int decode_threads = 1);
   ~VideoReader();
   VideoReader(const VideoReader&) = delete;
   VideoReader& operator=(const VideoReader&) = delete;

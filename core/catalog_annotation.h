@@ -11,6 +11,11 @@
 
 namespace handrig {
 
+// A manual keypoints2d slot without a point (x, y NaN) and with a number as its confidence is an
+// annotator's mark: the detector's point of that joint in that view is not used. The number says why.
+inline constexpr float kMarkOccluded = 0.0f;          // the joint is occluded in this view
+inline constexpr float kMarkDetectorCleared = -1.0f;  // Clear Auto: the frame's detector points are not used
+
 // Seconds since the Unix epoch (claims expire on this clock).
 double UnixNow();
 

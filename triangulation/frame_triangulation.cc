@@ -124,8 +124,8 @@ void PrepareView(const Rig& rig, const ViewKeypoints& vk, bool use_manual, ViewD
       c = std::isfinite((*vk.manual)[j * 3 + 2]) ? (*vk.manual)[j * 3 + 2] : 1.0f;
       d.manual[j] = true;
       d.any_manual = true;
-    } else if (use_manual && vk.manual && (*vk.manual)[j * 3 + 2] == 0.0f) {
-      // An annotator's mark without a point (occluded in this view, or the frame's detector cleared):
+    } else if (use_manual && vk.manual && !std::isnan((*vk.manual)[j * 3 + 2])) {
+      // An annotator's mark without a point (0: occluded in this view, -1: the frame's detector cleared):
       // the detector's point must not count either (docs/catalogue.md).
       x = y = kNaN;
     }

@@ -25,7 +25,8 @@ struct FrameTriangulationOptions {
   int review_min_views = 3;      // a measured joint with fewer inlier views needs review
   double review_error_px = 5.0;  // ... or with a larger RMS reprojection error
   bool use_manual = true;        // manual 2D points override the detector's where present; a manual
-                                 // (NaN, NaN, 0) marks the joint absent in that view (detector ignored)
+                                 // (NaN, NaN, c) with c a number marks the joint absent in that view
+                                 // (detector ignored): c = 0 occluded, -1 detector cleared
   int ranked_views = 6;          // views ranked for the annotator
   uint64_t seed = 1;
   void Check() const;

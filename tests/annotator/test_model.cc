@@ -121,24 +121,76 @@ TEST_CASE("undo and redo cover every edit, also across frames, and are written t
   REQUIRE(m.PlacePoint(v, 30, 200, 100));
   const frame_id_t f2 = m.frame().info.id;
   CHECK(m.undo_stack()->count() == 3);
-  m.undo_stack()->undo();  // frame 2's point
+  REQUIRE(m.Undo());  // frame 2's point
   CHECK(catalog.Keypoints2dOfFrame(f2, KeypointSource::kManual).empty());
-  m.undo_stack()->undo();  // the move on frame 0: the model goes back to frame 0 to show it
+  REQUIRE(m.Undo());  // the move on frame 0: the model goes back to frame 0 to show it
   CHECK(m.current() == 0);
   auto rows = catalog.Keypoints2dOfFrame(f0, KeypointSource::kManual);
   REQUIRE(rows.size() == 1);
   CHECK(rows[0].points[9] == 50);
   CHECK(m.frame().views[v].manual[9] == 50);
-  m.undo_stack()->redo();
+  REQUIRE(m.Redo());
   rows = catalog.Keypoints2dOfFrame(f0, KeypointSource::kManual);
   CHECK(rows[0].points[9] == 55);
-  m.undo_stack()->redo();
+  REQUIRE(m.Redo());
   CHECK(m.current() == 2);
   CHECK(catalog.Keypoints2dOfFrame(f2, KeypointSource::kManual).size() == 1);
   const auto log = catalog.AnnotationsOfFrame(f0);
   REQUIRE(log.size() == 4);
   CHECK(log[2].action == "undo move");
   CHECK(log[3].action == "move");
+  CHECK_FALSE(m.Redo());  // nothing left to redo
+}
+
+TEST_CASE("undo and redo on a frame another annotator has claimed since are refused, naming them",
+          "[annotator][model][claims]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog a_cat(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  Catalog b_cat(dir / "c.db", OpenMode::kReadWrite);
+  AnnotationModel alice(&a_cat, Options("alice"));
+  AnnotationModel bob(&b_cat, Options("bob"));
+  alice.GoToFrame(1);
+  const frame_id_t f1 = alice.frame().info.id;
+  const int v = alice.frame().slots[0];
+  REQUIRE(alice.PlacePoint(v, 4, 70, 50));
+  alice.GoToFrame(3);  // her claim on frame 1 goes
+  bob.GoToFrame(1);    // and Bob takes it
+  REQUIRE(bob.frame().Editable("bob"));
+  auto manual = [&] { return b_cat.Keypoints2dOfFrame(f1, KeypointSource::kManual); };
+  REQUIRE(manual().size() == 1);
+
+  // Alice's undo would change Bob's frame under him: refused, the stack and the catalogue as they were.
+  CHECK_FALSE(alice.Undo());
+  CHECK(alice.last_message().find("undo place: frame " + std::to_string(alice.frames()[1].index) +
+                                  " is in progress by bob") != std::string::npos);
+  CHECK(alice.current() == 1);  // she is shown the frame, read only
+  CHECK_FALSE(alice.frame().Editable("alice"));
+  CHECK(alice.undo_stack()->index() == 1);
+  REQUIRE(manual().size() == 1);
+  CHECK(manual()[0].points[4 * 3] == 70);
+  CHECK(a_cat.AnnotationsOfFrame(f1).size() == 1);  // no "undo place" logged
+
+  // Bob leaves: the undo goes through (Alice claims the frame again).
+  bob.GoToFrame(4);
+  REQUIRE(alice.Undo());
+  CHECK(alice.frame().Editable("alice"));
+  CHECK(manual().empty());
+  CHECK(alice.undo_stack()->index() == 0);
+
+  // The same for redo.
+  alice.GoToFrame(3);
+  bob.GoToFrame(1);
+  CHECK_FALSE(alice.Redo());
+  CHECK(alice.last_message().find("redo place") != std::string::npos);
+  CHECK(alice.last_message().find("in progress by bob") != std::string::npos);
+  CHECK(manual().empty());
+  CHECK(alice.undo_stack()->index() == 0);
+  bob.GoToFrame(4);
+  REQUIRE(alice.Redo());
+  REQUIRE(manual().size() == 1);
+  CHECK(manual()[0].points[4 * 3] == 70);
+  CHECK(a_cat.AnnotationsOfFrame(f1).size() == 3);  // place, undo place, place
 }
 
 TEST_CASE("the six views shown are the six best-ranked; the view picker swaps one and it is remembered",
@@ -295,12 +347,17 @@ TEST_CASE("Check Label flags a joint moved 3 cm off and a left/right mix-up", "[
   }));
 }
 
-TEST_CASE("Clear current, Clear Auto and Clear All; handrig-triangulate honours what Clear Auto left",
-          "[annotator][model][clear]") {
+TEST_CASE(
+    "Clear current, Clear Auto and Clear All; occluded and cleared stay apart in the catalogue; handrig-triangulate "
+    "honours both",
+    "[annotator][model][clear]") {
   test::EnsureQtApp();
   TempDir dir;
   const fs::path db = test::CopyCatalog(dir);
   frame_id_t frame;
+  int hidden = -1;       // a joint marked occluded in one view ...
+  int hidden_view = -1;  // ... this one
+  int other = -1;        // a joint left to Clear Auto
   {
     Catalog catalog(db, OpenMode::kReadWrite);
     AnnotationModel m(&catalog, Options());
@@ -318,6 +375,24 @@ TEST_CASE("Clear current, Clear Auto and Clear All; handrig-triangulate honours 
     REQUIRE(m.ClearCurrent(joint));
     for (int s = 0; s < 3; ++s) CHECK(std::isnan(m.frame().views[m.frame().slots[s]].manual[joint * 3]));
     CHECK(std::isfinite(m.frame().views[m.frame().slots[0]].manual[0]));
+    // Occluded in a view whose trusted detection is one of the joint's inliers: that view no longer counts.
+    REQUIRE(m.Triangulate());
+    for (int j = 1; j < kFrameJoints && hidden < 0; ++j) {
+      if (j == joint || !std::isfinite(m.frame().joints3d->joints[j * 5])) continue;
+      for (int view : m.frame().slots)
+        if (hidden < 0 && m.frame().views[view].State(j, m.min_confidence()) == PointState::kDetected &&
+            (m.frame().joints3d->inliers[j] >> view & 1))
+          hidden = j, hidden_view = view;
+    }
+    REQUIRE(hidden >= 0);
+    for (int j = 1; j < kFrameJoints && other < 0; ++j)
+      if (j != joint && j != hidden &&
+          m.frame().views[hidden_view].State(j, m.min_confidence()) != PointState::kMissing)
+        other = j;
+    REQUIRE(other >= 0);
+    REQUIRE(m.MarkOccluded(hidden_view, hidden));
+    REQUIRE(m.Triangulate());
+    CHECK((m.frame().joints3d->inliers[hidden] >> hidden_view & 1) == 0);
     // Clear Auto: only the three manual wrist points count; every other joint goes untriangulated.
     REQUIRE(m.ClearAuto());
     CHECK(m.frame().status.detector_cleared);
@@ -327,9 +402,9 @@ TEST_CASE("Clear current, Clear Auto and Clear All; handrig-triangulate honours 
     CHECK(measured == 1);
     CHECK(std::isfinite(m.frame().joints3d->joints[0]));
     CHECK(catalog.Keypoints2dOfFrame(frame, KeypointSource::kDetector).size() == m.cameras().size());  // kept
-    m.undo_stack()->undo();  // Clear Auto undone
+    REQUIRE(m.Undo());  // Clear Auto undone
     CHECK_FALSE(m.frame().status.detector_cleared);
-    m.undo_stack()->redo();
+    REQUIRE(m.Redo());
     REQUIRE(m.Submit());
   }
   // The stage re-run over the catalogue sees the same: the detector is ignored in this frame.
@@ -343,14 +418,34 @@ TEST_CASE("Clear current, Clear Auto and Clear All; handrig-triangulate honours 
   for (int j = 0; j < kFrameJoints; ++j) measured += std::isfinite(k->joints[j * 5]);
   CHECK(measured == 1);
   CHECK((k->flags[0] & kJointAnnotated) != 0);
-  // Clear All takes the manual points and the marks.
+  // The catalogue tells the two marks apart (confidence 0: occluded, -1: detector cleared) ...
+  const camera_id_t hidden_camera = catalog.Cameras(catalog.Sequences()[0].session)[hidden_view].id;
+  bool seen = false;
+  for (const auto& row : catalog.Keypoints2dOfFrame(frame, KeypointSource::kManual)) {
+    if (row.camera != hidden_camera) continue;
+    seen = true;
+    CHECK(std::isnan(row.points[hidden * 3]));
+    CHECK(row.points[hidden * 3 + 2] == kMarkOccluded);
+    CHECK(std::isnan(row.points[other * 3]));
+    CHECK(row.points[other * 3 + 2] == kMarkDetectorCleared);
+  }
+  CHECK(seen);
+  // ... and so does a reopened annotator.
   Catalog rw(db, OpenMode::kReadWrite);
   AnnotationModel m(&rw, Options());
   m.GoToFrame(4);
   CHECK(m.frame().status.detector_cleared);
+  CHECK(m.frame().views[hidden_view].State(hidden, m.min_confidence()) == PointState::kOccluded);
+  CHECK(m.frame().views[hidden_view].State(other, m.min_confidence()) == PointState::kCleared);
+  // Clear All takes the manual points and the occluded marks; while Clear Auto holds, the detector stays
+  // cleared.
   REQUIRE(m.ClearAll());
   for (const ViewPoints& v : m.frame().views)
     for (int j = 0; j < kFrameJoints; ++j) CHECK_FALSE(std::isfinite(v.manual[j * 3]));
+  CHECK(m.frame().views[hidden_view].State(hidden, m.min_confidence()) == PointState::kCleared);
+  CHECK(m.frame().views[hidden_view].State(other, m.min_confidence()) == PointState::kCleared);
+  REQUIRE(m.Triangulate());
+  for (int j = 0; j < kFrameJoints; ++j) CHECK_FALSE(std::isfinite(m.frame().joints3d->joints[j * 5]));
 }
 
 TEST_CASE("Submit stores the joints as annotated and clears needs_review; Download writes JSON and NPZ",

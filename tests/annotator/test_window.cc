@@ -8,7 +8,10 @@
 #include <QPushButton>
 #include <QTest>
 #include <QTreeWidget>
+#include <QWheelEvent>
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "annotator/annotation_model.h"
 #include "annotator/main_window.h"
@@ -175,6 +178,59 @@ TEST_CASE("Check Label lists the failing joints and selecting one selects the jo
   list->setCurrentRow(row);
   CHECK(w.window->selected_joint() == 10);
   CHECK(w.window->active_slot() == 0);
+}
+
+// Smooth colours (periods of hundreds of pixels): what a view shows at any zoom can be compared with the
+// formula at the image point under each screen pixel.
+cv::Vec3b Smooth(double x, double y) {
+  auto v = [](double a) { return static_cast<uint8_t>(std::clamp(std::lround(128 + 100 * std::sin(a)), 0L, 255L)); };
+  return {v(x / 150), v(y / 120 + 1), v((x + y) / 200 + 2)};
+}
+
+TEST_CASE("a view shows the footage where it is at any zoom, drawn small from the reduced copies",
+          "[annotator][window][zoom]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Window w(test::CopyCatalog(dir));
+  ViewWidget* view = w.window->view_widget(0);
+  // A 3840x2160 image (as from 4K footage) with the store's reduced copies.
+  FrameImageResult big;
+  big.image.create(2160, 3840, CV_8UC3);
+  for (int y = 0; y < big.image.rows; ++y)
+    for (int x = 0; x < big.image.cols; ++x) big.image.at<cv::Vec3b>(y, x) = Smooth(x, y);
+  big.reduced = ReducedCopies(big.image, 240);
+  REQUIRE(big.reduced.size() == 3);
+  view->SetView(view->view(), big);
+  view->ResetZoom();
+  // Whole image (about 0.1x: drawn from the copy reduced by 8), a middle zoom (from the full image) and
+  // magnified (nearest pixels of the full image).
+  for (int wheel : {0, 9, 14}) {
+    if (wheel > 0) {
+      const QPointF at(view->width() / 2.0, view->height() / 2.0);
+      QWheelEvent e(at, view->mapToGlobal(at), QPoint(), QPoint(0, 120 * wheel), Qt::NoButton, Qt::NoModifier,
+                    Qt::NoScrollPhase, false);
+      QApplication::sendEvent(view, &e);
+    }
+    INFO("zoom " << view->zoom());
+    const QImage shot = view->grab().toImage().convertToFormat(QImage::Format_RGB32);
+    std::vector<int> diffs;
+    for (int y = 20; y < shot.height(); y += 3)
+      for (int x = 0; x < shot.width(); x += 3) {
+        const QPointF ip = view->ToImage(QPointF(x + 0.5, y + 0.5));
+        if (ip.x() < 2 || ip.y() < 2 || ip.x() > big.image.cols - 3 || ip.y() > big.image.rows - 3) continue;
+        const cv::Vec3b want = Smooth(std::round(ip.x()), std::round(ip.y()));
+        const QColor got = shot.pixelColor(x, y);
+        diffs.push_back(
+            std::max({std::abs(got.blue() - want[0]), std::abs(got.green() - want[1]), std::abs(got.red() - want[2])}));
+      }
+    REQUIRE(diffs.size() > 1000);
+    std::sort(diffs.begin(), diffs.end());
+    // Overlays (markers, lines) cover a few percent of the view; everywhere else the footage is where it
+    // belongs, within rounding and resampling.
+    CHECK(diffs[diffs.size() / 2] <= 4);
+    CHECK(diffs[diffs.size() * 9 / 10] <= 10);
+  }
+  CHECK(view->zoom() > 1);
 }
 
 TEST_CASE("a screenshot shows the six views with footage and overlays, and the joint list",

@@ -105,21 +105,21 @@ nlohmann::json RunOne(const std::string& resolution, int cameras, int frames, co
   FrameImageStore* store = model.images();
   const int n = static_cast<int>(model.frames().size());
 
-  // Prefetched: step forward; before each step the background decoders have had time to finish (until the
-  // next frame's six views are decoded, at most 10 s).
+  // Prefetched: step forward; before each step the background decoders have finished the neighbours the
+  // model queued (its timer queues them 40 ms after a switch; then the store says when it is idle).
   std::vector<double> prefetched, prefetched_cpu;
   int not_prefetched = 0;
-  for (int i = 1; i < n; ++i) {
+  auto settle = [&] {
     QElapsedTimer idle;
     idle.start();
-    int64_t last = -1;
-    while (idle.elapsed() < 10000) {
+    while (idle.elapsed() < 100) {
       QApplication::processEvents();
-      QThread::msleep(100);
-      const int64_t d = store->stats().decoded;
-      if (d == last) break;  // nothing decoded for 100 ms: the queue is done
-      last = d;
+      QThread::msleep(5);
     }
+    if (!store->WaitIdle(60000)) std::fprintf(stderr, "prefetch not finished after 60 s\n");
+  };
+  for (int i = 1; i < n; ++i) {
+    settle();
     const int64_t hits = store->stats().hits;
     double cpu = 0;
     prefetched.push_back(SwitchMs(model, window, i, &cpu));
@@ -132,8 +132,7 @@ nlohmann::json RunOne(const std::string& resolution, int cameras, int frames, co
   for (int k = 0; k < std::min(n, 6); ++k) {
     int target = (model.current() + n / 2 + k) % n;
     if (target == model.current()) target = (target + 1) % n;
-    store->Clear();
-    QThread::msleep(200);  // let a running prefetch finish
+    settle();
     store->Clear();
     QElapsedTimer t;
     t.start();
@@ -141,8 +140,7 @@ nlohmann::json RunOne(const std::string& resolution, int cameras, int frames, co
       store->Get(fi);
     }
     decode.push_back(t.nsecsElapsed() / 1e6 / model.cameras().size() * kAnnotatorViews);
-    store->Clear();
-    QThread::msleep(200);
+    store->WaitIdle(60000);
     store->Clear();
     double cpu = 0;
     cold.push_back(SwitchMs(model, window, target, &cpu));
@@ -160,8 +158,6 @@ nlohmann::json RunOne(const std::string& resolution, int cameras, int frames, co
   }
   const double drag_ms = t.nsecsElapsed() / 1e6 / steps;
   const FrameImageStats stats = store->stats();
-  const int w = std::stoi(resolution.substr(0, resolution.find('x')));
-  const int h = std::stoi(resolution.substr(resolution.find('x') + 1));
   nlohmann::json row = {{"resolution", resolution},
                         {"cameras", cameras},
                         {"frames", n},
@@ -177,7 +173,8 @@ nlohmann::json RunOne(const std::string& resolution, int cameras, int frames, co
                         {"drag_fps", 1000.0 / drag_ms},
                         {"cache_images", stats.cached_images},
                         {"cache_mb", stats.cached_bytes / 1048576.0},
-                        {"cache_mb_per_frame_of_6_views", 6.0 * w * h * 3 / 1048576.0},
+                        {"cache_mb_per_frame_of_6_views",
+                         stats.cached_images ? 6.0 * stats.cached_bytes / stats.cached_images / 1048576.0 : 0.0},
                         {"rss_mb", RssMb()}};
   return row;
 }
@@ -221,6 +218,9 @@ int main(int argc, char** argv) {
   std::string res;
   while (std::getline(list, res, ',')) rows.push_back(RunOne(res, cameras, frames, work));
   if (keep.empty()) fs::remove_all(work);
+  for (const auto& r : rows)
+    std::printf("(%s: %d of the prefetched switches found a view not decoded yet)\n",
+                r["resolution"].get<std::string>().c_str(), r["prefetch_misses"].get<int>());
   std::printf(
       "\n| resolution | prefetched switch: wall median / max, GUI CPU | cold jump: wall median / max, GUI CPU "
       "| decode of 6 views | drag redraw | cache |\n|---|---|---|---|---|---|\n");
@@ -228,11 +228,12 @@ int main(int argc, char** argv) {
     auto d = [&](const char* k) { return r[k].get<double>(); };
     std::printf(
         "| %s | %.0f / %.0f ms, %.0f ms | %.0f / %.0f ms, %.0f ms | %.0f ms | %.2f ms (%.0f fps) | %lld images, "
-        "%.0f MB (RSS %.0f MB) |\n",
+        "%.0f MB, %.1f MB per frame of 6 views (RSS %.0f MB) |\n",
         r["resolution"].get<std::string>().c_str(), d("prefetched_switch_ms_median"), d("prefetched_switch_ms_max"),
         d("prefetched_switch_gui_cpu_ms_median"), d("cold_jump_ms_median"), d("cold_jump_ms_max"),
         d("cold_jump_gui_cpu_ms_median"), d("cold_decode_6_views_ms_median"), d("drag_redraw_ms"), d("drag_fps"),
-        static_cast<long long>(r["cache_images"].get<int64_t>()), d("cache_mb"), d("rss_mb"));
+        static_cast<long long>(r["cache_images"].get<int64_t>()), d("cache_mb"), d("cache_mb_per_frame_of_6_views"),
+        d("rss_mb"));
   }
   if (!json_path.empty())
     std::ofstream(json_path) << nlohmann::json{{"bench", "annotator_views"}, {"rows", rows}}.dump(2);

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <map>
 #include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
 #include <random>
 #include <thread>
 #include <vector>
@@ -304,6 +305,93 @@ TEST_CASE("Many threads mixing Get, Prefetch and Clear get exactly the images of
   CHECK(s.cached_bytes == s.cached_images * 160 * 120);
 }
 
+TEST_CASE("Reduced copies by 2, 4, ... come with each image, made by the decoder, counted in the cache",
+          "[frame_images]") {
+  for (int channels : {1, 3}) {
+    INFO("channels " << channels);
+    // Frames of noise: any shift or wrong average shows.
+    test::TempDir dir;
+    CameraInfo cam;
+    cam.id = camera_id_t(1);
+    cam.name = "cam0";
+    cam.width = 1282;  // odd halves: 641 columns, then 320 (the last column dropped)
+    cam.height = 722;
+    RecordingInfo rec;
+    rec.id = recording_id_t(1);
+    rec.camera = cam.id;
+    rec.codec = "ffv1";
+    rec.path = VideoPath(cam.name, "motion", 0, "ffv1").string();
+    rec.frame_count = 2;
+    fs::create_directories((dir.path() / rec.path).parent_path());
+    VideoWriterOptions o;
+    o.width = cam.width;
+    o.height = cam.height;
+    o.channels = channels;
+    test::WriteFootage(dir.path() / rec.path, o, 2);
+    FrameImage v;
+    v.frame = frame_id_t(1);
+    v.camera = cam.id;
+    v.recording = rec.id;
+    v.position = 1;
+    FrameImageStoreOptions options;
+    options.reduced_min_px = 180;
+    FrameImageStore store(dir.path(), {rec}, {cam}, options);
+    const auto r = store.Get(v);
+    REQUIRE(r.problem.empty());
+    REQUIRE(test::SameImage(r.image, test::FootageFrame(1, cam.width, cam.height, channels)));
+    // 641x361, 320x180; 160x90 would be under 180.
+    REQUIRE(r.reduced.size() == 2);
+    CHECK(r.reduced[0].size() == cv::Size(641, 361));
+    CHECK(r.reduced[1].size() == cv::Size(320, 180));
+    CHECK(r.reduced[1].type() == r.image.type());
+    // Each pixel is the mean of its 2x2 block of the level above (rounded).
+    for (size_t level = 0; level < r.reduced.size(); ++level) {
+      const cv::Mat& above = level == 0 ? r.image : r.reduced[level - 1];
+      const cv::Mat& m = r.reduced[level];
+      int off = 0;
+      for (int y = 0; y < m.rows; y += 7)
+        for (int x = 0; x < m.cols; x += 5)
+          for (int c = 0; c < channels; ++c) {
+            double sum = 0;
+            for (int dy = 0; dy < 2; ++dy)
+              for (int dx = 0; dx < 2; ++dx) sum += above.ptr<uint8_t>(2 * y + dy)[(2 * x + dx) * channels + c];
+            off += std::abs(m.ptr<uint8_t>(y)[x * channels + c] - sum / 4) > 0.51;
+          }
+      CHECK(off == 0);
+    }
+    const int64_t bytes = (int64_t{1282} * 722 + 641 * 361 + 320 * 180) * channels;
+    CHECK(store.stats().cached_bytes == bytes);
+    const auto again = store.Get(v);
+    CHECK(again.from_cache);
+    REQUIRE(again.reduced.size() == 2);
+    CHECK(test::SameImage(again.reduced[1], r.reduced[1]));
+    // None when switched off; the cache then holds the image alone.
+    options.reduced_min_px = 0;
+    FrameImageStore plain(dir.path(), {rec}, {cam}, options);
+    CHECK(plain.Get(v).reduced.empty());
+    CHECK(plain.stats().cached_bytes == int64_t{1282} * 722 * channels);
+  }
+}
+
+TEST_CASE("WaitIdle returns once the prefetched views are decoded", "[frame_images]") {
+  TestSession session(3, 4, 320, 240);
+  FrameImageStore store(session.root(), session.recordings, session.cameras);
+  CHECK(store.WaitIdle(0));  // nothing asked for
+  std::vector<FrameImage> views;
+  for (int f = 1; f < 4; ++f) views.insert(views.end(), session.views[f].begin(), session.views[f].end());
+  store.Prefetch(views);
+  REQUIRE(store.WaitIdle(60000));
+  const auto s = store.stats();
+  CHECK(s.queued == 0);
+  CHECK(s.in_flight == 0);
+  CHECK(s.decoded == 9);
+  for (const auto& v : views) CHECK(store.Get(v).from_cache);
+  // Views already cached are not queued again: idle at once.
+  store.Prefetch(views);
+  CHECK(store.stats().queued == 0);
+  CHECK(store.WaitIdle(0));
+}
+
 TEST_CASE("Store options are checked by name", "[frame_images]") {
   FrameImageStoreOptions o;
   o.cache_bytes = -1;
@@ -311,6 +399,12 @@ TEST_CASE("Store options are checked by name", "[frame_images]") {
   o = {};
   o.prefetch_threads = -2;
   CHECK_THROWS_WITH(o.Check(), Catch::Contains("prefetch_threads"));
+  o = {};
+  o.decode_threads = -1;
+  CHECK_THROWS_WITH(o.Check(), Catch::Contains("decode_threads"));
+  o = {};
+  o.reduced_min_px = -1;
+  CHECK_THROWS_WITH(o.Check(), Catch::Contains("reduced_min_px"));
   CHECK_THROWS_AS(FrameImageStore("/nonexistent", {}, {}, o), InputError);
 }
 

@@ -89,6 +89,29 @@ TEST_CASE("ReadAt on a finished file seeks through its cues instead of reading f
   CHECK(reader.frames_decoded() == 3);  // one per ReadAt: a file with cues is complete, the index decodes none
 }
 
+TEST_CASE("Slice-threaded FFV1 decoding gives the frames one thread gives", "[read_at]") {
+  test::TempDir dir;
+  for (int channels : {1, 3}) {
+    // 640x360: libav cuts it into at least 4 slices, which the decoder's threads share.
+    auto o = Options("ffv1", 640, 360, channels);
+    o.ffv1_slices = 4;
+    const fs::path path = dir / ("s" + std::to_string(channels) + ".mkv");
+    test::WriteFootage(path, o, 6);
+    VideoReader one(path, 0, 0, 1, 1), cores(path, 0, 0, 1, 0), three(path, 0, 0, 1, 3);
+    cv::Mat a, b, c;
+    for (int64_t p : {4, 0, 5, 2}) {
+      INFO("channels " << channels << " position " << p);
+      REQUIRE(one.ReadAt(p, &a));
+      REQUIRE(cores.ReadAt(p, &b));
+      REQUIRE(three.ReadAt(p, &c));
+      CHECK(test::SameImage(a, test::FootageFrame(static_cast<int>(p), 640, 360, channels)));
+      CHECK(test::SameImage(a, b));
+      CHECK(test::SameImage(a, c));
+    }
+  }
+  CHECK_THROWS_WITH(VideoReader(dir / "s1.mkv", 0, 0, 1, -1), Catch::Contains("decode_threads"));
+}
+
 TEST_CASE("ReadAt on MJPEG gives what a sequential read gives", "[read_at]") {
   test::TempDir dir;
   for (int channels : {1, 3}) {
