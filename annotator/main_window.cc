@@ -7,6 +7,7 @@
 #include <QDialogButtonBox>
 #include <QDockWidget>
 #include <QFileDialog>
+#include <QFontMetrics>
 #include <QGridLayout>
 #include <QHBoxLayout>
 #include <QHeaderView>
@@ -20,11 +21,26 @@
 #include <QVBoxLayout>
 #include <cmath>
 #include <map>
+#include <vector>
 
 #include "capture/frame_images.h"
 #include "core/error.h"
 
 namespace handrig {
+
+namespace {
+
+// Column widths from the longest text each column shows, set once: a header that resizes to its contents
+// lays out every row's text again whenever one changes, and the joint and frame lists change on every
+// frame switch. The user may still drag them.
+void FixColumns(QTreeWidget* tree, const std::vector<QString>& longest) {
+  const QFontMetrics fm(tree->font());
+  tree->header()->setSectionResizeMode(QHeaderView::Interactive);
+  for (size_t c = 0; c < longest.size(); ++c)
+    tree->header()->resizeSection(static_cast<int>(c), fm.horizontalAdvance(longest[c]) + 24);
+}
+
+}  // namespace
 
 MainWindow::MainWindow(AnnotationModel* model, QWidget* parent) : QMainWindow(parent), model_(model) {
   BuildUi();
@@ -114,7 +130,7 @@ void MainWindow::BuildUi() {
   frames_->setHeaderLabels({"frame", "state", "by"});
   frames_->setRootIsDecorated(false);
   frames_->setUniformRowHeights(true);
-  frames_->header()->setSectionResizeMode(QHeaderView::ResizeToContents);
+  FixColumns(frames_, {"00000000", "in progress by annotator", "annotator"});
   lv->addWidget(frames_, 1);
   progress_ = new QLabel;
   progress_->setObjectName("progress");
@@ -153,7 +169,7 @@ void MainWindow::BuildUi() {
     }
     hand->setExpanded(true);
   }
-  joints_->header()->setSectionResizeMode(QHeaderView::ResizeToContents);
+  FixColumns(joints_, {"left hand", "manual, triangulated ⚠", "err px", "10m 10d"});
   rv->addWidget(joints_, 3);
   connect(joints_, &QTreeWidget::currentItemChanged, this, [this](QTreeWidgetItem* item, QTreeWidgetItem*) {
     if (refreshing_ || !item || !item->parent()) return;

@@ -1,5 +1,6 @@
 #include "annotator/view_widget.h"
 
+#include <QFontMetricsF>
 #include <QMouseEvent>
 #include <QPainter>
 #include <QPainterPath>
@@ -303,8 +304,16 @@ void ViewWidget::paintEvent(QPaintEvent*) {
   p.setFont(font);
   p.fillRect(QRect(0, 0, width(), 18), QColor(0, 0, 0, 170));
   p.setPen(QColor(230, 230, 230));
-  p.drawText(QRect(6, 0, width() - 12, 18), Qt::AlignVCenter | Qt::AlignLeft, title);
-  p.drawText(QRect(6, 0, width() - 12, 18), Qt::AlignVCenter | Qt::AlignRight, QString("%1x").arg(scale_, 0, 'f', 2));
+  // Laid out once per text (QStaticText), not on every repaint of a drag.
+  const QString zoom = QString("%1x").arg(scale_, 0, 'f', 2);
+  if (title_static_.text() != title) title_static_ = QStaticText(title);
+  if (zoom_static_.text() != zoom) zoom_static_ = QStaticText(zoom);
+  const double text_y = (18 - QFontMetricsF(font).height()) / 2;
+  p.save();
+  p.setClipRect(QRect(6, 0, width() - 12, 18));
+  p.drawStaticText(QPointF(6, text_y), title_static_);
+  p.drawStaticText(QPointF(width() - 6 - zoom_static_.size().width(), text_y), zoom_static_);
+  p.restore();
   p.setPen(QPen(active_ ? QColor(255, 60, 200) : QColor(70, 74, 82), active_ ? 2 : 1));
   p.setBrush(Qt::NoBrush);
   p.drawRect(rect().adjusted(0, 0, -1, -1));

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <QImage>
+#include <QStaticText>
 #include <QWidget>
 #include <array>
 #include <opencv2/core.hpp>
@@ -77,6 +78,7 @@ class ViewWidget : public QWidget {
   QRectF shown_rect_;
   std::tuple<int64_t, double, double, double, int, int> shown_key_{-1, 0, 0, 0, 0, 0};
   std::string problem_;
+  QStaticText title_static_, zoom_static_;  // the header's texts
   int selected_ = 0;
   bool active_ = false;
   // Overlays in image pixels, rebuilt by UpdateOverlays.
