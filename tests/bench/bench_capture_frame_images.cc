@@ -61,11 +61,6 @@ bool GetAll(FrameImageStore& store, const std::vector<FrameImage>& views) {
   return ok;
 }
 
-void WaitIdle(const FrameImageStore& store, int64_t decoded) {
-  for (int i = 0; i < 20000 && store.stats().decoded + store.stats().failed < decoded; ++i)
-    std::this_thread::sleep_for(std::chrono::microseconds(500));
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -168,10 +163,11 @@ int main(int argc, char** argv) {
     const auto o0 = Clock::now();
     bool ok = GetAll(store, views[0]);
     const double open_ms = Ms(o0, Clock::now());
-    double bytes_per_frame = 0;  // what six decoded views hold in the cache
+    double bytes_per_frame = 0;  // what six decoded views hold in the cache (reduced copies included)
     for (const auto& view : views[0]) {
-      const cv::Mat image = store.Get(view).image;
-      bytes_per_frame += static_cast<double>(image.total() * image.elemSize());
+      const FrameImageResult r = store.Get(view);
+      bytes_per_frame += static_cast<double>(r.image.total() * r.image.elemSize());
+      for (const cv::Mat& m : r.reduced) bytes_per_frame += static_cast<double>(m.total() * m.elemSize());
     }
 
     // Cold jumps: empty cache, a random frame, its six views one Get after another (as a single-threaded
@@ -206,10 +202,9 @@ int main(int argc, char** argv) {
     for (int f = 0; f + 1 < n; ++f) {
       std::vector<FrameImage> next = views[f + 1];
       if (f > 0) next.insert(next.end(), views[f - 1].begin(), views[f - 1].end());
-      const int64_t before = store.stats().decoded;
       store.Prefetch(next);
       if (f % 2 == 0) {
-        WaitIdle(store, before + static_cast<int64_t>(views[f + 1].size()));
+        if (!store.WaitIdle(60000)) std::fprintf(stderr, "prefetch not finished after 60 s\n");
         const auto t0 = Clock::now();
         ok = GetAll(store, views[f + 1]) && ok;
         prefetched.push_back(Ms(t0, Clock::now()));
