@@ -180,6 +180,40 @@ TEST_CASE("Check Label lists the failing joints and selecting one selects the jo
   CHECK(w.window->active_slot() == 0);
 }
 
+QString JointState(MainWindow& w, int joint) {
+  return w.joint_list()->topLevelItem(joint / kJointsPerHand)->child(joint % kJointsPerHand)->text(1);
+}
+
+TEST_CASE("the joint list tells an occluded joint from one Clear Auto cleared, also after reopening",
+          "[annotator][window][clear]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  int hidden = -1, other = -1;
+  for (int round = 0; round < 2; ++round) {
+    INFO("round " << round);
+    Window w(db);
+    const int view = w.model.frame().slots[0];
+    w.window->ActivateSlot(0);
+    if (round == 0) {
+      for (int j = 0; j < kFrameJoints; ++j) {
+        if (w.model.frame().views[view].State(j, w.model.min_confidence()) == PointState::kMissing) continue;
+        if (hidden < 0)
+          hidden = j;
+        else if (other < 0)
+          other = j;
+      }
+      REQUIRE(other >= 0);
+      REQUIRE(w.model.MarkOccluded(view, hidden));
+      REQUIRE(w.model.ClearAuto());
+      REQUIRE(w.model.Save());  // the joints again without the detector, stored
+    }
+    w.window->RefreshAll();
+    CHECK(JointState(*w.window, hidden) == "occluded");
+    CHECK(JointState(*w.window, other) == "cleared (Clear Auto)");
+  }
+}
+
 // Smooth colours (periods of hundreds of pixels): what a view shows at any zoom can be compared with the
 // formula at the image point under each screen pixel.
 cv::Vec3b Smooth(double x, double y) {
