@@ -33,6 +33,7 @@ struct CameraSettings {
   std::string trigger_source = "Line0";  // hardware trigger line
   int buffers = 16;                    // preallocated stream buffers
   bool replay_paced = true;            // replay: deliver at the recorded rate
+  std::string host;                    // multi-host rigs: the [[hosts]] entry whose node records the camera
   int channels() const { return pixel_format == "BGR8" ? 3 : 1; }
   void Check() const;  // InputError naming the camera and the key
 };

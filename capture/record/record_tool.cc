@@ -1,14 +1,18 @@
 #include "capture/record/record_tool.h"
 
+#include <fmt/ranges.h>
 #include <spdlog/spdlog.h>
 
 #include <csignal>
 #include <filesystem>
 
 #include "capture/ground_truth_io.h"
+#include "capture/record/controller.h"
+#include "capture/record/node.h"
 #include "capture/record/recorder.h"
 #include "capture/record/rig_config.h"
 #include "capture/register_session.h"
+#include "capture/session_layout.h"
 #include "core/catalog.h"
 #include "core/cli.h"
 #include "core/error.h"
@@ -37,6 +41,34 @@ std::string DefaultSessionName(const std::string& rig) {
   return rig + "_" + stamp.substr(0, 8) + "_" + stamp.substr(8, 6);
 }
 
+// Registers a gathered multi-host folder exactly as a single-host take (one transaction with its run row).
+nlohmann::json RegisterGathered(Catalog& catalog, const fs::path& dir, const std::string& session_name,
+                                const GatherResult& gathered, const std::string& stage, nlohmann::json opts,
+                                nlohmann::json summary) {
+  if (!gathered.remote.empty())
+    ThrowInput(
+        "{}: {} footage file(s) stay on their nodes and are not visible here (first: {}); the folder is "
+        "gathered (footage.csv says where each file is) but not registered: mount the nodes' roots here at "
+        "the same paths, or run `handrig-record gather {} --gather copy`",
+        dir.string(), gathered.remote.size(), gathered.remote.front(), dir.string());
+  auto transaction = catalog.Begin();
+  RegisterOptions reg;
+  reg.session_name = session_name;
+  reg.allow_partial = !gathered.recovered_hosts.empty();  // a killed node's part, as `recover` registers it
+  const RegisterResult r = RegisterSessionFolder(catalog, dir, reg);
+  summary["registered"] = RegisterJson(r);
+  summary["gather"] = gathered.ToJson();
+  catalog.AddRun({run_id_t(), stage, r.session, "", opts.dump(), summary.dump()});
+  transaction.Commit();
+  spdlog::info("{}: registered session {} ({} cameras, {} frames, {} images, {} holes{})", dir.string(), session_name,
+               r.cameras, r.frames, r.images, r.holes,
+               gathered.recovered_hosts.empty()
+                   ? ""
+                   : fmt::format(", recovered the part(s) of {} ({} images lost in their last segments)",
+                                 fmt::join(gathered.recovered_hosts, ", "), r.lost_images));
+  return summary;
+}
+
 }  // namespace
 
 int RunRecord(int argc, char** argv) {
@@ -57,9 +89,36 @@ int RunRecord(int argc, char** argv) {
   record->add_option("--duration", duration_s, "Stop after this many seconds");
   record->add_option("--frames", frames, "Stop after this many frame groups");
   record->add_flag("--no-register", no_register, "Do not register the recording in the catalogue");
+  std::string gather_mode = "copy";
+  record
+      ->add_option("--gather", gather_mode,
+                   "Multi-host rigs: copy (fetch the footage from the nodes) or leave (footage stays on the "
+                   "nodes; footage.csv says where)")
+      ->check(CLI::IsMember({"copy", "leave"}));
 
   auto* check = app.add_subcommand("check", "Validate a rig config and open its cameras, then exit");
   check->add_option("--config", config_path, "Rig config")->required();
+
+  NodeOptions node_options;
+  std::string node_root = ".", ready_file;
+  double min_free_mb = -1;
+  auto* node = app.add_subcommand("node",
+                                  "Serve this capture PC's cameras to a multi-host controller (runs until "
+                                  "SIGINT/SIGTERM)");
+  node->add_option("--listen", node_options.listen, "ADDR:PORT to listen on (port 0: any free port)")->required();
+  node->add_option("--root", node_root, "Folder for this host's session parts (default: the current folder)");
+  node->add_option("--name", node_options.name, "The node's name in messages (default: the host name)");
+  node->add_option("--ready-file", ready_file, "Write the bound endpoint here once listening");
+  node->add_option("--min-free-mb", min_free_mb, "This host's disk limit for takes (default: the rig's)");
+
+  std::string gather_dir;
+  auto* gather = app.add_subcommand("gather",
+                                    "Gather a multi-host take's parts from its nodes into its folder "
+                                    "and register it (again after a node was offline)");
+  gather->add_option("dir", gather_dir, "The take's folder (record --out: holds take.json)")->required();
+  gather->add_option("--gather", gather_mode, "copy or leave (see record --gather)")
+      ->check(CLI::IsMember({"copy", "leave"}));
+  gather->add_flag("--no-register", no_register, "Gather only");
 
   std::string recover_dir;
   auto* recover = app.add_subcommand("recover",
@@ -81,8 +140,50 @@ int RunRecord(int argc, char** argv) {
       if (common.catalog.empty()) ThrowInput("--catalog: required for this command");
       return std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);
     };
+    if (node->parsed()) {
+      node_options.root = node_root;
+      node_options.ready_file = ready_file;
+      if (min_free_mb >= 0) node_options.min_free_mb = min_free_mb;
+      node_options.stop = &g_stop;
+      g_stop = false;
+      std::signal(SIGINT, OnSignal);
+      std::signal(SIGTERM, OnSignal);
+      RunNodeService(node_options);
+      return 0;
+    }
+    if (gather->parsed()) {
+      std::unique_ptr<Catalog> catalog;
+      if (!no_register) catalog = need_catalog();
+      GatherOptions g;
+      g.mode = gather_mode;
+      const GatherResult gathered = GatherTake(gather_dir, g);
+      nlohmann::json summary = {{"gather", gathered.ToJson()}};
+      if (catalog) {
+        const std::string session = ReadManifest(gather_dir).name;
+        summary = RegisterGathered(*catalog, gather_dir, session, gathered, "record.gather",
+                                   {{"dir", fs::absolute(gather_dir).string()}, {"gather", gather_mode}}, summary);
+      }
+      WriteSummaryJson(common.summary_json, summary);
+      return 0;
+    }
     if (check->parsed()) {
       const RigConfig rig = ReadRigConfig(config_path);
+      if (rig.multi_host()) {
+        const nlohmann::json nodes = CheckRigNodes(rig, "");
+        for (const auto& h : rig.hosts) {
+          const nlohmann::json& n = nodes[h.name];
+          spdlog::info("host '{}' ({}): node '{}' handrig {}, {} cameras open, disk free {:.0f} MB, clock {}{}", h.name,
+                       h.address, n.value("node", ""), n.value("version", ""), n["prepare"].value("cameras", 0),
+                       n["prepare"].value("disk_free_mb", -1.0), n["clock"].value("source", ""),
+                       n["clock"].value("synchronised", false) ? " (synchronised)" : " (not synchronised)");
+        }
+        spdlog::info("{}: {} hosts, {} cameras, sync {}, {} fps, codec {}: ok", config_path, rig.hosts.size(),
+                     rig.cameras.size(), rig.sync, rig.fps, rig.codec);
+        WriteSummaryJson(
+            common.summary_json,
+            {{"cameras", rig.cameras.size()}, {"hosts", rig.hosts.size()}, {"nodes", nodes}, {"ok", true}});
+        return 0;
+      }
       for (const auto& cam : rig.cameras) OpenSource(cam);  // opens and configures; closes at once
       spdlog::info("{}: {} cameras, sync {}, {} fps, codec {}: ok", config_path, rig.cameras.size(), rig.sync, rig.fps,
                    rig.codec);
@@ -135,6 +236,44 @@ int RunRecord(int argc, char** argv) {
     const RigConfig rig = ReadRigConfig(config_path);
     std::unique_ptr<Catalog> catalog;
     if (!no_register) catalog = need_catalog();  // before the first frame: a bad catalogue stops nothing later
+    if (rig.multi_host()) {
+      MultiHostOptions m;
+      m.out_dir = out_dir;
+      m.session_name = session_name.empty() ? DefaultSessionName(rig.name) : session_name;
+      m.category = category;
+      m.duration_s = duration_s;
+      m.max_groups = frames;
+      m.stop = &g_stop;
+      g_stop = false;
+      std::signal(SIGINT, OnSignal);
+      std::signal(SIGTERM, OnSignal);
+      const MultiHostResult result = RecordMultiHost(rig, m);
+      std::signal(SIGINT, SIG_DFL);
+      std::signal(SIGTERM, SIG_DFL);
+      nlohmann::json summary = result.ToJson();
+      spdlog::info("take stopped ({}) after {:.1f} s; gathering ({})", result.stop_reason, result.elapsed_s,
+                   gather_mode);
+      GatherOptions g;
+      g.mode = gather_mode;
+      const GatherResult gathered = GatherTake(out_dir, g);
+      spdlog::info("gathered: {} groups, {} complete, {} holes, spread across hosts median {:.0f} us / max {:.0f} us",
+                   gathered.spread.groups, gathered.spread.complete, gathered.spread.holes, gathered.spread.median_us,
+                   gathered.spread.max_us);
+      summary["gather"] = gathered.ToJson();
+      if (catalog) {
+        nlohmann::json opts = {{"config", fs::absolute(config_path).string()},
+                               {"out", fs::absolute(out_dir).string()},
+                               {"duration_s", duration_s},
+                               {"frames", frames},
+                               {"gather", gather_mode}};
+        opts["rig"] = {{"name", rig.name},         {"sync", rig.sync},           {"fps", rig.fps},
+                       {"codec", rig.codec},       {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()},
+                       {"hosts", rig.hosts.size()}};
+        summary = RegisterGathered(*catalog, out_dir, m.session_name, gathered, "record", opts, summary);
+      }
+      WriteSummaryJson(common.summary_json, summary);
+      return 0;
+    }
     RecordOptions options;
     options.out_dir = out_dir;
     options.session_name = session_name.empty() ? DefaultSessionName(rig.name) : session_name;

@@ -484,11 +484,14 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   std::atomic<int64_t> triggers{0};
   std::atomic<bool> trigger_stop{false}, acquisition_stop{false}, triggers_done{false};
 
-  const auto start = Clock::now();
+  auto start = Clock::now();
   for (auto& c : cams) {
     c->last_frame_ns = SteadyNs();
     c->source->Start();  // armed: in trigger modes nothing arrives before the first trigger or pulse
   }
+  // Set once the take starts (at once, or at *options.start_at_ns): a camera is not stalled while it waits.
+  std::atomic<bool> started{options.start_at_ns == nullptr};
+  int64_t host_start_ns = 0;  // software sync: trigger k is due at host_start_ns + k periods
 
   // Writers: a few frames of one camera at a time (a write error stops the recording in order; the camera's
   // later frames are counted as write drops).
@@ -536,7 +539,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
             c->finished = true;
             break;
           }
-          const bool expecting = rig.sync != "software" || triggers > 0;
+          const bool expecting = started && (rig.sync != "software" || triggers > 0);
           if (expecting && !c->stalled && SteadyNs() - c->last_frame_ns > stall_ns && !trigger_stop) {
             c->stalled = true;
             ++c->stalls;
@@ -554,6 +557,10 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
         if (rig.sync == "replay") {
           group = f.group.value_or(seq.value_or(-1));
         } else if (rig.sync == "free") {
+          if (!started) {
+            ++c->sync_rejects;  // before the common start of a multi-host take
+            continue;
+          }
           int64_t t0 = free_run_t0.load();
           if (t0 < 0) {
             int64_t expected = -1;
@@ -662,9 +669,34 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
   }
   writers.Start(rig.resolved_writer_threads());
 
+  // Multi-host: armed; wait for the common start time (on this host's clock).
+  bool aborted_before_start = false;
+  if (options.start_at_ns) {
+    if (options.on_armed) options.on_armed();
+    while (true) {
+      if (options.stop && options.stop->load()) {
+        aborted_before_start = true;
+        request_stop("signal");
+        break;
+      }
+      const int64_t at = options.start_at_ns->load();
+      const int64_t now = HostNowNs();
+      if (at > 0 && now >= at) break;
+      const int64_t wait_ns = at > 0 ? std::min<int64_t>(at - now, 20'000'000) : 20'000'000;
+      std::this_thread::sleep_for(std::chrono::nanoseconds(wait_ns));
+    }
+    if (!aborted_before_start) {
+      host_start_ns = options.start_at_ns->load();
+      if (rig.sync == "free") free_run_t0 = host_start_ns;  // frames before the common start are rejected
+      start = Clock::now();
+      for (auto& c : cams) c->last_frame_ns = SteadyNs();
+      started = true;
+    }
+  }
+
   std::thread trigger_thread;
   std::atomic<int64_t> trigger_cpu_ns{0};
-  if (rig.sync == "software") {
+  if (rig.sync == "software" && !aborted_before_start) {
     trigger_thread = std::thread([&] {
       NameThread("hr-trigger");
       // Real-time priority where allowed (root or CAP_SYS_NICE): trigger jitter becomes group spread.
@@ -672,7 +704,12 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
       param.sched_priority = 10;
       pthread_setschedparam(pthread_self(), SCHED_FIFO, &param);
       auto next = Clock::now();
-      const int64_t host_start = HostNowNs();
+      int64_t host_start = HostNowNs();
+      if (host_start_ns > 0) {
+        // The common start: trigger k is due at host_start_ns + k periods on this host's clock.
+        next += std::chrono::nanoseconds(std::max<int64_t>(0, host_start_ns - host_start));
+        host_start = host_start_ns;
+      }
       int64_t k = 0;
       while (!trigger_stop && (options.max_groups == 0 || triggers < options.max_groups)) {
         std::this_thread::sleep_until(next);

@@ -79,6 +79,12 @@ struct RecordOptions {
   const std::atomic<bool>* stop = nullptr;  // external stop (SIGINT/SIGTERM)
   double status_interval_s = 1.0;
   std::function<void(const RecordStatus&)> on_status;  // called every interval (default: log the line)
+  // Multi-host takes (capture/record/node.h): the recorder arms every camera, calls on_armed, then waits
+  // until *start_at_ns holds a time (CLOCK_REALTIME, > 0) and that time comes. Software sync fires trigger k
+  // at start + k periods, free run counts groups from it; a stop while waiting records nothing. Null: start
+  // at once.
+  std::function<void()> on_armed;
+  const std::atomic<int64_t>* start_at_ns = nullptr;
   // Test and fault-injection hooks: where sources and sinks come from.
   std::function<std::unique_ptr<FrameSource>(const CameraSettings&)> open_source;
   std::function<std::unique_ptr<FrameSink>(const std::filesystem::path&, const CameraSettings&, const RigConfig&)>

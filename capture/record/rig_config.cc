@@ -14,9 +14,7 @@ namespace handrig {
 
 namespace fs = std::filesystem;
 
-int64_t RigConfig::frames_per_segment() const {
-  return std::max<int64_t>(1, std::llround(segment_s * fps));
-}
+int64_t RigConfig::frames_per_segment() const { return std::max<int64_t>(1, std::llround(segment_s * fps)); }
 
 int RigConfig::resolved_writer_threads() const {
   const int cameras_n = std::max<int>(1, static_cast<int>(cameras.size()));
@@ -32,10 +30,12 @@ void RigConfig::Check() const {
   if (sync != "software" && sync != "hardware" && sync != "free" && sync != "replay")
     ThrowInput("rig.sync: '{}' is not software, hardware, free or replay", sync);
   if (!(fps > 0) || fps > 1000) ThrowInput("rig.fps: {} must be in (0, 1000]", fps);
-  if (codec != "ffv1" && codec != "mjpeg" && codec != "raw") ThrowInput("output.codec: '{}' is not ffv1, mjpeg or raw", codec);
+  if (codec != "ffv1" && codec != "mjpeg" && codec != "raw")
+    ThrowInput("output.codec: '{}' is not ffv1, mjpeg or raw", codec);
   if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("output.mjpeg_quality: {} must be in 1..100", mjpeg_quality);
   if (!(segment_s > 0)) ThrowInput("output.segment_s: {} must be positive", segment_s);
-  if (queue_frames < 2 || queue_frames > 100000) ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
+  if (queue_frames < 2 || queue_frames > 100000)
+    ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
   if (writer_threads < 0 || writer_threads > 1024)
     ThrowInput("output.writer_threads: {} must be within 0..1024 (0: one per CPU core)", writer_threads);
   if (!(stall_timeout_s > 0)) ThrowInput("rig.stall_timeout_s: {} must be positive", stall_timeout_s);
@@ -47,17 +47,40 @@ void RigConfig::Check() const {
     ThrowInput("disk.max_used_percent: {} must be in (0, 100]", disk.max_used_percent);
   if (cameras.empty()) ThrowInput("cameras: the rig has no cameras");
   if (cameras.size() > 64) ThrowInput("cameras: {} cameras; a session holds at most 64", cameras.size());
+  std::set<std::string> host_names, addresses;
+  for (const auto& h : hosts) {
+    CheckName(h.name, "host '" + h.name + "': name");
+    if (!host_names.insert(h.name).second) ThrowInput("host '{}': name appears twice", h.name);
+    const size_t colon = h.address.rfind(':');
+    if (h.address.empty() || colon == std::string::npos || colon == 0 || colon + 1 == h.address.size() ||
+        h.address.find_first_not_of("0123456789", colon + 1) != std::string::npos ||
+        std::stol(h.address.substr(colon + 1)) < 1 || std::stol(h.address.substr(colon + 1)) > 65535)
+      ThrowInput("host '{}': address '{}' is not ADDR:PORT (port 1..65535)", h.name, h.address);
+    if (!addresses.insert(h.address).second)
+      ThrowInput("host '{}': address {} is used by another host", h.name, h.address);
+  }
+  if (!hosts.empty() && sync == "replay") ThrowInput("rig.sync: replay is for one host; remove [[hosts]]");
+  if (!(heartbeat_timeout_s >= 0.5 && heartbeat_timeout_s <= 600))
+    ThrowInput("rig.heartbeat_timeout_s: {} must be within 0.5..600", heartbeat_timeout_s);
   std::set<std::string> names, ids;
   for (const auto& c : cameras) {
+    if (hosts.empty() && !c.host.empty())
+      ThrowInput("camera '{}': host '{}' but the config has no [[hosts]]", c.name, c.host);
+    if (!hosts.empty() && c.host.empty()) ThrowInput("camera '{}': host is required in a rig with [[hosts]]", c.name);
+    if (!hosts.empty() && !host_names.count(c.host))
+      ThrowInput("camera '{}': host '{}' is not one of the [[hosts]]", c.name, c.host);
     CheckName(c.name, "camera '" + c.name + "': name");
     c.Check();
     if (!names.insert(c.name).second) ThrowInput("camera '{}': name appears twice", c.name);
-    if (c.backend != "synthetic" && c.backend != "replay" && !ids.insert(c.backend + ":" + c.id).second)
-      ThrowInput("camera '{}': id '{}' is used by another camera", c.name, c.id);
+    // Device ids are per host: two capture PCs may each have a /dev/video0.
+    if (c.backend != "synthetic" && c.backend != "replay" && !ids.insert(c.host + "/" + c.backend + ":" + c.id).second)
+      ThrowInput("camera '{}': id '{}' is used by another camera{}", c.name, c.id,
+                 c.host.empty() ? "" : " of host '" + c.host + "'");
     if (std::abs(c.fps - fps) > 1e-9) ThrowInput("camera '{}': fps {} differs from rig.fps {}", c.name, c.fps, fps);
     const bool replay = c.backend == "replay";
     if (replay != (sync == "replay"))
-      ThrowInput("camera '{}': backend '{}' needs rig.sync = {}", c.name, c.backend, replay ? "\"replay\"" : "software, hardware or free");
+      ThrowInput("camera '{}': backend '{}' needs rig.sync = {}", c.name, c.backend,
+                 replay ? "\"replay\"" : "software, hardware or free");
     if (sync == "software" && (c.backend == "v4l2" || c.backend == "libcamera"))
       ThrowInput("camera '{}': backend {} has no software trigger; use rig.sync = \"free\"", c.name, c.backend);
     if (sync == "hardware" && c.backend != "aravis")
@@ -120,12 +143,13 @@ struct Reader {
     Get(t, "trigger_source", where, &c->trigger_source);
     Get(t, "buffers", where, &c->buffers);
     Get(t, "replay_paced", where, &c->replay_paced);
+    Get(t, "host", where, &c->host);
   }
 };
 
 constexpr std::initializer_list<const char*> kCameraKeys = {
-    "name", "backend", "id", "replay_camera", "width", "height", "pixel_format", "fps", "exposure_us", "gain",
-    "trigger_source", "buffers", "replay_paced", "count"};
+    "name", "backend",        "id",      "replay_camera", "width", "height", "pixel_format", "fps", "exposure_us",
+    "gain", "trigger_source", "buffers", "replay_paced",  "count", "host"};
 
 }  // namespace
 
@@ -138,10 +162,12 @@ RigConfig ReadRigConfig(const fs::path& path) {
     ThrowInput("{}:{}: {}", path.string(), e.source().begin.line, e.description());
   }
   Reader r{path};
-  r.KnownKeys(root, "top level", {"rig", "output", "disk", "defaults", "cameras"});
+  r.KnownKeys(root, "top level", {"rig", "output", "disk", "defaults", "cameras", "hosts"});
   RigConfig config;
   if (const auto* rig = root["rig"].as_table()) {
-    r.KnownKeys(*rig, "rig", {"name", "sync", "fps", "queue_frames", "sync_tolerance_ms", "stall_timeout_s"});
+    r.KnownKeys(*rig, "rig",
+                {"name", "sync", "fps", "queue_frames", "sync_tolerance_ms", "stall_timeout_s", "heartbeat_timeout_s"});
+    r.Get(*rig, "heartbeat_timeout_s", "rig", &config.heartbeat_timeout_s);
     r.Get(*rig, "name", "rig", &config.name);
     r.Get(*rig, "sync", "rig", &config.sync);
     r.Get(*rig, "fps", "rig", &config.fps);
@@ -162,6 +188,24 @@ RigConfig ReadRigConfig(const fs::path& path) {
     r.KnownKeys(*disk, "disk", {"min_free_mb", "max_used_percent"});
     r.Get(*disk, "min_free_mb", "disk", &config.disk.min_free_mb);
     r.Get(*disk, "max_used_percent", "disk", &config.disk.max_used_percent);
+  }
+  if (const toml::node* hosts = root.get("hosts")) {
+    const toml::array* list = hosts->as_array();
+    if (!list) r.Fail("hosts", "must be [[hosts]] tables");
+    for (size_t i = 0; i < list->size(); ++i) {
+      const auto* t = (*list)[i].as_table();
+      std::string where = "hosts[" + std::to_string(i) + "]";
+      if (!t) r.Fail(where, "not a table");
+      if (const auto name = (*t)["name"].value<std::string>()) where = "host '" + *name + "'";
+      r.KnownKeys(*t, where, {"name", "address", "root"});
+      HostSettings h;
+      r.Get(*t, "name", where, &h.name);
+      r.Get(*t, "address", where, &h.address);
+      r.Get(*t, "root", where, &h.root);
+      if (h.name.empty()) r.Fail(where, "name is required");
+      if (h.address.empty()) r.Fail(where, "address is required");
+      config.hosts.push_back(h);
+    }
   }
   CameraSettings defaults;
   defaults.fps = config.fps;
@@ -194,9 +238,15 @@ RigConfig ReadRigConfig(const fs::path& path) {
         if (!ck.id.empty() && ck.backend != "replay") ck.id += suffix;
       }
       switch (config.sync == "software" ? 0 : config.sync == "hardware" ? 1 : 2) {
-        case 0: ck.trigger = "software"; break;
-        case 1: ck.trigger = "hardware"; break;
-        default: ck.trigger = "off"; break;
+        case 0:
+          ck.trigger = "software";
+          break;
+        case 1:
+          ck.trigger = "hardware";
+          break;
+        default:
+          ck.trigger = "off";
+          break;
       }
       config.cameras.push_back(ck);
     }

@@ -14,11 +14,19 @@ struct DiskLimits {
   double max_used_percent = 95.0;  // or before the filesystem is this full
 };
 
+// One capture PC of a multi-host rig: its node (`handrig-record node --listen ADDRESS`) records the cameras
+// whose `host` names it into `root` on its own disk.
+struct HostSettings {
+  std::string name;
+  std::string address;  // ADDR:PORT of the node
+  std::string root;     // the node's folder for session parts (empty: the node's --root)
+};
+
 struct RigConfig {
   std::string name = "rig";
   std::string sync = "software";  // software | hardware | free | replay
   double fps = 30.0;
-  std::string codec = "ffv1";     // ffv1 | mjpeg | raw
+  std::string codec = "ffv1";  // ffv1 | mjpeg | raw
   int mjpeg_quality = 90;
   double segment_s = 60.0;        // time slice of each file
   int queue_frames = 64;          // per-camera queue between acquisition and writer
@@ -30,12 +38,16 @@ struct RigConfig {
   double stall_timeout_s = 2.0;   // a camera silent this long while triggered is marked stopped
   DiskLimits disk;
   std::vector<CameraSettings> cameras;
+  std::vector<HostSettings> hosts;   // empty: a single-host rig (every camera on this PC)
+  double heartbeat_timeout_s = 3.0;  // multi-host: a node whose controller is silent this long stops the take
+
+  bool multi_host() const { return !hosts.empty(); }
 
   double period_s() const { return 1.0 / fps; }
   double tolerance_s() const { return sync_tolerance_ms >= 0 ? sync_tolerance_ms * 1e-3 : period_s() * 0.45; }
   int64_t frames_per_segment() const;
   int resolved_writer_threads() const;  // writer_threads, or the automatic count
-  void Check() const;  // InputError naming the key (and the camera)
+  void Check() const;                   // InputError naming the key (and the camera)
 };
 
 // Parses and checks a rig config. Every error names the file, the camera (when it is one) and the key;
