@@ -532,8 +532,14 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
       const int64_t stall_ns = static_cast<int64_t>(rig.stall_timeout_s * 1e9);
       // Replay as fast as possible reads files: it waits for the writer instead of dropping.
       const bool offline = c->settings.backend == "replay" && !c->settings.replay_paced;
+      int64_t last_poll_ns = SteadyNs();
       while (!acquisition_stop) {
         SourceFrame f;
+        // A thread that did not run for a while (the process was stopped, SIGSTOP) saw no evidence of a
+        // silent camera: its silence counts from now.
+        const int64_t poll_ns = SteadyNs();
+        if (poll_ns - last_poll_ns > stall_ns / 2) c->last_frame_ns = poll_ns;
+        last_poll_ns = poll_ns;
         if (!c->source->Next(&f, 50)) {
           if (c->source->finished()) {
             c->finished = true;
