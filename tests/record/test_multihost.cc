@@ -1,0 +1,462 @@
+// Multi-host recording with real node processes on loopback addresses (127.0.0.2, .3, .4: Linux routes all of
+// 127/8 to lo, so a node can listen there without `ip addr add`) and a real controller process: one session
+// from three hosts, a node killed or stalled, the controller killed, a node's disk filling, a camera that is
+// not on its host. Every process is started here and killed by its PID on every path out of a test.
+#include <fcntl.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/mount.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <catch2/catch.hpp>
+#include <chrono>
+#include <fstream>
+#include <map>
+#include <thread>
+
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include "capture/session_layout.h"
+#include "capture/video_io.h"
+#include "core/catalog.h"
+#include "tests/test_util.h"
+
+extern char** environ;
+
+using namespace handrig;
+namespace fs = std::filesystem;
+using namespace std::chrono_literals;
+
+namespace {
+
+// A child process, killed with SIGKILL and reaped in every path out of a test unless it already exited.
+class Process {
+ public:
+  Process(const std::vector<std::string>& args, const fs::path& log) {
+    std::vector<char*> argv;
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    posix_spawn_file_actions_t actions;
+    posix_spawn_file_actions_init(&actions);
+    posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+    posix_spawn_file_actions_adddup2(&actions, 1, 2);
+    const int rc = posix_spawn(&pid_, args[0].c_str(), &actions, nullptr, argv.data(), environ);
+    posix_spawn_file_actions_destroy(&actions);
+    REQUIRE(rc == 0);
+  }
+  ~Process() { Kill(SIGKILL); }
+  Process(const Process&) = delete;
+  Process& operator=(const Process&) = delete;
+  void Signal(int sig) const {
+    if (pid_ > 0) kill(pid_, sig);
+  }
+  void Kill(int sig) {
+    if (pid_ <= 0) return;
+    kill(pid_, sig);
+    int status = 0;
+    waitpid(pid_, &status, 0);
+    pid_ = -1;
+  }
+  // The exit status, or -1 when it ran past the timeout (then it is killed).
+  int Wait(std::chrono::milliseconds timeout) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (pid_ > 0) {
+      int status = 0;
+      const pid_t r = waitpid(pid_, &status, WNOHANG);
+      if (r == pid_) {
+        pid_ = -1;
+        return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+      }
+      if (std::chrono::steady_clock::now() > deadline) {
+        Kill(SIGKILL);
+        return -1;
+      }
+      std::this_thread::sleep_for(20ms);
+    }
+    return -1;
+  }
+  pid_t pid() const { return pid_; }
+
+ private:
+  pid_t pid_ = -1;
+};
+
+std::string Exe() { return (test::BinDir() / "handrig-record").string(); }
+
+template <typename F>
+bool WaitFor(F condition, std::chrono::milliseconds timeout) {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  while (!condition()) {
+    if (std::chrono::steady_clock::now() > deadline) return false;
+    std::this_thread::sleep_for(20ms);
+  }
+  return true;
+}
+
+// A node process: `handrig-record node --listen IP:PORT --root ROOT` (port 0: any free one, read back).
+struct Node {
+  std::string name, ip;
+  fs::path root, log;
+  std::string address;  // IP:PORT it listens on
+  std::unique_ptr<Process> process;
+
+  void Start(const fs::path& dir, int port = 0, const std::vector<std::string>& extra = {}) {
+    fs::create_directories(root);
+    const fs::path ready = dir / (name + ".ready");
+    fs::remove(ready);
+    std::vector<std::string> args = {Exe(),          "node",        "--listen", ip + ":" + std::to_string(port),
+                                     "--root",       root.string(), "--name",   name,
+                                     "--ready-file", ready.string()};
+    args.insert(args.end(), extra.begin(), extra.end());
+    process = std::make_unique<Process>(args, log);
+    REQUIRE(WaitFor([&] { return fs::exists(ready); }, 15s));
+    std::string endpoint = test::ReadFile(ready);
+    endpoint.erase(endpoint.find_last_not_of("\n") + 1);
+    address = endpoint.substr(6);  // tcp://
+  }
+  int port() const { return std::stoi(address.substr(address.rfind(':') + 1)); }
+};
+
+std::vector<Node> MakeNodes(const test::TempDir& dir, const std::vector<std::string>& names) {
+  std::vector<Node> nodes;
+  int ip = 2;
+  for (const auto& n : names) {
+    Node node;
+    node.name = n;
+    node.ip = "127.0.0." + std::to_string(ip++);
+    node.root = dir / ("root_" + n);
+    node.log = dir / (n + ".log");
+    nodes.push_back(std::move(node));
+  }
+  return nodes;
+}
+
+// A rig config over `nodes`: `cameras` synthetic cameras per host named <host>00.., software sync.
+std::string RigText(const std::vector<Node>& nodes, int cameras, const std::string& codec, double segment_s,
+                    const std::string& extra_rig = "", int width = 160, int height = 120) {
+  std::string t = "[rig]\nname = \"mh\"\nsync = \"software\"\nfps = 30\n" + extra_rig + "[output]\ncodec = \"" + codec +
+                  "\"\nsegment_s = " + std::to_string(segment_s) +
+                  "\n[disk]\nmin_free_mb = 1\nmax_used_percent = 100\n[defaults]\nbackend = \"synthetic\"\nwidth = " +
+                  std::to_string(width) + "\nheight = " + std::to_string(height) + "\n";
+  for (const auto& n : nodes) t += "[[hosts]]\nname = \"" + n.name + "\"\naddress = \"" + n.address + "\"\n";
+  for (const auto& n : nodes)
+    t += "[[cameras]]\nname = \"" + n.name + "\"\ncount = " + std::to_string(cameras) + "\nhost = \"" + n.name + "\"\n";
+  return t;
+}
+
+std::vector<std::string> RecordArgs(const test::TempDir& dir, const std::string& session, double duration) {
+  return {Exe(),
+          "record",
+          "--config",
+          (dir / "rig.toml").string(),
+          "--out",
+          (dir / "take").string(),
+          "--catalog",
+          (dir / "c.db").string(),
+          "--session",
+          session,
+          "--duration",
+          std::to_string(duration),
+          "--summary-json",
+          (dir / "summary.json").string()};
+}
+
+int RunGather(const test::TempDir& dir, std::string* out) {
+  return test::Run(Exe() + " gather " + (dir / "take").string() + " --catalog " + (dir / "c.db").string() +
+                       " --summary-json " + (dir / "gather.json").string(),
+                   out);
+}
+
+int64_t SidecarRows(const fs::path& part, const std::string& camera, int segment) {
+  const fs::path p = part / SidecarPath(camera, "motion", segment);
+  if (!fs::exists(p)) return 0;
+  int dropped = 0;
+  return static_cast<int64_t>(ReadSidecar(p, &dropped).size());
+}
+
+std::map<std::string, int64_t> ImagesPerCamera(Catalog& catalog, session_id_t session) {
+  std::map<std::string, int64_t> images;
+  for (const auto& cam : catalog.Cameras(session)) {
+    int64_t n = 0;
+    for (const auto& rec : catalog.Recordings(session))
+      if (rec.camera == cam.id) n += rec.frame_count;
+    images[cam.name] = n;
+  }
+  return images;
+}
+
+}  // namespace
+
+TEST_CASE("three nodes x six cameras, 3 s at 30 fps: one session, every group complete", "[multihost][e2e]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"pa", "pb", "pc"});
+  for (auto& n : nodes) n.Start(dir.path());
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 6, "ffv1", 10));
+  std::string out;
+  REQUIRE(test::Run(Exe() + " check --config " + (dir / "rig.toml").string(), &out) == 0);
+  CHECK(out.find("host 'pb'") != std::string::npos);
+  Process controller(RecordArgs(dir, "e2e", 3), dir / "controller.log");
+  const int rc = controller.Wait(90s);
+  const std::string log = test::ReadFile(dir / "controller.log");
+  INFO(log);
+  REQUIRE(rc == 0);
+  // The live status named every host with its clock offset, and the rig's total.
+  CHECK(log.find("pa ") != std::string::npos);
+  CHECK(log.find("clock ") != std::string::npos);
+  CHECK(log.find("total      3 hosts | 18 cameras") != std::string::npos);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "summary.json"));
+  CHECK(summary["stop_reason"] == "frames");
+  CHECK(summary["gather"]["groups"] == 90);
+  CHECK(summary["gather"]["complete_groups"] == 90);
+  // One session in the catalogue: 18 cameras, 90 frames, no hole.
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("e2e");
+  REQUIRE(session);
+  CHECK(catalog.Cameras(session->id).size() == 18);
+  CHECK(summary["registered"]["frames"] == 90);
+  CHECK(summary["registered"]["images"] == 90 * 18);
+  CHECK(summary["registered"]["holes"] == 0);
+  // groups.csv: 90 groups, each with all 18 cameras.
+  std::ifstream groups(dir / "take" / "groups.csv");
+  std::string line;
+  std::getline(groups, line);
+  CHECK(line == "group_index,cameras,spread_us,missing");
+  int rows = 0;
+  while (std::getline(groups, line)) {
+    ++rows;
+    CHECK(line.substr(line.find(',') + 1, 3) == "18,");
+  }
+  CHECK(rows == 90);
+  // Every file decodes with the frames the catalogue claims.
+  for (const auto& rec : catalog.Recordings(session->id)) {
+    CHECK(rec.frame_count == 90);
+    CHECK(rec.complete);
+    CHECK(CountVideoFrames(dir / "take" / rec.path) == rec.frame_count);
+  }
+  // Clock offsets stored per second and per host.
+  const std::string clock = test::ReadFile(dir / "take" / "clock.csv");
+  for (const auto& n : nodes) CHECK(clock.find("\n" + n.name + ",") != std::string::npos);
+  for (auto& n : nodes) n.process->Kill(SIGTERM);
+
+  // The other stages take it: an anipose calibration file for its 18 cameras, then 2D detections.
+  std::string calib;
+  int i = 0;
+  for (const auto& cam : catalog.Cameras(session->id)) {
+    calib += fmt::format(
+        "[cam_{}]\nname = \"{}\"\nsize = [160, 120]\nmatrix = [[200.0, 0.0, 79.5], [0.0, 200.0, 59.5], [0.0, 0.0, "
+        "1.0]]\ndistortions = [0.0, 0.0, 0.0, 0.0, 0.0]\nrotation = [0.0, 0.0, 0.0]\ntranslation = [{}.0, 0.0, "
+        "0.0]\nfisheye = false\n\n",
+        i, cam.name, -100 * i);
+    ++i;
+  }
+  test::WriteFile(dir / "calibration.toml", calib + "[metadata]\nadjusted = true\nerror = 0.2\n");
+  REQUIRE(test::Run((test::BinDir() / "handrig-calibrate").string() + " import --catalog " + (dir / "c.db").string() +
+                        " --session e2e --format anipose --file " + (dir / "calibration.toml").string(),
+                    &out) == 0);
+  fs::create_directories(dir / "pose");
+  for (const auto& cam : catalog.Cameras(session->id)) {
+    std::string csv = "frame,hand,joint,x,y,confidence\n";
+    for (int f = 0; f < 90; ++f) csv += fmt::format("{},right,WRIST,{}.5,60.5,0.9\n", f, 40 + f % 10);
+    test::WriteFile(dir / "pose" / (cam.name + ".csv"), csv);
+  }
+  const int import_rc =
+      test::Run((test::BinDir() / "handrig-import").string() + " --catalog " + (dir / "c.db").string() +
+                    " --session e2e --detections " + (dir / "pose").string(),
+                &out);
+  INFO(out);
+  CHECK(import_rc == 0);
+}
+
+TEST_CASE("a node killed mid-take: its cameras are lost, the others go on, gather recovers its files",
+          "[multihost][fault]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"ka", "kb", "kc"});
+  for (auto& n : nodes) n.Start(dir.path());
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 2, "ffv1", 1));
+  Process controller(RecordArgs(dir, "killed", 5), dir / "controller.log");
+  Node& kb = nodes[1];
+  // Killed while it writes its third one-second segment (waited for on disk).
+  REQUIRE(WaitFor([&] { return SidecarRows(kb.root / "killed", "kb00", 2) >= 5; }, 40s));
+  kb.process->Kill(SIGKILL);
+  const int rc = controller.Wait(60s);
+  const std::string log = test::ReadFile(dir / "controller.log");
+  INFO(log);
+  CHECK(log.find("host 'kb'") != std::string::npos);
+  CHECK(log.find("LOST") != std::string::npos);
+  // The take ended, but the lost node's part cannot be gathered: exit 1, nothing registered.
+  CHECK(rc == 1);
+  CHECK(log.find("cannot gather session 'killed'") != std::string::npos);
+  if (fs::exists(dir / "c.db")) {
+    Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+    CHECK_FALSE(catalog.FindSession("killed"));
+  }
+  CHECK_FALSE(fs::exists(dir / "take" / "session.toml"));
+  const auto take = nlohmann::json::parse(test::ReadFile(dir / "take" / "take.json"));
+  INFO(take.dump(1));
+  CHECK(take["state"] == "stopped");
+  for (const auto& h : take["result"]["hosts"]) {
+    if (h["host"] == "kb") {
+      CHECK(h["state"] == "lost");
+      CHECK(h["lost"].size() == 1);
+    } else {
+      CHECK(h["state"] == "stopped");
+      CHECK(h["result"]["complete_groups"] == 150);
+    }
+  }
+  // The node is back (same address and root, as after a reboot or a systemd restart): gather builds the session.
+  kb.Start(dir.path(), kb.port());
+  std::string out;
+  const int grc = RunGather(dir, &out);
+  INFO(out);
+  REQUIRE(grc == 0);
+  const auto gathered = nlohmann::json::parse(test::ReadFile(dir / "gather.json"));
+  CHECK(gathered["gather"]["recovered_hosts"] == nlohmann::json::array({"kb"}));
+  CHECK(gathered["gather"]["groups"] == 150);
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("killed");
+  REQUIRE(session);
+  const auto images = ImagesPerCamera(catalog, session->id);
+  REQUIRE(images.size() == 6);
+  for (const auto& [name, n] : images) {
+    INFO(name);
+    if (name.rfind("kb", 0) == 0) {
+      CHECK(n >= 45);  // two whole segments and a part of the third
+      CHECK(n < 150);
+    } else {
+      CHECK(n == 150);  // the others went on
+    }
+  }
+  // The gap is explicit: groups after the kill miss kb's cameras, and every registered image is in its file.
+  const std::string groups = test::ReadFile(dir / "take" / "groups.csv");
+  CHECK(groups.find(",4,") != std::string::npos);
+  CHECK(groups.find("kb00;kb01") != std::string::npos);
+  for (const auto& rec : catalog.Recordings(session->id))
+    CHECK(CountVideoFrames(dir / "take" / rec.path) >= rec.frame_count);
+}
+
+TEST_CASE("the controller killed mid-take: nodes stop within the heartbeat timeout, gather builds the session",
+          "[multihost][fault]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"ca", "cb"});
+  for (auto& n : nodes) n.Start(dir.path());
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 2, "ffv1", 10));
+  Process controller(RecordArgs(dir, "orphan", 60), dir / "controller.log");
+  REQUIRE(WaitFor([&] { return SidecarRows(nodes[0].root / "orphan", "ca00", 0) >= 30; }, 40s));
+  controller.Kill(SIGKILL);
+  const auto killed = std::chrono::steady_clock::now();
+  // Each node notices the silence (3 s), stops in order (its files finalised: recording.json last).
+  for (auto& n : nodes) REQUIRE(WaitFor([&] { return fs::exists(n.root / "orphan" / "recording.json"); }, 10s));
+  const double stopped_after = std::chrono::duration<double>(std::chrono::steady_clock::now() - killed).count();
+  CHECK(stopped_after < 3.0 + 1.5);  // the timeout, the orderly stop and this test's polling
+  for (auto& n : nodes) {
+    const auto info = nlohmann::json::parse(test::ReadFile(n.root / "orphan" / "node.json"));
+    CHECK(info["stop_cause"].get<std::string>().find("controller silent") != std::string::npos);
+  }
+  std::string out;
+  const int grc = RunGather(dir, &out);
+  INFO(out);
+  REQUIRE(grc == 0);
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("orphan");
+  REQUIRE(session);
+  const auto images = ImagesPerCamera(catalog, session->id);
+  REQUIRE(images.size() == 4);
+  for (const auto& [name, n] : images) CHECK(n >= 30);
+  const auto gathered = nlohmann::json::parse(test::ReadFile(dir / "gather.json"));
+  CHECK(gathered["gather"]["recovered_hosts"].empty());
+  CHECK(gathered["registered"]["holes"] == 0);
+}
+
+TEST_CASE("a node that stalls (SIGSTOP) is marked lost within 2 s and goes on after SIGCONT", "[multihost][fault]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"sa", "sb"});
+  for (auto& n : nodes) n.Start(dir.path());
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 2, "ffv1", 10));
+  Process controller(RecordArgs(dir, "stalled", 6), dir / "controller.log");
+  REQUIRE(WaitFor([&] { return SidecarRows(nodes[1].root / "stalled", "sb00", 0) >= 20; }, 40s));
+  nodes[1].process->Signal(SIGSTOP);
+  const bool marked =
+      WaitFor([&] { return test::ReadFile(dir / "controller.log").find("LOST") != std::string::npos; }, 2s);
+  std::this_thread::sleep_for(500ms);
+  nodes[1].process->Signal(SIGCONT);
+  CHECK(marked);
+  const int rc = controller.Wait(60s);
+  const std::string log = test::ReadFile(dir / "controller.log");
+  INFO(log);
+  REQUIRE(rc == 0);
+  CHECK(log.find("host 'sb' (" + nodes[1].address + ") answers again") != std::string::npos);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "summary.json"));
+  for (const auto& h : summary["hosts"]) {
+    INFO(h.dump());
+    CHECK(h["state"] == "stopped");
+    CHECK(h["lost"].size() == (h["host"] == "sb" ? 1u : 0u));
+  }
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("stalled");
+  REQUIRE(session);
+  const auto images = ImagesPerCamera(catalog, session->id);
+  CHECK(images.at("sa00") == 180);
+  CHECK(images.at("sb00") >= 60);  // the stall costs the groups it missed, as holes
+}
+
+TEST_CASE("a node whose disk fills stops the take in order; every host's part is registered", "[multihost][fault]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"da", "db"});
+  fs::create_directories(nodes[1].root);
+  // A 6 MB filesystem for node db (needs root to mount).
+  if (mount("tmpfs", nodes[1].root.c_str(), "tmpfs", 0, "size=6m") != 0) {
+    WARN("cannot mount a small tmpfs (needs root): the full-disk node is not exercised");
+    return;
+  }
+  struct Unmount {
+    fs::path p;
+    ~Unmount() { umount2(p.c_str(), MNT_DETACH); }
+  } unmount{nodes[1].root};
+  for (auto& n : nodes) n.Start(dir.path());
+  // Raw 160x120: 2 cameras write 1.15 MB/s; the 2 MB limit is reached after about 3.5 s of the 20 s take.
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 2, "raw", 10));
+  std::string text = test::ReadFile(dir / "rig.toml");
+  text.replace(text.find("min_free_mb = 1\n"), 16, "min_free_mb = 2\n");
+  test::WriteFile(dir / "rig.toml", text);
+  Process controller(RecordArgs(dir, "full", 20), dir / "controller.log");
+  const int rc = controller.Wait(60s);
+  const std::string log = test::ReadFile(dir / "controller.log");
+  INFO(log);
+  REQUIRE(rc == 0);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "summary.json"));
+  CHECK(summary["stop_reason"] == "host db: disk");
+  CHECK(summary["elapsed_s"].get<double>() < 15);
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("full");
+  REQUIRE(session);
+  const auto images = ImagesPerCamera(catalog, session->id);
+  REQUIRE(images.size() == 4);
+  for (const auto& [name, n] : images) CHECK(n >= 60);
+  for (const auto& rec : catalog.Recordings(session->id))
+    CHECK(static_cast<int64_t>(fs::file_size(dir / "take" / rec.path)) == rec.frame_count * 160 * 120);
+}
+
+TEST_CASE("check and record refuse a camera that is not on its host, naming host and camera; nothing starts",
+          "[multihost][fault]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"wa", "wb"});
+  for (auto& n : nodes) n.Start(dir.path());
+  std::string text = RigText(nodes, 1, "ffv1", 10);
+  text.replace(text.find("sync = \"software\""), 17, "sync = \"free\"");
+  text += "[[cameras]]\nname = \"usb\"\nbackend = \"v4l2\"\nid = \"/dev/video_not_on_wb\"\nhost = \"wb\"\n";
+  test::WriteFile(dir / "rig.toml", text);
+  std::string out;
+  CHECK(test::Run(Exe() + " check --config " + (dir / "rig.toml").string(), &out) == 1);
+  INFO(out);
+  CHECK(out.find("host 'wb'") != std::string::npos);
+  CHECK(out.find("camera 'usb'") != std::string::npos);
+  CHECK(out.find("host 'wa'") == std::string::npos);
+  CHECK(test::Run(Exe() + " record --config " + (dir / "rig.toml").string() + " --out " + (dir / "take").string() +
+                      " --catalog " + (dir / "c.db").string() + " --session wrong --duration 2",
+                  &out) == 1);
+  CHECK(out.find("camera 'usb'") != std::string::npos);
+  CHECK_FALSE(fs::exists(dir / "take"));
+  for (const auto& n : nodes) CHECK_FALSE(fs::exists(n.root / "wrong"));
+}
