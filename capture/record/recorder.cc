@@ -712,8 +712,10 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
       auto next = Clock::now();
       int64_t host_start = HostNowNs();
       if (host_start_ns > 0) {
-        // The common start: trigger k is due at host_start_ns + k periods on this host's clock.
-        next += std::chrono::nanoseconds(std::max<int64_t>(0, host_start_ns - host_start));
+        // The common start: trigger k is due at host_start_ns + k periods on this host's clock. A thread that
+        // got the CPU late fires its first trigger(s) at once and is back on the schedule after them, rather
+        // than shifting every trigger by its lateness.
+        next += std::chrono::nanoseconds(host_start_ns - host_start);
         host_start = host_start_ns;
       }
       int64_t k = 0;

@@ -366,7 +366,19 @@ TEST_CASE("the controller killed mid-take: nodes stop within the heartbeat timeo
   for (const auto& [name, n] : images) CHECK(n >= 30);
   const auto gathered = nlohmann::json::parse(test::ReadFile(dir / "gather.json"));
   CHECK(gathered["gather"]["recovered_hosts"].empty());
-  CHECK(gathered["registered"]["holes"] == 0);
+  // Each node stopped on its own clock when it noticed the silence: one may have recorded a few groups more.
+  // Those last groups are the only holes.
+  const int64_t groups = gathered["gather"]["groups"];
+  std::ifstream csv(dir / "take" / "groups.csv");
+  std::string line;
+  std::getline(csv, line);
+  int64_t incomplete_early = 0;
+  while (std::getline(csv, line)) {
+    const int64_t g = std::stoll(line.substr(0, line.find(',')));
+    if (g < groups - 15 && line.substr(line.find(',') + 1, 2) != "4,") ++incomplete_early;
+  }
+  CHECK(incomplete_early == 0);
+  CHECK(gathered["registered"]["holes"].get<int64_t>() < 2 * 15);
 }
 
 TEST_CASE("a node that stalls (SIGSTOP) is marked lost within 2 s and goes on after SIGCONT", "[multihost][fault]") {
