@@ -229,7 +229,8 @@ struct HostLink {
 
 }  // namespace
 
-nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, int answer_timeout_ms) {
+nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, int answer_timeout_ms,
+                             bool open_cameras) {
   rig.Check();
   if (!rig.multi_host()) ThrowInput("rig '{}': no [[hosts]]: a single-host rig needs no nodes", rig.name);
   zmq::context_t context;
@@ -257,8 +258,9 @@ nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, i
   for (size_t i = 0; i < rig.hosts.size(); ++i) {
     if (!clients[i]) continue;
     threads.emplace_back([&, i] {
-      const auto reply = clients[i]->Call(PartRequest("prepare", rig, rig.hosts[i], session),
-                                          std::max(answer_timeout_ms, 30000), Peer(rig.hosts[i]));
+      nlohmann::json prepare = PartRequest("prepare", rig, rig.hosts[i], session);
+      prepare["open_cameras"] = open_cameras;
+      const auto reply = clients[i]->Call(prepare, std::max(answer_timeout_ms, 30000), Peer(rig.hosts[i]));
       if (!reply) {
         errors[i] = fmt::format("{}: no answer while opening its cameras", Peer(rig.hosts[i]));
         return;
@@ -296,7 +298,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
   const fs::path dir = options.out_dir;
   if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
     ThrowInput("{}: the session folder exists and is not empty", dir.string());
-  const nlohmann::json hellos = CheckRigNodes(rig, options.session_name, options.answer_timeout_ms);
+  const nlohmann::json hellos = CheckRigNodes(rig, options.session_name, options.answer_timeout_ms, false);
 
   zmq::context_t context;
   const std::string id = ControllerId();
@@ -440,7 +442,8 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
         const HostStatus s = snapshot(*l);
         if (s.state == "failed") {
           std::lock_guard lock(l->mutex);
-          problems.push_back(fmt::format("{}: {}", Peer(l->settings), l->last.value("error", std::string())));
+          problems.push_back(fmt::format("{}: {} (is the camera on this host?)", Peer(l->settings),
+                                         l->last.value("error", std::string())));
         }
         all = all && s.state == "armed" && s.clock_known;
       }

@@ -75,7 +75,10 @@ struct MultiHostResult {
 // Validates the whole rig against its nodes before anything starts: every node answers, speaks this protocol
 // and handrig version and config schema, opens its cameras, has the disk free and no part of `session` yet.
 // InputError lists every failure, each naming the host (and the camera). Returns the nodes' hello answers.
-nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, int answer_timeout_ms = 2000);
+// open_cameras = false (record): the cameras are opened by the arming that follows at once, before the start
+// (a GigE Vision camera closed a moment ago may refuse a new controller for its heartbeat timeout).
+nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, int answer_timeout_ms = 2000,
+                             bool open_cameras = true);
 
 // Records one take on every node (after CheckRigNodes): writes take.json and clock.csv into out_dir, arms all,
 // starts them together, polls them, stops. The parts stay on the nodes: GatherTake collects them.

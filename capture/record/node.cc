@@ -314,6 +314,7 @@ class NodeService {
                           {"error", fmt::format("{}: {:.0f} MB free, below the limit of {} MB",
                                                 dir.parent_path().string(), free_mb, rig.disk.min_free_mb)}});
     for (const auto& cam : rig.cameras) {
+      if (!request.value("open_cameras", true)) break;  // record: the arming opens them
       try {
         OpenSource(cam);  // opens and configures; closes at once
       } catch (const InputError& e) {
@@ -372,6 +373,13 @@ class NodeService {
         std::lock_guard lock(t->mutex);
         t->error = e.what();
         spdlog::error("node '{}': take '{}': {}", name_, t->session, e.what());
+      }
+      if (t->start_at == 0 && fs::is_directory(t->dir)) {
+        // Stopped before the start (another host failed to arm): nothing was recorded; the part goes, so the
+        // take can be tried again under the same name.
+        std::error_code ec;
+        fs::remove_all(t->dir, ec);
+        spdlog::info("node '{}': take '{}' ended before its start; removed {}", name_, t->session, t->dir.string());
       }
       try {
         std::lock_guard lock(t->mutex);

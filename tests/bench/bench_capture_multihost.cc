@@ -132,7 +132,7 @@ RigConfig Rig(int cameras, const std::string& codec, const std::vector<std::stri
 
 struct Row {
   std::string setup, codec;
-  double load = 0, fps_per_camera = 0, controller_cpu_percent = -1, gather_s = -1, nodes_cpu_cores = 0;
+  double load = 0, stored_percent = 0, controller_cpu_percent = -1, gather_s = -1, nodes_cpu_cores = 0;
   double process_cpu_cores = 0;
   int64_t drops = 0, groups = 0, complete = 0;
   double spread_median_us = 0, spread_p99_us = 0, spread_max_us = 0;
@@ -140,7 +140,7 @@ struct Row {
     return {{"setup", setup},
             {"codec", codec},
             {"load1", load},
-            {"fps_per_camera", fps_per_camera},
+            {"stored_percent", stored_percent},
             {"drops", drops},
             {"groups", groups},
             {"complete_groups", complete},
@@ -232,7 +232,7 @@ int main(int argc, char** argv) {
       r.complete = res.spread.complete;
       int64_t written = 0;
       for (const auto& c : res.final_status.cameras) written += c.written;
-      r.fps_per_camera = written / static_cast<double>(cameras) / res.elapsed_s;
+      r.stored_percent = 100.0 * written / (static_cast<double>(cameras) * o.max_groups);
       r.spread_median_us = res.spread.median_us;
       r.spread_p99_us = res.spread.p99_us;
       r.spread_max_us = res.spread.max_us;
@@ -261,7 +261,7 @@ int main(int argc, char** argv) {
         for (const auto& c : h.result.value("cameras", nlohmann::json::array()))
           written += c.value("written", int64_t{0});
       }
-      r.fps_per_camera = written / static_cast<double>(cameras) / res.elapsed_s;
+      r.stored_percent = 100.0 * written / (static_cast<double>(cameras) * o.max_groups);
       const auto g0 = std::chrono::steady_clock::now();
       GatherOptions g;
       const GatherResult gathered = GatherTake(o.out_dir, g);
@@ -282,13 +282,13 @@ int main(int argc, char** argv) {
   std::printf("%d synthetic cameras 320x240 Mono8, 30 fps, software sync, %.0f s (%lld groups)\n", cameras, seconds,
               static_cast<long long>(seconds * 30));
   std::printf(
-      "| setup | codec | load | fps/camera | drops | complete groups | controller CPU %% (take) | gather s | "
+      "| setup | codec | load | frames stored % | drops | complete groups | controller CPU %% (take) | gather s | "
       "nodes / recorder CPU (cores) | group spread median / p99 / max (us) "
       "|\n|---|---|---|---|---|---|---|---|---|---|\n");
   nlohmann::json all = nlohmann::json::array();
   for (const auto& r : rows) {
     std::printf("| %s | %s | %.1f | %.1f | %lld | %lld / %lld | %s | %s | %.2f | %.0f / %.0f / %.0f |\n",
-                r.setup.c_str(), r.codec.c_str(), r.load, r.fps_per_camera, static_cast<long long>(r.drops),
+                r.setup.c_str(), r.codec.c_str(), r.load, r.stored_percent, static_cast<long long>(r.drops),
                 static_cast<long long>(r.complete), static_cast<long long>(r.groups),
                 r.controller_cpu_percent < 0 ? "-" : fmt::format("{:.2f}", r.controller_cpu_percent).c_str(),
                 r.gather_s < 0 ? "-" : fmt::format("{:.1f}", r.gather_s).c_str(),

@@ -3,6 +3,7 @@
 // from three hosts, a node killed or stalled, the controller killed, a node's disk filling, a camera that is
 // not on its host. Every process is started here and killed by its PID on every path out of a test.
 #include <fcntl.h>
+#include <fmt/format.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/mount.h>
@@ -13,10 +14,8 @@
 #include <chrono>
 #include <fstream>
 #include <map>
-#include <thread>
-
-#include <fmt/format.h>
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "capture/session_layout.h"
 #include "capture/video_io.h"
@@ -471,4 +470,78 @@ TEST_CASE("check and record refuse a camera that is not on its host, naming host
   CHECK(out.find("camera 'usb'") != std::string::npos);
   CHECK_FALSE(fs::exists(dir / "take"));
   for (const auto& n : nodes) CHECK_FALSE(fs::exists(n.root / "wrong"));
+}
+
+TEST_CASE("fake Aravis cameras on one node and a GigE Vision fake camera on another: one session",
+          "[multihost][aravis]") {
+  if (access("/usr/bin/arv-fake-gv-camera-0.8", X_OK) != 0) {
+    WARN("arv-fake-gv-camera-0.8 is not installed (package aravis-tools): GigE node not exercised");
+    return;
+  }
+  // The GigE fake needs its address on an interface (it looks the interface up): add it (root), remove it after.
+  const std::string gv_ip = "127.0.0.7";
+  std::string addrs;
+  test::Run("ip -o addr show dev lo", &addrs);
+  bool added = false;
+  if (addrs.find(" " + gv_ip + "/") == std::string::npos) {
+    if (test::Run("ip addr add " + gv_ip + "/8 dev lo") != 0) {
+      WARN("cannot add " << gv_ip << " to lo (needs root): GigE node not exercised");
+      return;
+    }
+    added = true;
+  }
+  struct AddressGuard {
+    bool added;
+    std::string ip;
+    ~AddressGuard() {
+      if (added) test::Run("ip addr del " + ip + "/8 dev lo");
+    }
+  } guard{added, gv_ip};
+  test::TempDir dir;
+  Process gv({"/usr/bin/arv-fake-gv-camera-0.8", "-i", gv_ip, "-s", "MHGV7"}, dir / "gv.log");
+  auto nodes = MakeNodes(dir, {"fa", "fb"});
+  for (auto& n : nodes) n.Start(dir.path());
+  // The GigE fake answers software triggers at its own 25 Hz slots: 20 fps, as gige3-loopback.toml.
+  std::string t =
+      "[rig]\nname = \"mixed\"\nsync = \"software\"\nfps = 20\n[output]\ncodec = \"ffv1\"\nsegment_s = 10\n"
+      "[disk]\nmin_free_mb = 1\nmax_used_percent = 100\n[defaults]\nwidth = 320\nheight = 240\n";
+  for (const auto& n : nodes) t += "[[hosts]]\nname = \"" + n.name + "\"\naddress = \"" + n.address + "\"\n";
+  t += "[[cameras]]\nname = \"fake\"\ncount = 2\nbackend = \"aravis\"\nid = \"fake:MHFA\"\nhost = \"fa\"\n";
+  t += "[[cameras]]\nname = \"gv\"\nbackend = \"aravis\"\nid = \"gv:" + gv_ip + "\"\nhost = \"fb\"\n";
+  t += "[[cameras]]\nname = \"syn\"\nbackend = \"synthetic\"\nhost = \"fb\"\n";
+  test::WriteFile(dir / "rig.toml", t);
+  // The fake camera takes a moment to listen on a loaded machine, and after a refused attempt it waits for its
+  // control lease (3 s) before it takes a new controller: retry, as the single-host GigE test does. A refused
+  // attempt leaves nothing on the nodes (the take did not start), so the same session name is used again.
+  int rc = -1;
+  for (int attempt = 0; attempt < 4 && rc != 0; ++attempt) {
+    std::this_thread::sleep_for(attempt == 0 ? 1s : 4s);
+    fs::remove_all(dir / "take");
+    Process controller(RecordArgs(dir, "mixed", 3), dir / "controller.log");
+    rc = controller.Wait(90s);
+    if (rc != 0) {
+      const std::string log = test::ReadFile(dir / "controller.log");
+      REQUIRE(log.find("camera 'gv'") != std::string::npos);  // only the fake camera's start-up is retried
+      WARN("retrying: the GigE fake camera refused");
+    }
+  }
+  INFO(test::ReadFile(dir / "controller.log"));
+  REQUIRE(rc == 0);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "summary.json"));
+  CHECK(summary["gather"]["groups"] == 60);
+  // UDP over loopback and the fakes' own timers cost a few groups on a loaded machine (explicit holes), as in
+  // the single-host GigE test; a controller that loses or misgroups frames still fails.
+  double load = 0;
+  getloadavg(&load, 1);
+  const bool busy = load >= std::thread::hardware_concurrency();
+  CHECK(summary["gather"]["complete_groups"].get<int>() >= (busy ? 40 : 54));
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("mixed");
+  REQUIRE(session);
+  const auto images = ImagesPerCamera(catalog, session->id);
+  REQUIRE(images.size() == 4);
+  for (const auto& [name, n] : images) CHECK(n >= (busy ? 40 : 54));
+  for (const auto& rec : catalog.Recordings(session->id))
+    CHECK(CountVideoFrames(dir / "take" / rec.path) == rec.frame_count);
+  gv.Kill(SIGTERM);
 }
