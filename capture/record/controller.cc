@@ -462,10 +462,25 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
     }
     if (!problems.empty()) {
       stop_all("arming failed");
+      // The armed nodes stop before the start and remove their empty parts; wait for them, so that nothing of
+      // the take is left anywhere when this returns.
+      const auto deadline = Clock::now() + std::chrono::seconds(10);
+      while (Clock::now() < deadline) {
+        bool all = true;
+        for (auto& l : links) {
+          const HostStatus st = snapshot(*l);
+          all = all && (st.lost || st.state == "stopped" || st.state == "failed" || st.state == "idle");
+        }
+        if (all) break;
+        std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      }
       ThrowProblems(fmt::format("rig '{}': arming failed, nothing recorded", rig.name), problems);
     }
   } catch (...) {
     finish_polling();
+    clock_csv.close();
+    std::error_code ec;
+    fs::remove_all(dir, ec);  // take.json and clock.csv of a take that never started
     throw;
   }
 
