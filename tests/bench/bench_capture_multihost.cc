@@ -282,7 +282,7 @@ int main(int argc, char** argv) {
   std::printf("%d synthetic cameras 320x240 Mono8, 30 fps, software sync, %.0f s (%lld groups)\n", cameras, seconds,
               static_cast<long long>(seconds * 30));
   std::printf(
-      "| setup | codec | load | frames stored % | drops | complete groups | controller CPU %% (take) | gather s | "
+      "| setup | codec | load | frames stored %% | drops | complete groups | controller CPU %% (take) | gather s | "
       "nodes / recorder CPU (cores) | group spread median / p99 / max (us) "
       "|\n|---|---|---|---|---|---|---|---|---|---|\n");
   nlohmann::json all = nlohmann::json::array();
