@@ -545,3 +545,35 @@ TEST_CASE("fake Aravis cameras on one node and a GigE Vision fake camera on anot
     CHECK(CountVideoFrames(dir / "take" / rec.path) == rec.frame_count);
   gv.Kill(SIGTERM);
 }
+
+TEST_CASE("--gather leave: footage stays on the nodes, footage.csv says where, visible files are linked",
+          "[multihost][gather]") {
+  test::TempDir dir;
+  auto nodes = MakeNodes(dir, {"la", "lb"});
+  for (auto& n : nodes) n.Start(dir.path());
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 1, "ffv1", 10));
+  std::vector<std::string> args = RecordArgs(dir, "left", 1);
+  args.push_back("--gather");
+  args.push_back("leave");
+  Process controller(args, dir / "controller.log");
+  const int rc = controller.Wait(60s);
+  INFO(test::ReadFile(dir / "controller.log"));
+  REQUIRE(rc == 0);
+  const std::string footage = test::ReadFile(dir / "take" / "footage.csv");
+  INFO(footage);
+  CHECK(footage.rfind("path,host,address,node_path,here\n", 0) == 0);
+  for (const auto& n : nodes) {  // count = 1: the camera is named as its host
+    const fs::path video = dir / "take" / VideoPath(n.name, "motion", 0, "ffv1");
+    CHECK(fs::is_symlink(video));
+    CHECK(fs::read_symlink(video) == n.root / "left" / VideoPath(n.name, "motion", 0, "ffv1"));
+    CHECK(footage.find(n.name + "," + n.address) != std::string::npos);
+    CHECK(CountVideoFrames(video) == 30);
+    // Sidecars are always fetched.
+    CHECK_FALSE(fs::is_symlink(dir / "take" / SidecarPath(n.name, "motion", 0)));
+  }
+  CHECK(footage.find(",remote\n") == std::string::npos);
+  Catalog catalog(dir / "c.db", OpenMode::kReadOnly);
+  const auto session = catalog.FindSession("left");
+  REQUIRE(session);
+  for (const auto& [name, n] : ImagesPerCamera(catalog, session->id)) CHECK(n == 30);
+}
