@@ -323,6 +323,7 @@ int RunGenerate(int argc, char** argv) {
                                              {"seconds", r.seconds},
                                              {"steps_per_s", r.steps_per_s},
                                              {"last_loss", r.last_loss},
+                                             {"last_losses", r.last_losses},
                                              {"interrupted", r.interrupted},
                                              {"model_id", r.model_id}});
       return r.interrupted ? 130 : 0;

@@ -14,7 +14,9 @@ void DenoiserOptions::Check() const {
   if (layers < 1) ThrowInput("--layers: {} must be at least 1", layers);
   if (ff < 1) ThrowInput("--ff: {} must be positive", ff);
   if (dropout < 0 || dropout >= 1) ThrowInput("--dropout: {} is outside [0, 1)", dropout);
-  if (max_frames < 2) ThrowInput("max_frames: {} must be at least 2", max_frames);
+  if (max_frames < 2 || max_frames > kMaxDenoiserFrames) {
+    ThrowInput("max_frames: {} is outside 2..{} (the positional table's rows)", max_frames, kMaxDenoiserFrames);
+  }
 }
 
 nlohmann::json DenoiserOptions::ToJson() const {
@@ -44,6 +46,13 @@ torch::Tensor SinusoidTable(int64_t n, int64_t d) {
   table.index_put_({torch::indexing::Slice(), torch::indexing::Slice(1, torch::indexing::None, 2)},
                    torch::cos(pos * omega));
   return table.to(torch::kFloat32);
+}
+
+torch::Tensor TimestepSinusoid(const torch::Tensor& t, int64_t d) {
+  auto pos = t.to(torch::kCPU).to(torch::kFloat64).unsqueeze(1);
+  auto omega = torch::exp(-std::log(10000.0) * torch::arange(0, d, 2, torch::kFloat64) / static_cast<double>(d));
+  auto angle = pos * omega;  // [B, d/2]
+  return torch::stack({torch::sin(angle), torch::cos(angle)}, 2).reshape({t.size(0), d}).to(torch::kFloat32);
 }
 
 DenoiserImpl::DenoiserImpl(const DenoiserOptions& o) : options_(o) {
@@ -80,7 +89,7 @@ torch::Tensor DenoiserImpl::forward(const torch::Tensor& x_t, const torch::Tenso
   const int64_t F = x_t.size(1);
   HR_CHECK(F <= options_.max_frames, "{} frames exceed the positional table ({})", F, options_.max_frames);
   auto h = input_->forward(x_t).transpose(0, 1);                            // [F, B, d]
-  auto temb = positions_.index_select(0, t.to(torch::kLong));               // [B, d]
+  auto temb = TimestepSinusoid(t, options_.d_model).to(x_t.device());       // [B, d]
   temb = time2_->forward(torch::silu(time1_->forward(temb))).unsqueeze(0);  // [1, B, d]
   auto seq = torch::cat({temb, h}, 0) + positions_.slice(0, 0, F + 1).unsqueeze(1);
   auto out = encoder_->forward(seq).slice(0, 1);  // [F, B, d]
@@ -188,6 +197,16 @@ torch::Tensor MatrixOfQuaternion(const torch::Tensor& q_in) {
   return torch::stack({r0, r1, r2}, -2);
 }
 
+// P_f = M_0 M_1 ... M_f for M [B, F, 3, 3]: a Hillis–Steele scan, ceil(log2 F) batched matmuls instead of F
+// sequential ones (each a node of the autograd graph, which made the local representation's losses slow).
+torch::Tensor CumulativeMatmul(torch::Tensor m) {
+  const int64_t F = m.size(1);
+  for (int64_t off = 1; off < F; off *= 2) {
+    m = torch::cat({m.slice(1, 0, off), torch::matmul(m.slice(1, 0, F - off), m.slice(1, off))}, 1);
+  }
+  return m;
+}
+
 }  // namespace
 
 torch::Tensor JointsOfFeatures(Representation r, const torch::Tensor& x) {
@@ -210,14 +229,9 @@ torch::Tensor JointsOfFeatures(Representation r, const torch::Tensor& x) {
       R = MatrixOfQuaternion(x.slice(2, l.right_init_rotation, l.right_init_rotation + 4).mean(1));
       T0 = x.slice(2, l.right_init_translation, l.right_init_translation + 3).mean(1, true);
     }
-    std::vector<torch::Tensor> roots;
-    for (int64_t f = 0; f < F; ++f) {
-      R = torch::matmul(R, dR.select(1, f));
-      roots.push_back(R);
-    }
-    auto Rs = torch::stack(roots, 1);                       // [B, F, 3, 3]
-    auto T = T0 + torch::cumsum(dT, 1);                     // [B, F, 3]
-    auto rotated = torch::matmul(J, Rs.transpose(-1, -2));  // rows: R · j
+    auto Rs = torch::matmul(R.unsqueeze(1), CumulativeMatmul(dR));  // [B, F, 3, 3]
+    auto T = T0 + torch::cumsum(dT, 1);                             // [B, F, 3]
+    auto rotated = torch::matmul(J, Rs.transpose(-1, -2));          // rows: R · j
     auto world = rotated.slice(2, 1) + T.unsqueeze(2);
     hands.push_back(torch::cat({T.unsqueeze(2), world}, 2));
   }
@@ -235,20 +249,26 @@ torch::Tensor ContactPoints(const torch::Tensor& joints) {
   return torch::cat({j, torch::stack(palm, 3)}, 3);
 }
 
-namespace {
-// Left-right difference vectors [B, F, 25, 25, 3].
-torch::Tensor PairVectors(const torch::Tensor& joints) {
-  auto c = ContactPoints(joints);
-  return c.select(2, 0).unsqueeze(3) - c.select(2, 1).unsqueeze(2);
-}
-}  // namespace
-
 torch::Tensor InteractionLoss(const torch::Tensor& pred_joints, const torch::Tensor& gt_joints, double K, double tau) {
-  auto dp = PairVectors(pred_joints), dg = PairVectors(gt_joints);
-  auto np = torch::sqrt((dp * dp).sum(-1) + 1e-12), ng = torch::sqrt((dg * dg).sum(-1) + 1e-12);
+  // Every quantity of the 25 x 25 pairs comes from dot products of the points, so the pairs' difference
+  // vectors D = l_i - r_j [.., 25, 25, 3] are never built: ‖D‖² = ‖l_i‖² + ‖r_j‖² - 2 l_i·r_j, and
+  // D_pred·D_gt = lp_i·lg_i - lp_i·rg_j - rp_j·lg_i + rp_j·rg_j (batched 25 x 3 x 25 products). The
+  // definition is unchanged (tests compare it with the pairwise form); this made it several times faster.
+  const int64_t n = pred_joints.size(0) * pred_joints.size(1);
+  auto cp = ContactPoints(pred_joints).reshape({n, 2, 25, 3});
+  auto cg = ContactPoints(gt_joints).reshape({n, 2, 25, 3});
+  auto lp = cp.select(1, 0), rp = cp.select(1, 1), lg = cg.select(1, 0), rg = cg.select(1, 1);  // [n, 25, 3]
+  auto sq = [](const torch::Tensor& v) { return (v * v).sum(-1); };                             // [n, 25]
+  auto norm = [&](const torch::Tensor& l, const torch::Tensor& r) {
+    auto d2 = sq(l).unsqueeze(2) + sq(r).unsqueeze(1) - 2 * torch::bmm(l, r.transpose(1, 2));
+    return torch::sqrt(d2.clamp_min(0) + 1e-12);  // [n, 25, 25]
+  };
+  auto np = norm(lp, rp), ng = norm(lg, rg);
+  auto dot = (lp * lg).sum(-1).unsqueeze(2) - torch::bmm(lp, rg.transpose(1, 2)) - torch::bmm(lg, rp.transpose(1, 2)) +
+             (rp * rg).sum(-1).unsqueeze(1);
   auto pp = 0.5 * K * torch::relu(tau - np).pow(2);
   auto pg = 0.5 * K * torch::relu(tau - ng).pow(2);
-  auto cos = (dp * dg).sum(-1) / (np * ng);
+  auto cos = dot / (np * ng);
   return (torch::abs(pp - pg) * (1.0 + 0.5 * (1.0 - cos))).mean();
 }
 

@@ -14,6 +14,9 @@
 
 namespace handrig {
 
+// The longest sequence a denoiser's positional table may cover (its rows are built when the model is made).
+inline constexpr int kMaxDenoiserFrames = 10000;
+
 struct DenoiserOptions {
   int features = kGlobalFeatures;  // D, per frame
   int d_model = 128;
@@ -21,7 +24,7 @@ struct DenoiserOptions {
   int heads = 4;
   int ff = 256;
   double dropout = 0.1;
-  int max_frames = 1000;  // longest sequence the positional table covers
+  int max_frames = 1000;  // longest sequence the positional table covers (2..kMaxDenoiserFrames)
   void Check() const;     // InputError naming the field
   nlohmann::json ToJson() const;
   static DenoiserOptions FromJson(const nlohmann::json& j);
@@ -47,6 +50,9 @@ TORCH_MODULE(Denoiser);
 
 // Sinusoidal table rows (MDM/Transformer): [n, d], row p = (sin(p·ω_k), cos(p·ω_k)) interleaved.
 torch::Tensor SinusoidTable(int64_t n, int64_t d);
+// The same rows for the diffusion steps t [B] (int64): [B, d], SinusoidTable's row t for any t, so the
+// timestep embedding does not depend on the positional table's length.
+torch::Tensor TimestepSinusoid(const torch::Tensor& t, int64_t d);
 
 // ᾱ(t) = f(t)/f(0), f(t) = cos²((t/T + s)/(1 + s) · π/2), s = 0.008 (Nichol & Dhariwal); β_t = 1 − ᾱ_t/ᾱ_{t−1}
 // capped at 0.999. Index t = 0..T-1 is the diffusion step t+1 of the paper's 1..T.
@@ -89,7 +95,10 @@ torch::Tensor ShapeLoss(const torch::Tensor& pred_joints, const torch::Tensor& g
 
 struct LossOptions {
   bool x0 = true, velocity = true, interaction = true, shape = true;  // each can be switched off
-  double w_x0 = 1.0, w_velocity = 1.0, w_interaction = 1.0, w_shape = 0.1;
+  // The joint-space losses are in cm (velocity: MSE, Shape: L1) and reach ~10 times the x0 loss on a
+  // prediction's per-frame noise; at weights near 1 their gradients swamp the x0 loss's and the global
+  // representation collapses to the mean motion. These weights keep them a regulariser (docs/generation.md).
+  double w_x0 = 1.0, w_velocity = 0.01, w_interaction = 100.0, w_shape = 0.001;
   double K = 2000.0;   // spring constant, per m²
   double tau = 0.02;   // contact threshold, metres
   void Check() const;  // InputError naming the field

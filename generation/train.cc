@@ -16,6 +16,23 @@ namespace {
 std::atomic<bool> g_stop{false};
 void OnSignal(int) { g_stop = true; }
 
+// Ctrl-C and SIGTERM set g_stop for as long as a training run lasts (from its first line, so a signal while
+// the windows load is not lost either); the previous handlers come back however the run ends.
+class StopSignals {
+ public:
+  StopSignals() : old_int_(std::signal(SIGINT, OnSignal)), old_term_(std::signal(SIGTERM, OnSignal)) { g_stop = false; }
+  ~StopSignals() {
+    std::signal(SIGINT, old_int_);
+    std::signal(SIGTERM, old_term_);
+  }
+  StopSignals(const StopSignals&) = delete;
+  StopSignals& operator=(const StopSignals&) = delete;
+
+ private:
+  void (*old_int_)(int);
+  void (*old_term_)(int);
+};
+
 // Options that must be equal for a resumed run to be the same run.
 const char* const kRunIdentity[] = {"data",    "representation",  "d_model", "layers", "heads", "ff",
                                     "dropout", "diffusion_steps", "losses",  "batch",  "lr",    "weight_decay",
@@ -53,6 +70,7 @@ void TrainOptions::Check() const {
   DenoiserOptions d;
   d.features = FeatureCount(ParseRepresentation(representation));
   d.d_model = d_model, d.layers = layers, d.heads = heads, d.ff = ff, d.dropout = dropout;
+  d.max_frames = std::max(1000, data.frames);
   d.Check();
   if (diffusion_steps < 10) ThrowInput("--diffusion-steps: {} must be at least 10", diffusion_steps);
   LossesOf(*this).Check();
@@ -99,6 +117,7 @@ nlohmann::json TrainOptions::ToJson() const {
 
 TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
   options.Check();
+  const StopSignals signals;
   const torch::Device device = ParseDevice(options.device);
   torch::set_num_threads(options.threads > 0 ? options.threads
                                              : static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
@@ -184,9 +203,6 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
 
   TrainSummary summary;
   summary.start_step = step;
-  g_stop = false;
-  auto old_int = std::signal(SIGINT, OnSignal);
-  auto old_term = std::signal(SIGTERM, OnSignal);
   using Clock = std::chrono::steady_clock;
   const auto start = Clock::now();
   auto last_ckpt = start, last_progress = start;
@@ -263,8 +279,6 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
     }
   }
   summary.interrupted = g_stop;
-  std::signal(SIGINT, old_int);
-  std::signal(SIGTERM, old_term);
   if (progress_steps > 0) {
     const double n = static_cast<double>(progress_steps);
     last_losses = {{"total", acc_total / n},
@@ -275,6 +289,7 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
     summary.last_loss = acc_total / n;
   }
   save(true);
+  summary.last_losses = last_losses;
   summary.end_step = step;
   summary.seconds = std::chrono::duration<double>(Clock::now() - start).count();
   summary.steps_per_s = summary.seconds > 0 ? (step - summary.start_step) / summary.seconds : 0;

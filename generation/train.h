@@ -21,7 +21,10 @@ struct TrainOptions {
   int diffusion_steps = 1000;  // T
   // Losses: each switchable off for the ablation (see LossOptions in model.h).
   bool loss_x0 = true, loss_velocity = true, loss_interaction = true, loss_shape = true;
-  double w_x0 = 1.0, w_velocity = 1.0, w_interaction = 1.0, w_shape = 0.1;
+  // The joint-space losses are in cm (velocity: MSE, Shape: L1) and reach ~10 times the x0 loss on a
+  // prediction's per-frame noise; at weights near 1 their gradients swamp the x0 loss's and the global
+  // representation collapses to the mean motion. These weights keep them a regulariser (docs/generation.md).
+  double w_x0 = 1.0, w_velocity = 0.01, w_interaction = 100.0, w_shape = 0.001;
   double contact_k = 2000.0, contact_tau = 0.02;
   // Optimisation.
   int batch = 32;
@@ -45,6 +48,8 @@ struct TrainSummary {
   int64_t start_step = 0, end_step = 0;
   double seconds = 0, steps_per_s = 0;
   double last_loss = 0;  // mean total loss over the last progress interval
+  // The mean of each term over that interval (unweighted): total, x0, velocity, interaction, shape.
+  nlohmann::json last_losses = nlohmann::json::object();
   bool interrupted = false;
   int64_t model_id = -1;  // the models row
 };

@@ -1,8 +1,11 @@
 // Generator speed: training steps/s, and sampling one 120-frame two-hand sequence with DDPM-1000 and
 // DDIM-50, and a batch of 64 with DDIM-50. Uses the shipped model (or --model); timings do not depend on
 // the weights, so a fresh model of the default size stands in when none is given or shipped.
+// Training is timed with the model's size at batch 32 x 120 frames, and at --train-batch x --train-frames
+// (default 32 x 60, the shipped models' runs) for both representations, split into forward, losses,
+// backward and optimizer, and with the hand losses off.
 // Usage: bench_generation_sampling [--model PATH] [--threads N] [--repeats N] [--train-steps N]
-//        [--skip-ddpm] [--json PATH]
+//        [--train-batch N] [--train-frames N] [--skip-ddpm] [--json PATH]
 #include <torch/torch.h>
 
 #include <chrono>
@@ -27,6 +30,7 @@ double Now() { return std::chrono::duration<double>(std::chrono::steady_clock::n
 int main(int argc, char** argv) {
   std::string model_path, json_path;
   int threads = static_cast<int>(std::thread::hardware_concurrency()), repeats = 3, train_steps = 10;
+  int train_batch = 32, train_frames = 60;
   bool skip_ddpm = false;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -39,6 +43,10 @@ int main(int argc, char** argv) {
       repeats = std::stoi(next());
     else if (a == "--train-steps")
       train_steps = std::stoi(next());
+    else if (a == "--train-batch")
+      train_batch = std::stoi(next());
+    else if (a == "--train-frames")
+      train_frames = std::stoi(next());
     else if (a == "--skip-ddpm")
       skip_ddpm = true;
     else if (a == "--json")
@@ -77,31 +85,72 @@ int main(int argc, char** argv) {
                         {"threads", threads},
                         {"frames", F}};
 
-  // Training steps/s: batch 32 of 120-frame windows, every loss on (random features stand in for data).
-  {
-    Denoiser model(d);
+  // Training steps/s with every loss on (random features stand in for data), and where a step's time goes:
+  // forward, the losses, backward and the optimizer timed apart, and the step with each hand loss off.
+  auto time_training = [&](Representation r, const DenoiserOptions& dopt, int B, int frames, const LossOptions& losses,
+                           nlohmann::json* phases) {
+    torch::manual_seed(1);
+    DenoiserOptions o = dopt;
+    o.features = FeatureCount(r);
+    Denoiser model(o);
     torch::optim::AdamW opt(model->parameters(), torch::optim::AdamWOptions(1e-4));
-    LossOptions losses;
-    const int B = 32;
-    auto x0 = torch::randn({B, F, D});
-    auto gt_joints = JointsOfFeatures(rep, x0 * 0.01);
-    auto mean = torch::zeros({D}), stdev = torch::full({D}, 0.01);
+    const int64_t Dr = o.features;
+    auto mean = torch::zeros({Dr}), stdev = torch::full({Dr}, 0.01);
+    auto x0 = torch::randn({B, frames, Dr});
+    auto gt_joints = JointsOfFeatures(r, x0 * stdev + mean).detach();
     model->train();
-    double best = 1e9;
-    for (int r = 0; r < 2; ++r) {
+    double best = 1e9, t_fwd = 0, t_loss = 0, t_bwd = 0, t_opt = 0;
+    for (int rep_i = 0; rep_i < 2; ++rep_i) {
+      double fwd = 0, lo = 0, bwd = 0, op = 0;
       const double t0 = Now();
       for (int s = 0; s < train_steps; ++s) {
         auto t = torch::randint(schedule.T, {B}, torch::kLong);
         auto xt = schedule.QSample(x0, t, torch::randn_like(x0));
-        auto l = ComputeLosses(rep, losses, model->forward(xt, t), x0, gt_joints, mean, stdev);
+        const double a = Now();
+        auto pred = model->forward(xt, t);
+        const double b = Now();
+        auto l = ComputeLosses(r, losses, pred, x0, gt_joints, mean, stdev);
+        const double c = Now();
         opt.zero_grad();
         l.total.backward();
+        const double d2 = Now();
         opt.step();
+        const double e = Now();
+        fwd += b - a, lo += c - b, bwd += d2 - c, op += e - d2;
       }
-      best = std::min(best, (Now() - t0) / train_steps);
+      const double per = (Now() - t0) / train_steps;
+      if (per < best) {
+        best = per;
+        t_fwd = fwd / train_steps, t_loss = lo / train_steps, t_bwd = bwd / train_steps, t_opt = op / train_steps;
+      }
     }
-    out["train_batch"] = B;
-    out["train_steps_per_s"] = 1.0 / best;
+    if (phases != nullptr) {
+      *phases = {{"forward_ms", 1e3 * t_fwd},
+                 {"losses_ms", 1e3 * t_loss},
+                 {"backward_ms", 1e3 * t_bwd},
+                 {"optimizer_ms", 1e3 * t_opt}};
+    }
+    return 1.0 / best;
+  };
+  {
+    LossOptions all;
+    nlohmann::json phases;
+    out["train_batch"] = 32;
+    out["train_steps_per_s"] = time_training(rep, d, 32, F, all, nullptr);
+    // The shipped models' training configuration, both representations.
+    for (Representation r : {Representation::kGlobal, Representation::kLocal}) {
+      const std::string key = "train_" + RepresentationName(r);
+      nlohmann::json row;
+      row["steps_per_s"] = time_training(r, d, train_batch, train_frames, all, &phases);
+      row["phases"] = phases;
+      LossOptions x0_only = all;
+      x0_only.velocity = x0_only.interaction = x0_only.shape = false;
+      row["x0_only_steps_per_s"] = time_training(r, d, train_batch, train_frames, x0_only, nullptr);
+      LossOptions no_inter = all;
+      no_inter.interaction = false;
+      row["no_interaction_steps_per_s"] = time_training(r, d, train_batch, train_frames, no_inter, nullptr);
+      out[key] = row;
+    }
   }
 
   ckpt.model->eval();
@@ -129,6 +178,21 @@ int main(int argc, char** argv) {
   std::printf("| what | figure |\n|---|---|\n");
   std::printf("| training, batch 32 x 120 frames, all losses | %.2f steps/s |\n",
               out["train_steps_per_s"].get<double>());
+  for (Representation r : {Representation::kGlobal, Representation::kLocal}) {
+    const auto& row = out["train_" + RepresentationName(r)];
+    const auto& ph = row["phases"];
+    std::printf(
+        "| training, %s representation, batch %d x %d frames, all losses | %.2f steps/s (forward %.0f ms, losses %.0f "
+        "ms, backward %.0f ms, optimizer %.0f ms) |\n",
+        RepresentationName(r).c_str(), train_batch, train_frames, row["steps_per_s"].get<double>(),
+        ph["forward_ms"].get<double>(), ph["losses_ms"].get<double>(), ph["backward_ms"].get<double>(),
+        ph["optimizer_ms"].get<double>());
+    std::printf(
+        "| training, %s representation, batch %d x %d frames, x0 loss only / without Interaction Loss | %.2f / "
+        "%.2f steps/s |\n",
+        RepresentationName(r).c_str(), train_batch, train_frames, row["x0_only_steps_per_s"].get<double>(),
+        row["no_interaction_steps_per_s"].get<double>());
+  }
   if (!skip_ddpm) std::printf("| DDPM-%d, 1 x 120 frames | %.2f s |\n", schedule.T, out["ddpm1000_1_s"].get<double>());
   std::printf("| DDIM-50, 1 x 120 frames (best of %d) | %.3f s |\n", repeats, out["ddim50_1_s"].get<double>());
   std::printf("| DDIM-50, 64 x 120 frames | %.2f s (%.3f s per sequence) |\n", out["ddim50_64_s"].get<double>(),

@@ -117,6 +117,55 @@ TEST_CASE("a training run killed with SIGKILL and resumed continues the same run
   CHECK(nlohmann::json::parse(row->metrics_json)["step"] == 60);
 }
 
+TEST_CASE("Ctrl-C during training checkpoints the step reached and exits 130", "[train][cli]") {
+  test::TempDir dir;
+  const fs::path catalog = dir / "c.sqlite";
+  {
+    Catalog c(catalog, OpenMode::kCreate);
+    test::AddSyntheticSession(c, "synthI", 2, 32, 4);
+  }
+  const fs::path out = dir / "interrupted.pt", resume = out.string() + ".resume", summary = dir / "summary.json";
+  const pid_t pid = fork();
+  REQUIRE(pid >= 0);
+  if (pid == 0) {
+    const std::string cmd =
+        "exec " + TrainCommand(catalog, out, 100000) + " --summary-json " + summary.string() + " >/dev/null 2>&1";
+    execl("/bin/sh", "sh", "-c", cmd.c_str(), nullptr);
+    _exit(127);
+  }
+  // Once a few steps are stored (the run is in its training loop), press Ctrl-C.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);
+  int64_t stored = 0;
+  while (std::chrono::steady_clock::now() < deadline && stored < 10) {
+    if (fs::exists(resume)) {
+      try {
+        stored = StepOf(resume);
+      } catch (const InputError&) {
+        stored = 0;
+      }
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  kill(pid, SIGINT);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  REQUIRE(stored >= 10);
+  REQUIRE(WIFEXITED(status));
+  CHECK(WEXITSTATUS(status) == 130);
+  // The checkpoint holds the step it stopped at (past the last periodic one), as does the summary.
+  std::ifstream in(summary);
+  const auto j = nlohmann::json::parse(in);
+  const int64_t end = j.at("end_step");
+  CHECK(j.at("interrupted") == true);
+  CHECK(end >= stored);
+  CHECK(StepOf(out) == end);
+  CHECK(StepOf(resume) == end);
+  // And the run continues from there.
+  std::string log;
+  REQUIRE(test::Run(TrainCommand(catalog, out, end + 3) + " --resume", &log) == 0);
+  CHECK(StepOf(out) == end + 3);
+}
+
 TEST_CASE("handrig-generate samples the three tasks to the catalogue, NPZ files and videos", "[sample][cli]") {
   test::TempDir dir;
   const fs::path catalog = dir / "c.sqlite";

@@ -90,6 +90,32 @@ TEST_CASE("the Interaction Loss is zero far apart, positive when hands interpene
   CHECK(max_grad > 1e-3);  // the check above compared non-trivial gradients
 }
 
+TEST_CASE("the Interaction Loss equals its pairwise definition over the 25 x 25 contact points", "[losses]") {
+  // The definition written out: the difference vectors of every left-right pair.
+  auto pairwise = [](const torch::Tensor& pred, const torch::Tensor& gt, double K, double tau) {
+    auto pairs = [](const torch::Tensor& j) {
+      auto c = ContactPoints(j);
+      return c.select(2, 0).unsqueeze(3) - c.select(2, 1).unsqueeze(2);  // [B, F, 25, 25, 3]
+    };
+    auto dp = pairs(pred), dg = pairs(gt);
+    auto np = dp.norm(2, -1), ng = dg.norm(2, -1);
+    auto pp = 0.5 * K * torch::relu(tau - np).pow(2), pg = 0.5 * K * torch::relu(tau - ng).pow(2);
+    auto cos = (dp * dg).sum(-1) / (np * ng);
+    return (torch::abs(pp - pg) * (1.0 + 0.5 * (1.0 - cos))).mean();
+  };
+  const TwoHandMotionClip clip = test::SyntheticClip(3, 12);
+  torch::manual_seed(3);
+  for (double dx : {0.005, 0.012, 0.03}) {
+    auto pred = HandsApart(clip, dx) + 0.003 * torch::randn({1, 1, kFrameJoints, 3}, torch::kFloat64);
+    auto gt = HandsApart(clip, dx + 0.004);
+    const double a = InteractionLoss(pred, gt, 2000, 0.02).item<double>();
+    const double b = pairwise(pred, gt, 2000, 0.02).item<double>();
+    INFO("hands " << dx << " m apart: " << a << " against " << b);
+    CHECK(a == Approx(b).epsilon(1e-6).margin(1e-12));
+    if (dx < 0.02) CHECK(b > 0);
+  }
+}
+
 TEST_CASE("the Shape Loss is zero for equal hands matching the truth and grows with a wrong bone", "[losses]") {
   const TwoHandMotionClip clip = test::SyntheticClip(2, 4);
   const auto j = HandsApart(clip, 0.3);
@@ -130,6 +156,96 @@ TEST_CASE("the denoiser's encoder layers start with different weights and keep t
   auto x = torch::randn({2, 10, kLocalFeatures});
   auto t = torch::tensor({3, 900}, torch::kLong);
   CHECK(d->forward(x, t).sizes() == x.sizes());
+}
+
+TEST_CASE("the denoiser embeds any diffusion step and refuses a positional table it cannot build", "[denoiser]") {
+  DenoiserOptions o;
+  o.features = 12;
+  o.d_model = 16;
+  o.layers = 1;
+  o.heads = 2;
+  o.ff = 16;
+  o.max_frames = 64;
+  torch::manual_seed(2);
+  Denoiser d(o);
+  // Steps beyond the 65 positional rows: the timestep embedding once read them from that table (and crashed).
+  auto x = torch::randn({2, 64, 12});
+  CHECK(d->forward(x, torch::tensor({0, 999}, torch::kLong)).sizes() == x.sizes());
+  // The timestep sinusoid is the table's row for every step.
+  const auto t = torch::tensor({0, 7, 63, 64}, torch::kLong);
+  CHECK(torch::allclose(TimestepSinusoid(t, 16), SinusoidTable(65, 16).index_select(0, t), 0, 1e-6));
+  CHECK_THROWS_AS(d->forward(torch::randn({1, 65, 12}), torch::tensor({3}, torch::kLong)), Bug);
+  for (int bad : {1, kMaxDenoiserFrames + 1}) {
+    o.max_frames = bad;
+    CHECK_THROWS_AS(o.Check(), InputError);
+  }
+  TrainOptions train;
+  train.out = "unused.pt";
+  train.data.frames = kMaxDenoiserFrames + 1;
+  CHECK_THROWS_AS(train.Check(), InputError);
+}
+
+// Mean over frames and joints of the joints' standard deviation across the first dimension [N, F, 42, 3].
+double Spread(const torch::Tensor& joints) { return joints.std(0).pow(2).sum(-1).sqrt().mean().item<double>(); }
+
+TEST_CASE("a global model with the default loss weights learns past the mean motion; cm-scale weights collapse it",
+          "[train]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "catalog.sqlite", OpenMode::kCreate);
+  test::AddSyntheticSession(catalog, "synthC", 8, 48, 31);
+  auto train = [&](const std::string& name, double w_velocity, double w_shape) {
+    TrainOptions o;
+    o.data.frames = 24;
+    o.data.stride = 8;
+    o.representation = "global";
+    o.name = name;
+    o.out = (dir / (name + ".pt")).string();
+    o.d_model = 64;
+    o.layers = 2;
+    o.heads = 4;
+    o.ff = 128;
+    o.dropout = 0.0;
+    o.diffusion_steps = 100;
+    o.batch = 8;
+    o.lr = 1e-3;
+    o.steps = 300;
+    o.threads = 1;
+    o.checkpoint_minutes = 0;
+    o.progress_seconds = 1e9;
+    o.seed = 4;
+    o.w_velocity = w_velocity;
+    o.w_shape = w_shape;
+    const TrainSummary r = Train(catalog, o);
+    return std::make_pair(r.last_losses.at("x0").get<double>(), o.out);
+  };
+  const TrainOptions defaults;
+  const auto [x0_default, model_default] = train("defaults", defaults.w_velocity, defaults.w_shape);
+  const auto [x0_cm, model_cm] = train("cm_weights", 1.0, 0.1);
+  INFO("x0 loss over the last steps: default weights " << x0_default << ", velocity 1 and shape 0.1 " << x0_cm);
+  // Predicting the mean motion scores 1 (normalised features); the old weights kept it there.
+  CHECK(x0_default < 0.6);
+  CHECK(x0_cm > x0_default + 0.2);
+
+  // Samples from different seeds differ as much as the training windows do (the collapsed model's did not).
+  const Generator g(model_default);
+  SampleOptions so;
+  so.count = 6;
+  so.steps = 20;
+  const SampleResult r = g.Sample(so);
+  MotionWindowOptions wo;
+  wo.frames = 24;
+  wo.stride = 8;
+  const MotionWindows w = LoadMotionWindows(catalog, wo);
+  std::vector<float> aligned;
+  for (int64_t k = 0; k < w.count(); ++k) {
+    const TwoHandMotionClip c = w.Clip(k);
+    const auto a = ApplyAlignment(c, ComputeAlignment(c, g.models()), g.models());
+    aligned.insert(aligned.end(), a.joints.begin(), a.joints.end());
+  }
+  const double real = Spread(torch::from_blob(aligned.data(), {w.count(), 24, kFrameJoints, 3}, torch::kFloat32));
+  const double sampled = Spread(r.joints);
+  INFO("joint spread across samples " << sampled << " m, across training windows " << real << " m");
+  CHECK(sampled > 0.3 * real);
 }
 
 // A catalogue with a few short synthetic sequences and a tiny model trained on it, shared by the tests.
