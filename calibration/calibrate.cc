@@ -33,9 +33,16 @@ void CalibrateRunOptions::Check() const {
 }
 
 nlohmann::json CalibrateRunOptions::ToJson() const {
-  return {{"session", session}, {"images", images},          {"board", board},
-          {"model", model},     {"detect", detect.ToJson()}, {"rig", rig.ToJson()},
-          {"out", out},         {"format", format},          {"anipose_unit_m", anipose_unit_m}};
+  return {{"session", session},
+          {"images", images},
+          {"board", board},
+          {"model", model},
+          {"detect", detect.ToJson()},
+          {"rig", rig.ToJson()},
+          {"out", out},
+          {"format", format},
+          {"anipose_unit_m", anipose_unit_m},
+          {"allow_excluded", allow_excluded}};
 }
 
 void CalibrationExportOptions::Check() const {
@@ -243,11 +250,15 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   }
   RigCalibrationOptions rig_options = options.rig;
   rig_options.intrinsics.model = ParseLensModel(options.model, "--model");
+  // A camera left out is a failed run unless the user said it may be: a rig silently one camera short
+  // is found out only at triangulation.
+  rig_options.strict = options.rig.strict || !options.allow_excluded;
   const RigCalibration rig = CalibrateRig(board, detections, rig_options);
   std::cout << FormatReport(rig);
 
   nlohmann::json summary = rig.report;
   summary["stage"] = "calibrate";
+  if (!options.images.empty() && !detections.empty()) summary["pair_by"] = detections.front().pair_by;
   if (!options.out.empty()) {
     CalibrationFile file{rig.cameras, rig.rms_px};
     WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m, {}});
@@ -388,7 +399,14 @@ int RunCalibrate(int argc, char** argv) {
       ->capture_default_str();
   run->add_option("--world", ro.rig.world, "World frame: camera:NAME or board:FRAME (floor = board plane, z up)");
   run->add_option("--reference-camera", ro.rig.extrinsics.reference_camera, "Camera held fixed in the solve");
-  run->add_flag("--strict", ro.rig.strict, "A camera that has to be excluded is an error");
+  run->add_flag("--allow-excluded", ro.allow_excluded,
+                "Calibrate the other cameras when one cannot be (it is named in the log and the summary); without "
+                "it, such a run fails");
+  run->add_flag("--strict", ro.rig.strict, "A camera that has to be excluded is an error (the default now)");
+  run->add_option("--pair-by", ro.detect.pair_by,
+                  "Image folders: which images show the same moment: name (same file name), number (same number "
+                  "in the name: left01/right01), order (k-th image of each folder), auto (name, else number)")
+      ->capture_default_str();
   run->add_option("--min-detections", ro.rig.min_detections, "Fewer board detections exclude a camera")
       ->capture_default_str();
   run->add_option("--min-shared-frames", ro.rig.extrinsics.min_shared_frames,

@@ -23,6 +23,7 @@ struct CalibrateRunOptions {
   std::string model = "opencv5";    // opencv5 | opencv8 (rational) | fisheye4
   DetectOptions detect;
   RigCalibrationOptions rig;
+  bool allow_excluded = false;     // a camera that cannot be calibrated is named and left out (else exit 1)
   std::string out;                 // also write the calibration to this file
   std::string format = "anipose";  // of --out
   double anipose_unit_m = 0.001;

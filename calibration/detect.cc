@@ -1,9 +1,5 @@
 #include "calibration/detect.h"
 
-#include <opencv2/calib3d.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-#include <opencv2/videoio.hpp>
 #include <spdlog/spdlog.h>
 #include <tbb/parallel_for.h>
 
@@ -11,6 +7,10 @@
 #include <fstream>
 #include <map>
 #include <numeric>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
 #include <set>
 #include <sstream>
 
@@ -26,11 +26,21 @@ void DetectOptions::Check() const {
   if (!(min_sharpness >= 0)) ThrowInput("detect min_sharpness: {} must be >= 0", min_sharpness);
   if (frame_step < 1) ThrowInput("--frame-step: {} must be at least 1", frame_step);
   if (max_frames < 0) ThrowInput("--max-frames: {} must be >= 0", max_frames);
+  if (pair_by != "auto" && pair_by != "name" && pair_by != "number" && pair_by != "order")
+    ThrowInput("--pair-by: '{}' is not name, number or order", pair_by);
+}
+
+std::string CameraDetections::Where(int64_t frame) const {
+  const auto it = images.find(frame);
+  return it != images.end() ? it->second : fmt::format("frame {}", frame);
 }
 
 nlohmann::json DetectOptions::ToJson() const {
-  return {{"min_corners", min_corners}, {"min_sharpness", min_sharpness}, {"frame_step", frame_step},
-          {"max_frames", max_frames}};
+  return {{"min_corners", min_corners},
+          {"min_sharpness", min_sharpness},
+          {"frame_step", frame_step},
+          {"max_frames", max_frames},
+          {"pair_by", pair_by}};
 }
 
 BoardDetector::BoardDetector(const BoardSpec& board) : board_(board) {
@@ -81,9 +91,9 @@ namespace {
 
 // Mean gray level in a small disc around `p` (the image is gray, 8-bit).
 double SampleGray(const cv::Mat& gray, const Eigen::Vector2d& p, int radius) {
-  const cv::Rect box = cv::Rect(static_cast<int>(p.x()) - radius, static_cast<int>(p.y()) - radius, 2 * radius + 1,
-                                2 * radius + 1) &
-                       cv::Rect(0, 0, gray.cols, gray.rows);
+  const cv::Rect box =
+      cv::Rect(static_cast<int>(p.x()) - radius, static_cast<int>(p.y()) - radius, 2 * radius + 1, 2 * radius + 1) &
+      cv::Rect(0, 0, gray.cols, gray.rows);
   if (box.area() == 0) return -1;
   return cv::mean(gray(box))[0];
 }
@@ -107,14 +117,25 @@ std::optional<BoardDetection> BoardDetector::DetectCheckerboard(const cv::Mat& g
   if (ax.x() * ay.y() - ax.y() * ay.x() < 0) {
     for (int row = 0; row < cy; ++row) std::reverse(px.begin() + row * cx, px.begin() + (row + 1) * cx);
   }
-  // 180-degree ambiguity: on a board with an odd and an even count of squares, the outer square at corner 0
-  // is black (square (0, 0)) and the one at the opposite corner is white. Sample both.
+  // 180-degree ambiguity: on a board with an odd and an even count of squares, square (0, 0) is black and the
+  // square at the opposite corner white, and so is every inner square: the one between corners (c, r) and
+  // (c + 1, r + 1) is black when c + r is even. Every inner square votes, so boards whose outer squares are
+  // cut by the photo or the print are numbered the same way as whole ones.
   if ((board_.squares_x + board_.squares_y) % 2 == 1) {
-    const Eigen::Vector2d outer0 = at(0, 0) - 0.5 * ((at(1, 1) - at(0, 0)));
-    const Eigen::Vector2d outer1 = at(cx - 1, cy - 1) + 0.5 * ((at(cx - 1, cy - 1) - at(cx - 2, cy - 2)));
     const int radius = std::max(1, static_cast<int>(0.15 * (at(1, 0) - at(0, 0)).norm()));
-    const double g0 = SampleGray(gray, outer0, radius), g1 = SampleGray(gray, outer1, radius);
-    if (g0 >= 0 && g1 >= 0 && g0 > g1) std::reverse(px.begin(), px.end());
+    double even = 0, odd = 0;
+    int n_even = 0, n_odd = 0;
+    for (int r = 0; r + 1 < cy; ++r)
+      for (int c = 0; c + 1 < cx; ++c) {
+        const Eigen::Vector2d centre = 0.25 * (at(c, r) + at(c + 1, r) + at(c, r + 1) + at(c + 1, r + 1));
+        const double g = SampleGray(gray, centre, radius);
+        if (g < 0) continue;
+        if ((c + r) % 2 == 0)
+          even += g, ++n_even;
+        else
+          odd += g, ++n_odd;
+      }
+    if (n_even > 0 && n_odd > 0 && even / n_even > odd / n_odd) std::reverse(px.begin(), px.end());
   }
   BoardDetection d;
   d.ids.resize(px.size());
@@ -163,9 +184,12 @@ std::optional<BoardDetection> BoardDetector::DetectCharuco(const cv::Mat& gray) 
 std::optional<BoardDetection> BoardDetector::Detect(const cv::Mat& image, int64_t frame) const {
   HR_CHECK(!image.empty(), "empty image");
   cv::Mat gray;
-  if (image.channels() == 3) cv::cvtColor(image, gray, cv::COLOR_BGR2GRAY);
-  else if (image.channels() == 4) cv::cvtColor(image, gray, cv::COLOR_BGRA2GRAY);
-  else gray = image;
+  if (image.channels() == 3)
+    cv::cvtColor(image, gray, cv::COLOR_BGR2GRAY);
+  else if (image.channels() == 4)
+    cv::cvtColor(image, gray, cv::COLOR_BGRA2GRAY);
+  else
+    gray = image;
   if (gray.depth() != CV_8U) {
     cv::Mat scaled;
     double lo, hi;
@@ -213,6 +237,123 @@ std::vector<fs::path> ListImages(const fs::path& dir) {
   }
   std::sort(files.begin(), files.end());
   return files;
+}
+
+namespace {
+
+// The last run of digits in a file's stem ("left01" -> 1, "cam0_000123" -> 123); nullopt when there is none
+// or it does not fit.
+std::optional<int64_t> NumberInName(const fs::path& file) {
+  const std::string stem = file.stem().string();
+  size_t end = stem.size();
+  while (end > 0 && !std::isdigit(static_cast<unsigned char>(stem[end - 1]))) --end;
+  if (end == 0) return std::nullopt;
+  size_t begin = end;
+  while (begin > 0 && std::isdigit(static_cast<unsigned char>(stem[begin - 1]))) --begin;
+  while (begin + 1 < end && stem[begin] == '0') ++begin;
+  if (end - begin > 18) return std::nullopt;
+  return std::stoll(stem.substr(begin, end - begin));
+}
+
+}  // namespace
+
+ImagePairing PairImages(const std::vector<std::string>& cameras, const std::vector<std::vector<fs::path>>& images,
+                        const std::string& pair_by) {
+  HR_CHECK(cameras.size() == images.size(), "{} cameras, {} image lists", cameras.size(), images.size());
+  const size_t n = images.size();
+  ImagePairing out;
+  out.frames.resize(n);
+  out.problems.assign(n, "");
+  std::string rule = pair_by;
+  auto first = [&](size_t i) { return images[i].empty() ? std::string("no image") : images[i][0].filename().string(); };
+  if (rule == "auto") {
+    std::map<std::string, int> folders_of_stem;
+    for (const auto& list : images) {
+      std::set<std::string> stems;
+      for (const auto& f : list) stems.insert(f.stem().string());
+      for (const auto& s : stems) ++folders_of_stem[s];
+    }
+    const bool name_shared =
+        std::any_of(folders_of_stem.begin(), folders_of_stem.end(), [](const auto& kv) { return kv.second >= 2; });
+    bool all_numbered = true;
+    for (const auto& list : images)
+      for (const auto& f : list) all_numbered = all_numbered && NumberInName(f).has_value();
+    if (n <= 1 || name_shared)
+      rule = "name";
+    else if (all_numbered)
+      rule = "number";
+    else {
+      std::string without;
+      for (size_t i = 0; i < n && without.empty(); ++i)
+        for (const auto& f : images[i])
+          if (!NumberInName(f)) {
+            without = fmt::format("camera '{}': '{}'", cameras[i], f.filename().string());
+            break;
+          }
+      ThrowInput(
+          "image folders: no file name is shared between the cameras' folders (camera '{}': '{}', camera '{}': "
+          "'{}') and not every name has a frame number ({} has none), so which images show the same moment is "
+          "unknown; --pair-by order pairs the k-th image of each folder",
+          cameras[0], first(0), cameras[1], first(1), without);
+    }
+  }
+  out.rule = rule;
+  if (rule == "name") {
+    std::map<std::string, int64_t> stem_frame;
+    for (const auto& list : images)
+      for (const auto& f : list) stem_frame.emplace(f.stem().string(), 0);
+    int64_t k = 0;
+    for (auto& [stem, frame] : stem_frame) frame = k++;
+    for (size_t i = 0; i < n; ++i)
+      for (const auto& f : images[i]) out.frames[i].push_back(stem_frame.at(f.stem().string()));
+  } else if (rule == "number") {
+    for (size_t i = 0; i < n; ++i) {
+      std::map<int64_t, std::string> seen;
+      for (const auto& f : images[i]) {
+        const auto number = NumberInName(f);
+        if (!number)
+          ThrowInput("{}: --pair-by number: the name of camera '{}''s image has no frame number", f.string(),
+                     cameras[i]);
+        const auto [it, inserted] = seen.emplace(*number, f.filename().string());
+        if (!inserted)
+          ThrowInput("{}: --pair-by number: camera '{}' has two images numbered {} ('{}' and '{}')",
+                     f.parent_path().string(), cameras[i], *number, it->second, f.filename().string());
+        out.frames[i].push_back(*number);
+      }
+    }
+  } else {
+    for (size_t i = 1; i < n; ++i)
+      if (images[i].size() != images[0].size())
+        ThrowInput(
+            "image folders: --pair-by order needs as many images in every folder: camera '{}' has {}, camera "
+            "'{}' has {}",
+            cameras[0], images[0].size(), cameras[i], images[i].size());
+    for (size_t i = 0; i < n; ++i)
+      for (size_t k = 0; k < images[i].size(); ++k) out.frames[i].push_back(static_cast<int64_t>(k));
+  }
+  if (n >= 2) {
+    for (size_t i = 0; i < n; ++i) {
+      const std::set<int64_t> mine(out.frames[i].begin(), out.frames[i].end());
+      bool shares = false;
+      for (size_t j = 0; j < n && !shares; ++j)
+        if (j != i)
+          for (int64_t f : out.frames[j])
+            if (mine.count(f)) {
+              shares = true;
+              break;
+            }
+      if (shares || images[i].empty()) continue;
+      const size_t other = i == 0 ? 1 : 0;
+      out.problems[i] = fmt::format(
+          "its images share no moment with any other camera's under --pair-by {} (camera '{}' has '{}', camera '{}' "
+          "has '{}'{})",
+          rule, cameras[i], first(i), cameras[other], first(other),
+          rule == "name"     ? ": no file name is in both folders"
+          : rule == "number" ? ": no frame number is in both"
+                             : "");
+    }
+  }
+  return out;
 }
 
 namespace {
@@ -265,8 +406,8 @@ void Consider(const BoardDetector& detector, const cv::Mat& image, int64_t frame
     return;
   }
   if (ctx.options.min_sharpness > 0 && d->quality.sharpness < ctx.options.min_sharpness) {
-    out->rejected.emplace_back(frame, fmt::format("blurred (sharpness {:.1f} < {:.1f})", d->quality.sharpness,
-                                                  ctx.options.min_sharpness));
+    out->rejected.emplace_back(
+        frame, fmt::format("blurred (sharpness {:.1f} < {:.1f})", d->quality.sharpness, ctx.options.min_sharpness));
     return;
   }
   out->detections.push_back(std::move(*d));
@@ -344,22 +485,28 @@ std::vector<CameraDetections> DetectAll(const std::vector<CameraSource>& sources
                                         const DetectOptions& options) {
   options.Check();
   board.Check();
-  // Image folders: the same file name (stem) in two cameras is the same moment; number the union of stems.
-  std::map<std::string, int64_t> stem_frame;
+  // Image folders: which images show the same moment (PairImages).
+  std::vector<std::string> folder_cameras;
+  std::vector<std::vector<fs::path>> folder_images;
+  std::vector<int> folder_of(sources.size(), -1);
   int64_t expected = 0;
-  for (const auto& src : sources) {
+  for (size_t i = 0; i < sources.size(); ++i) {
+    const auto& src = sources[i];
     if (!src.image_dir.empty()) {
-      for (const auto& f : ListImages(src.image_dir)) stem_frame.emplace(f.stem().string(), 0);
+      folder_of[i] = static_cast<int>(folder_cameras.size());
+      folder_cameras.push_back(src.camera);
+      folder_images.push_back(ListImages(src.image_dir));
+      expected += static_cast<int64_t>(folder_images.back().size());
     } else {
       if (src.videos.empty()) ThrowInput("camera '{}': no calibration video or image folder", src.camera);
       for (const auto& v : src.videos)
         if (!fs::exists(v)) ThrowInput("{}: calibration video of camera '{}' is missing", v.string(), src.camera);
     }
   }
-  {
-    int64_t i = 0;
-    for (auto& [stem, frame] : stem_frame) frame = i++;
-    expected = static_cast<int64_t>(stem_frame.size()) * static_cast<int64_t>(sources.size());
+  ImagePairing pairing;
+  if (!folder_cameras.empty()) {
+    pairing = PairImages(folder_cameras, folder_images, options.pair_by);
+    spdlog::info("image folders paired by {}{}", pairing.rule, options.pair_by == "auto" ? " (--pair-by auto)" : "");
   }
   Progress progress("detecting the board", expected > 0 ? expected : 0, "images");
   const DetectContext ctx{board, options, progress};
@@ -372,9 +519,13 @@ std::vector<CameraDetections> DetectAll(const std::vector<CameraSource>& sources
     out.height = src.height;
     const BoardDetector detector(board);
     if (!src.image_dir.empty()) {
-      int64_t n = 0;
-      for (const auto& file : ListImages(src.image_dir)) {
-        if (n++ % options.frame_step != 0) continue;
+      const int f = folder_of[i];
+      out.pair_by = pairing.rule;
+      out.pairing_problem = pairing.problems[f];
+      const auto& files = folder_images[f];
+      for (size_t k = 0; k < files.size(); ++k) {
+        const fs::path& file = files[k];
+        if (static_cast<int64_t>(k) % options.frame_step != 0) continue;
         if (options.max_frames > 0 && out.frames_read >= options.max_frames) break;
         const cv::Mat image = cv::imread(file.string(), cv::IMREAD_GRAYSCALE);
         progress.Add();
@@ -383,13 +534,17 @@ std::vector<CameraDetections> DetectAll(const std::vector<CameraSource>& sources
           continue;
         }
         if (out.width != 0 && (image.cols != out.width || image.rows != out.height)) {
-          out.unreadable.push_back(fmt::format("{}: image is {}x{}, the camera's other images are {}x{}",
-                                               file.string(), image.cols, image.rows, out.width, out.height));
+          out.unreadable.push_back(fmt::format("{}: image is {}x{}, the camera's other images are {}x{}", file.string(),
+                                               image.cols, image.rows, out.width, out.height));
           continue;
         }
         ++out.frames_read;
         CheckSize(image, file.string(), &out);
-        Consider(detector, image, stem_frame.at(file.stem().string()), ctx, &out);
+        const int64_t frame = pairing.frames[f][k];
+        out.images[frame] = file.filename().string();
+        const size_t before = out.detections.size() + out.rejected.size();
+        Consider(detector, image, frame, ctx, &out);
+        if (out.detections.size() + out.rejected.size() == before) out.not_found.push_back(file.filename().string());
       }
     } else {
       for (size_t s = 0; s < src.videos.size(); ++s) DetectVideo(src, s, ctx, detector, &out);
@@ -400,6 +555,9 @@ std::vector<CameraDetections> DetectAll(const std::vector<CameraSource>& sources
   progress.Finish();
   for (const auto& cam : result) {
     for (const auto& u : cam.unreadable) spdlog::warn("camera '{}': skipped {}", cam.camera, u);
+    for (const auto& f : cam.not_found) spdlog::warn("camera '{}': view {} rejected: no board found", cam.camera, f);
+    for (const auto& [frame, why] : cam.rejected)
+      spdlog::warn("camera '{}': view {} rejected: {}", cam.camera, cam.Where(frame), why);
     spdlog::info("camera '{}': {} frames read, board in {} ({} dropped)", cam.camera, cam.frames_read,
                  cam.detections.size(), cam.rejected.size());
   }

@@ -29,9 +29,10 @@ void RigCalibrationOptions::Check() const {
 }
 
 nlohmann::json RigCalibrationOptions::ToJson() const {
-  return {{"intrinsics", intrinsics.ToJson()}, {"extrinsics", extrinsics.ToJson()}, {"bundle", bundle.ToJson()},
-          {"world", world},                    {"min_detections", min_detections},
-          {"min_inlier_corners", min_inlier_corners}, {"max_rms_px", max_rms_px}, {"strict", strict}};
+  return {{"intrinsics", intrinsics.ToJson()}, {"extrinsics", extrinsics.ToJson()},
+          {"bundle", bundle.ToJson()},         {"world", world},
+          {"min_detections", min_detections},  {"min_inlier_corners", min_inlier_corners},
+          {"max_rms_px", max_rms_px},          {"strict", strict}};
 }
 
 const std::vector<double>& ResidualBinEdges() {
@@ -121,8 +122,8 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
     if (state[c].exclusion.empty()) {
       active.push_back(c);
       spdlog::info("camera '{}': intrinsics RMS {:.3f} px from {} views (f = {:.1f}, {:.1f})", detections[c].camera,
-                   state[c].intrinsics.rms_px, state[c].intrinsics.views.size(), state[c].intrinsics.camera.intrinsics[0],
-                   state[c].intrinsics.camera.intrinsics[1]);
+                   state[c].intrinsics.rms_px, state[c].intrinsics.views.size(),
+                   state[c].intrinsics.camera.intrinsics[0], state[c].intrinsics.camera.intrinsics[1]);
     }
   }
   ExtrinsicsOptions ext = options.extrinsics;
@@ -131,8 +132,8 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
   if (ext.reference_camera.empty()) ext.reference_camera = world_camera;
   for (const std::string& name : {ext.reference_camera, world_camera}) {
     if (name.empty()) continue;
-    const auto it = std::find_if(detections.begin(), detections.end(),
-                                 [&](const CameraDetections& d) { return d.camera == name; });
+    const auto it =
+        std::find_if(detections.begin(), detections.end(), [&](const CameraDetections& d) { return d.camera == name; });
     if (it == detections.end()) ThrowInput("--world/--reference-camera: camera '{}' is not one of the cameras", name);
     const auto& s = state[it - detections.begin()];
     if (!s.exclusion.empty())
@@ -162,15 +163,20 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
       const int other = e.a == static_cast<int>(k) ? e.b : e.b == static_cast<int>(k) ? e.a : -1;
       if (other >= 0 && init.cam_from_ref[other]) best = std::max(best, e.shared);
     }
-    state[active[k]].exclusion =
-        fmt::format("never shares the board with the cameras connected to '{}' (needs {} shared frames, "
-                    "--min-shared-frames)",
-                    names[init.reference], ext.min_shared_frames);
+    if (!detections[active[k]].pairing_problem.empty()) {
+      state[active[k]].exclusion = detections[active[k]].pairing_problem;
+      continue;
+    }
+    state[active[k]].exclusion = fmt::format(
+        "never shares the board with the cameras connected to '{}' (needs {} shared frames, "
+        "--min-shared-frames)",
+        names[init.reference], ext.min_shared_frames);
   }
   for (int c = 0; c < n; ++c)
     if (!state[c].exclusion.empty()) result.excluded.push_back({detections[c].camera, state[c].exclusion});
   if (options.strict && !result.excluded.empty())
-    ThrowInput("calibration failed (--strict): {}", JoinExcluded(result.excluded));
+    ThrowInput("calibration failed: {}; nothing was written (--allow-excluded calibrates the other cameras)",
+               JoinExcluded(result.excluded));
   for (const auto& e : result.excluded) spdlog::warn("camera '{}' excluded: {}", e.name, e.reason);
 
   // The bundle problem over the connected cameras, in the reference camera's frame.
@@ -226,6 +232,45 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
       }
     ++histogram[bin];
   }
+  // Every view left out, with its image and why: no board, dropped at detection, rejected by the
+  // intrinsics, or mostly outliers in the adjustment (a view numbered the wrong way round looks like that).
+  nlohmann::json rejected_views = nlohmann::json::array();
+  auto reject_view = [&](const CameraDetections& det, const std::string& image, const nlohmann::json& frame,
+                         const std::string& reason) {
+    spdlog::warn("camera '{}': view {} rejected: {}", det.camera, image, reason);
+    rejected_views.push_back({{"camera", det.camera}, {"image", image}, {"frame", frame}, {"reason", reason}});
+  };
+  for (int c = 0; c < n; ++c) {
+    const CameraDetections& det = detections[c];
+    for (const auto& f : det.not_found) {
+      const auto it =
+          std::find_if(det.images.begin(), det.images.end(), [&](const auto& kv) { return kv.second == f; });
+      rejected_views.push_back({{"camera", det.camera},
+                                {"image", f},
+                                {"frame", it != det.images.end() ? nlohmann::json(it->first) : nlohmann::json(nullptr)},
+                                {"reason", "no board found"}});
+    }
+    for (const auto& [frame, why] : det.rejected)
+      rejected_views.push_back(
+          {{"camera", det.camera}, {"image", det.Where(frame)}, {"frame", frame}, {"reason", why}});
+    for (const auto& v : state[c].intrinsics.views)
+      if (!v.used) reject_view(det, det.Where(v.frame), v.frame, "intrinsics: " + v.rejected);
+  }
+  {
+    std::map<std::pair<int, int>, std::pair<int, int>> per_view;  // (camera, board) -> (outliers, corners)
+    for (const auto& o : bp.observations) {
+      auto& v = per_view[{o.camera, o.board}];
+      v.first += o.inlier ? 0 : 1;
+      ++v.second;
+    }
+    for (const auto& [key, count] : per_view) {
+      if (2 * count.first <= count.second) continue;
+      const CameraDetections& det = detections[active[connected[key.first]]];
+      const int64_t frame = bp.frames[key.second];
+      reject_view(det, det.Where(frame), frame,
+                  fmt::format("bundle adjustment: {} of its {} corners are outliers", count.first, count.second));
+    }
+  }
   std::vector<bool> keep(nc, true);
   for (int p = 0; p < nc; ++p) {
     CalibratedCamera& cam = bp.cameras[p];
@@ -240,32 +285,35 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
     cam.rms_px = std::sqrt(sum_sq[p] / inliers[p]);
     if (*cam.rms_px > options.max_rms_px && p != bp.fixed_camera) {
       keep[p] = false;
-      result.excluded.push_back(
-          {cam.name, fmt::format("RMS {:.2f} px after the adjustment exceeds --max-rms {:.2f} px", *cam.rms_px,
-                                 options.max_rms_px)});
+      result.excluded.push_back({cam.name, fmt::format("RMS {:.2f} px after the adjustment exceeds --max-rms {:.2f} px",
+                                                       *cam.rms_px, options.max_rms_px)});
       continue;
     }
     const double ratio = cam.intrinsics[0] / before.intrinsics[0];
     if (cam.intrinsics[2] < 0 || cam.intrinsics[2] > cam.width || cam.intrinsics[3] < 0 ||
         cam.intrinsics[3] > cam.height || !(ratio > 0.7 && ratio < 1.4))
-      ThrowInput("calibration failed: camera '{}' ends with implausible intrinsics (f {:.1f} from {:.1f}, principal "
-                 "point {:.1f}, {:.1f} in a {}x{} image): the solve is degenerate; nothing was written",
-                 cam.name, cam.intrinsics[0], before.intrinsics[0], cam.intrinsics[2], cam.intrinsics[3], cam.width,
-                 cam.height);
+      ThrowInput(
+          "calibration failed: camera '{}' ends with implausible intrinsics (f {:.1f} from {:.1f}, principal "
+          "point {:.1f}, {:.1f} in a {}x{} image): the solve is degenerate; nothing was written",
+          cam.name, cam.intrinsics[0], before.intrinsics[0], cam.intrinsics[2], cam.intrinsics[3], cam.width,
+          cam.height);
   }
   if (!keep[bp.fixed_camera])
-    ThrowInput("calibration failed: the reference camera '{}' has too few inlier corners", bp.cameras[bp.fixed_camera].name);
+    ThrowInput("calibration failed: the reference camera '{}' has too few inlier corners",
+               bp.cameras[bp.fixed_camera].name);
   if (options.strict && !result.excluded.empty())
-    ThrowInput("calibration failed (--strict): {}", JoinExcluded(result.excluded));
+    ThrowInput("calibration failed: {}; nothing was written (--allow-excluded calibrates the other cameras)",
+               JoinExcluded(result.excluded));
   double kept_sq = 0;
   int64_t kept_n = 0;
   for (int p = 0; p < nc; ++p)
     if (keep[p]) kept_sq += sum_sq[p], kept_n += inliers[p];
   const double rms_px = kept_n > 0 ? std::sqrt(kept_sq / kept_n) : 0.0;
   if (rms_px > options.max_rms_px)
-    ThrowInput("calibration failed: final RMS {:.3f} px exceeds --max-rms {:.2f} px (wrong board, unsynchronised "
-               "footage or a camera that moved?); nothing was written",
-               rms_px, options.max_rms_px);
+    ThrowInput(
+        "calibration failed: final RMS {:.3f} px exceeds --max-rms {:.2f} px (wrong board, unsynchronised "
+        "footage or a camera that moved?); nothing was written",
+        rms_px, options.max_rms_px);
 
   // The world frame.
   Rigid3d ref_from_world;  // identity: the reference camera
@@ -315,14 +363,18 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
     j["detections_dropped"] = dropped;
     const auto& s = state[c];
     if (s.intrinsics.ok) {
-      if (s.intrinsics.from_rig) j["intrinsics_from_rig"] = s.intrinsics.failure;
-      else j["intrinsics_rms_px"] = s.intrinsics.rms_px;
+      if (s.intrinsics.from_rig)
+        j["intrinsics_from_rig"] = s.intrinsics.failure;
+      else
+        j["intrinsics_rms_px"] = s.intrinsics.rms_px;
       if (s.intrinsics.simplified) j["intrinsics_principal_point_held"] = true;
       nlohmann::json views_rejected = nlohmann::json::array();
       int used = 0;
       for (const auto& v : s.intrinsics.views) {
-        if (v.used) ++used;
-        else views_rejected.push_back({{"frame", v.frame}, {"rms_px", v.rms_px}, {"reason", v.rejected}});
+        if (v.used)
+          ++used;
+        else
+          views_rejected.push_back({{"frame", v.frame}, {"rms_px", v.rms_px}, {"reason", v.rejected}});
       }
       j["views_used"] = used;
       j["views_rejected"] = views_rejected;
@@ -352,16 +404,18 @@ RigCalibration CalibrateRig(const BoardSpec& board, const std::vector<CameraDete
                     {"rotation_spread_deg", init.edge_rotation_spread_deg[t]}});
   nlohmann::json excluded = nlohmann::json::array();
   for (const auto& e : result.excluded) excluded.push_back({{"name", e.name}, {"reason", e.reason}});
-  result.report = {{"board", board.ToJson()},
-                   {"cameras", cams},
-                   {"calibrated", result.cameras.size()},
-                   {"excluded", excluded},
-                   {"rms_px", result.rms_px},
-                   {"board_poses", bp.frames.size()},
-                   {"residual_histogram", hist},
-                   {"camera_graph", {{"edges", init.edges.size()}, {"reference", names[init.reference]}, {"tree", tree}}},
-                   {"bundle_adjustment", ba.ToJson()},
-                   {"world", world_desc}};
+  result.report = {
+      {"board", board.ToJson()},
+      {"cameras", cams},
+      {"calibrated", result.cameras.size()},
+      {"excluded", excluded},
+      {"rejected_views", rejected_views},
+      {"rms_px", result.rms_px},
+      {"board_poses", bp.frames.size()},
+      {"residual_histogram", hist},
+      {"camera_graph", {{"edges", init.edges.size()}, {"reference", names[init.reference]}, {"tree", tree}}},
+      {"bundle_adjustment", ba.ToJson()},
+      {"world", world_desc}};
   return result;
 }
 
@@ -374,10 +428,10 @@ std::string FormatReport(const RigCalibration& calibration) {
     auto num = [&](const char* key, const char* f) {
       return c.contains(key) ? fmt::format(fmt::runtime(f), c[key].get<double>()) : std::string("-");
     };
-    out << fmt::format("{:<16} {:>8} {:>6} {:>9} {:>8} {:>8} {:>8}", c["name"].get<std::string>(),
-                       c["detections"].get<int64_t>(), c.contains("views_used") ? std::to_string(c["views_used"].get<int>()) : "-",
-                       num("intrinsics_rms_px", "{:.3f}"), num("inlier_corners", "{:.0f}"),
-                       num("outlier_corners", "{:.0f}"), num("rms_px", "{:.3f}"));
+    out << fmt::format(
+        "{:<16} {:>8} {:>6} {:>9} {:>8} {:>8} {:>8}", c["name"].get<std::string>(), c["detections"].get<int64_t>(),
+        c.contains("views_used") ? std::to_string(c["views_used"].get<int>()) : "-", num("intrinsics_rms_px", "{:.3f}"),
+        num("inlier_corners", "{:.0f}"), num("outlier_corners", "{:.0f}"), num("rms_px", "{:.3f}"));
     if (c.contains("excluded")) out << "  excluded: " << c["excluded"].get<std::string>();
     out << "\n";
   }
