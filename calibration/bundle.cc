@@ -28,10 +28,17 @@ void BundleOptions::Check() const {
 }
 
 nlohmann::json BundleOptions::ToJson() const {
-  return {{"refine_intrinsics", refine_intrinsics}, {"refine_distortion", refine_distortion}, {"loss", loss},
-          {"loss_scale_px", loss_scale_px},         {"outlier_rounds", outlier_rounds},
-          {"outlier_factor", outlier_factor},       {"outlier_min_px", outlier_min_px}, {"initial_outlier_px", initial_outlier_px},
-          {"solver", solver},                       {"max_iterations", max_iterations},
+  return {{"refine_intrinsics", refine_intrinsics},
+          {"refine_distortion", refine_distortion},
+          {"board_warp", board_warp},
+          {"loss", loss},
+          {"loss_scale_px", loss_scale_px},
+          {"outlier_rounds", outlier_rounds},
+          {"outlier_factor", outlier_factor},
+          {"outlier_min_px", outlier_min_px},
+          {"initial_outlier_px", initial_outlier_px},
+          {"solver", solver},
+          {"max_iterations", max_iterations},
           {"threads", threads}};
 }
 
@@ -46,21 +53,36 @@ nlohmann::json BundleReport::ToJson() const {
                  {"observations", x.observations},
                  {"threshold_px", x.threshold_px},
                  {"outliers_dropped", x.outliers_dropped}});
-  return {{"rounds", r},       {"rms_px", rms_px},     {"inliers", inliers},
-          {"outliers", outliers}, {"usable", usable}, {"linear_solver", linear_solver}};
+  return {{"rounds", r},
+          {"rms_px", rms_px},
+          {"inliers", inliers},
+          {"board_warp_m", board_warp},
+          {"outliers", outliers},
+          {"usable", usable},
+          {"linear_solver", linear_solver}};
 }
 
 namespace {
 
+// The warp's shape at a corner: 4 u (1 - u), 4 v (1 - v) over the corner grid (0 at the edges, 1 mid-board).
+std::array<double, 2> WarpShape(const BoardSpec& board, int corner) {
+  const int cx = board.corners_x(), cy = board.corners_y();
+  const double u = cx > 1 ? static_cast<double>(corner % cx) / (cx - 1) : 0.5;
+  const double v = cy > 1 ? static_cast<double>(corner / cx) / (cy - 1) : 0.5;
+  return {4 * u * (1 - u), 4 * v * (1 - v)};
+}
+
 template <LensModel M>
 struct CornerCost {
   static constexpr int kDist = M == LensModel::kOpenCV5 ? 5 : M == LensModel::kRational8 ? 8 : 4;
-  CornerCost(const Eigen::Vector3d& corner, const Eigen::Vector2d& pixel) : corner_(corner), pixel_(pixel) {}
+  CornerCost(const Eigen::Vector3d& corner, const std::array<double, 2>& shape, const Eigen::Vector2d& pixel)
+      : corner_(corner), shape_(shape), pixel_(pixel) {}
 
   template <typename T>
-  bool operator()(const T* cam_from_ref, const T* intrinsics, const T* dist, const T* ref_from_board,
+  bool operator()(const T* cam_from_ref, const T* intrinsics, const T* dist, const T* ref_from_board, const T* warp,
                   T* residual) const {
-    const T in_board[3] = {T(corner_.x()), T(corner_.y()), T(corner_.z())};
+    const T in_board[3] = {T(corner_.x()), T(corner_.y()),
+                           T(corner_.z()) + warp[0] * T(shape_[0]) + warp[1] * T(shape_[1])};
     T in_ref[3], in_cam[3];
     ceres::AngleAxisRotatePoint(ref_from_board, in_board, in_ref);
     for (int k = 0; k < 3; ++k) in_ref[k] += ref_from_board[3 + k];
@@ -74,19 +96,25 @@ struct CornerCost {
     return true;
   }
 
-  static ceres::CostFunction* Create(const Eigen::Vector3d& corner, const Eigen::Vector2d& pixel) {
-    return new ceres::AutoDiffCostFunction<CornerCost, 2, 6, 4, kDist, 6>(new CornerCost(corner, pixel));
+  static ceres::CostFunction* Create(const Eigen::Vector3d& corner, const std::array<double, 2>& shape,
+                                     const Eigen::Vector2d& pixel) {
+    return new ceres::AutoDiffCostFunction<CornerCost, 2, 6, 4, kDist, 6, 2>(new CornerCost(corner, shape, pixel));
   }
 
   Eigen::Vector3d corner_;
+  std::array<double, 2> shape_;
   Eigen::Vector2d pixel_;
 };
 
-ceres::CostFunction* MakeCost(LensModel model, const Eigen::Vector3d& corner, const Eigen::Vector2d& pixel) {
+ceres::CostFunction* MakeCost(LensModel model, const Eigen::Vector3d& corner, const std::array<double, 2>& shape,
+                              const Eigen::Vector2d& pixel) {
   switch (model) {
-    case LensModel::kOpenCV5: return CornerCost<LensModel::kOpenCV5>::Create(corner, pixel);
-    case LensModel::kRational8: return CornerCost<LensModel::kRational8>::Create(corner, pixel);
-    case LensModel::kFisheye4: return CornerCost<LensModel::kFisheye4>::Create(corner, pixel);
+    case LensModel::kOpenCV5:
+      return CornerCost<LensModel::kOpenCV5>::Create(corner, shape, pixel);
+    case LensModel::kRational8:
+      return CornerCost<LensModel::kRational8>::Create(corner, shape, pixel);
+    case LensModel::kFisheye4:
+      return CornerCost<LensModel::kFisheye4>::Create(corner, shape, pixel);
   }
   HR_CHECK(false, "unknown lens model");
   return nullptr;
@@ -117,6 +145,13 @@ ceres::LossFunction* MakeLoss(const BundleOptions& o) {
 
 }  // namespace
 
+Eigen::Vector3d WarpedCorner(const BoardSpec& board, int corner, const std::array<double, 2>& warp) {
+  const auto shape = WarpShape(board, corner);
+  Eigen::Vector3d p = board.CornerInBoard(corner);
+  p.z() += warp[0] * shape[0] + warp[1] * shape[1];
+  return p;
+}
+
 BundleReport RunBundleAdjustment(BundleProblem* bp, const BundleOptions& options) {
   options.Check();
   HR_CHECK(bp->frames.size() == bp->ref_from_board.size(), "{} frames, {} board poses", bp->frames.size(),
@@ -137,13 +172,13 @@ BundleReport RunBundleAdjustment(BundleProblem* bp, const BundleOptions& options
   for (size_t b = 0; b < bp->ref_from_board.size(); ++b) board_params[b] = PoseParams(bp->ref_from_board[b]);
   for (const auto& o : bp->observations)
     HR_CHECK(o.camera >= 0 && o.camera < num_cameras && o.board >= 0 &&
-                 o.board < static_cast<int>(board_params.size()) && o.corner >= 0 &&
-                 o.corner < bp->board.num_corners(),
+                 o.board < static_cast<int>(board_params.size()) && o.corner >= 0 && o.corner < bp->board.num_corners(),
              "observation out of range");
 
+  std::array<double, 2> warp = options.board_warp ? bp->board_warp : std::array<double, 2>{0, 0};
   auto error_of = [&](const BundleObservation& o) {
     const CalibratedCamera& cam = bp->cameras[o.camera];
-    const Eigen::Vector3d in_ref = PoseFromParams(board_params[o.board]) * bp->board.CornerInBoard(o.corner);
+    const Eigen::Vector3d in_ref = PoseFromParams(board_params[o.board]) * WarpedCorner(bp->board, o.corner, warp);
     const Eigen::Vector3d in_cam = PoseFromParams(cam_params[o.camera]) * in_ref;
     if (in_cam.z() <= 1e-9) return 1e9;
     Eigen::Vector2d px;
@@ -179,9 +214,10 @@ BundleReport RunBundleAdjustment(BundleProblem* bp, const BundleOptions& options
     int used = 0;
     for (const auto& o : bp->observations) {
       if (!o.inlier) continue;
-      problem.AddResidualBlock(MakeCost(bp->cameras[o.camera].model, bp->board.CornerInBoard(o.corner), o.pixel), loss,
-                               cam_params[o.camera].data(), intrinsics[o.camera].data(),
-                               distortion[o.camera].data(), board_params[o.board].data());
+      problem.AddResidualBlock(MakeCost(bp->cameras[o.camera].model, bp->board.CornerInBoard(o.corner),
+                                        WarpShape(bp->board, o.corner), o.pixel),
+                               loss, cam_params[o.camera].data(), intrinsics[o.camera].data(),
+                               distortion[o.camera].data(), board_params[o.board].data(), warp.data());
       cam_used[o.camera] = true;
       board_used[o.board] = true;
       ++used;
@@ -203,6 +239,8 @@ BundleReport RunBundleAdjustment(BundleProblem* bp, const BundleOptions& options
         problem.SetParameterBlockConstant(distortion[c].data());
     }
     if (cam_used[bp->fixed_camera]) problem.SetParameterBlockConstant(cam_params[bp->fixed_camera].data());
+    ordering->AddElementToGroup(warp.data(), 1);
+    if (!options.board_warp) problem.SetParameterBlockConstant(warp.data());
 
     ceres::Solver::Options so;
     so.max_num_iterations = options.max_iterations;
@@ -276,6 +314,8 @@ BundleReport RunBundleAdjustment(BundleProblem* bp, const BundleOptions& options
     bp->cameras[c].distortion = distortion[c];
   }
   for (size_t b = 0; b < board_params.size(); ++b) bp->ref_from_board[b] = PoseFromParams(board_params[b]);
+  bp->board_warp = warp;
+  report.board_warp = warp;
   double sum = 0;
   for (const auto& o : bp->observations) {
     if (o.inlier) {

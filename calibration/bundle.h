@@ -3,9 +3,9 @@
 #pragma once
 
 #include <Eigen/Core>
-#include <nlohmann/json.hpp>
-
+#include <array>
 #include <cstdint>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
@@ -17,16 +17,19 @@ namespace handrig {
 struct BundleOptions {
   bool refine_intrinsics = true;
   bool refine_distortion = true;
-  std::string loss = "huber";          // huber | soft_l1 | cauchy | none
-  double loss_scale_px = 1.0;          // where the robust loss bends
-  int outlier_rounds = 3;              // solve, drop outliers, solve again, at most this many times
-  double outlier_factor = 5.0;         // outlier: error > factor x the 0.75-quantile error ...
-  double outlier_min_px = 1.5;         // ... and > this
-  double initial_outlier_px = 20.0;    // before the first solve: errors above max(this, 5 x median) wait
+  // The board's flex as mrcal models it: z += w_x 4 u (1 - u) + w_y 4 v (1 - v), with u, v in [0, 1] across
+  // its corners' columns and rows (a board printed on paper or thin stock bows by a fraction of a mm).
+  bool board_warp = true;
+  std::string loss = "huber";           // huber | soft_l1 | cauchy | none
+  double loss_scale_px = 1.0;           // where the robust loss bends
+  int outlier_rounds = 3;               // solve, drop outliers, solve again, at most this many times
+  double outlier_factor = 5.0;          // outlier: error > factor x the 0.75-quantile error ...
+  double outlier_min_px = 1.5;          // ... and > this
+  double initial_outlier_px = 20.0;     // before the first solve: errors above max(this, 5 x median) wait
   std::string solver = "sparse_schur";  // sparse_schur | iterative_schur | dense_schur
   int max_iterations = 100;
-  int threads = 0;                     // 0: all cores
-  void Check() const;                  // InputError naming the field
+  int threads = 0;     // 0: all cores
+  void Check() const;  // InputError naming the field
   nlohmann::json ToJson() const;
 };
 
@@ -35,8 +38,8 @@ struct BundleObservation {
   int board = 0;   // index into BundleProblem::ref_from_board
   int corner = 0;  // board corner id
   Eigen::Vector2d pixel;
-  bool inlier = true;  // set by the adjustment
-  double error_px = 0; // set by the adjustment
+  bool inlier = true;   // set by the adjustment
+  double error_px = 0;  // set by the adjustment
 };
 
 struct BundleProblem {
@@ -46,7 +49,11 @@ struct BundleProblem {
   std::vector<int64_t> frames;            // frame group of each board pose
   std::vector<Rigid3d> ref_from_board;    // refined in place
   std::vector<BundleObservation> observations;
+  std::array<double, 2> board_warp{};  // w_x, w_y (metres along the board's z); refined in place
 };
+
+// A board corner under the warp (BundleOptions::board_warp).
+Eigen::Vector3d WarpedCorner(const BoardSpec& board, int corner, const std::array<double, 2>& warp);
 
 struct BundleRound {
   double initial_cost = 0;
@@ -63,11 +70,12 @@ struct BundleRound {
 
 struct BundleReport {
   std::vector<BundleRound> rounds;
-  double rms_px = 0;        // over inliers, after the last round
+  double rms_px = 0;  // over inliers, after the last round
   int inliers = 0;
   int outliers = 0;
   bool usable = false;
   std::string linear_solver;
+  std::array<double, 2> board_warp{};  // w_x, w_y (metres) after the last round
   nlohmann::json ToJson() const;
 };
 

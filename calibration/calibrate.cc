@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <fstream>
 #include <iostream>
 #include <map>
 
@@ -42,7 +43,8 @@ nlohmann::json CalibrateRunOptions::ToJson() const {
           {"out", out},
           {"format", format},
           {"anipose_unit_m", anipose_unit_m},
-          {"allow_excluded", allow_excluded}};
+          {"allow_excluded", allow_excluded},
+          {"corners_out", corners_out}};
 }
 
 void CalibrationExportOptions::Check() const {
@@ -199,6 +201,36 @@ std::vector<CameraSource> SessionSources(const Catalog& catalog, const SessionIn
   return sources;
 }
 
+// The corners as mrcal's corners cache ("filename x y level", every corner of the board per view, "- - -"
+// for one not seen), so mrcal-calibrate-cameras can solve from exactly handrig's detections. Footage
+// frames have no file: they are named CAMERA/frameNNNNNN (mrcal needs no image with a cache).
+void WriteMrcalCorners(const fs::path& path, const BoardSpec& board, const std::vector<CameraSource>& sources,
+                       const std::vector<CameraDetections>& detections) {
+  std::ofstream out(path);
+  if (!out) ThrowInput("{}: --corners-out cannot be written", path.string());
+  out << "# filename x y level\n";
+  for (size_t c = 0; c < detections.size(); ++c) {
+    const CameraDetections& det = detections[c];
+    const fs::path dir = c < sources.size() ? sources[c].image_dir : fs::path();
+    for (const auto& d : det.detections) {
+      const auto it = det.images.find(d.frame);
+      const std::string name = !dir.empty() && it != det.images.end()
+                                   ? fs::absolute(dir / it->second).lexically_normal().string()
+                                   : fmt::format("{}/frame{:06d}", det.camera, d.frame);
+      size_t k = 0;
+      for (int id = 0; id < board.num_corners(); ++id) {
+        if (k < d.ids.size() && d.ids[k] == id) {
+          out << fmt::format("{} {:.6f} {:.6f} 0\n", name, d.pixels[k].x(), d.pixels[k].y());
+          ++k;
+        } else {
+          out << name << " - - -\n";
+        }
+      }
+    }
+  }
+  if (!out) ThrowInput("{}: --corners-out: writing failed", path.string());
+}
+
 }  // namespace
 
 nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& options) {
@@ -242,6 +274,10 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   spdlog::info("calibrating {} cameras with board {}", sources.size(), board.ToString());
 
   std::vector<CameraDetections> detections = DetectAll(sources, board, options.detect);
+  if (!options.corners_out.empty()) {
+    WriteMrcalCorners(options.corners_out, board, sources, detections);
+    spdlog::info("wrote the corners to {} (mrcal's corners cache)", options.corners_out);
+  }
   for (const auto& name : without_footage) {
     CameraDetections d;
     d.camera = name;
@@ -422,11 +458,18 @@ int RunCalibrate(int argc, char** argv) {
       ->capture_default_str();
   run->add_option("--min-sharpness", ro.detect.min_sharpness, "Detections blurrier than this are dropped (0: keep)")
       ->capture_default_str();
+  run->add_option("--corner-refine", ro.detect.corner_refine,
+                  "Checkerboard corners: sb (findChessboardCornersSB's accuracy refinement) or subpix (then "
+                  "cornerSubPix in a window of a quarter square)")
+      ->capture_default_str();
   run->add_option("--frame-step", ro.detect.frame_step, "Use every n-th video frame")->capture_default_str();
   run->add_option("--max-frames", ro.detect.max_frames, "Frames per camera (0: all)")->capture_default_str();
   bool fix_intrinsics = false, fix_distortion = false;
   run->add_flag("--fix-intrinsics", fix_intrinsics, "Bundle adjustment keeps the per-camera intrinsics");
   run->add_flag("--fix-distortion", fix_distortion, "Bundle adjustment keeps the distortion");
+  bool no_board_warp = false;
+  run->add_flag("--no-board-warp", no_board_warp,
+                "Bundle adjustment takes the board as flat (default: a two-parameter bow, as mrcal)");
   run->add_option("--loss", ro.rig.bundle.loss, "huber, soft_l1, cauchy or none")->capture_default_str();
   run->add_option("--loss-scale", ro.rig.bundle.loss_scale_px, "Robust loss scale (px)")->capture_default_str();
   run->add_option("--outlier-rounds", ro.rig.bundle.outlier_rounds, "Solve / drop outliers rounds")
@@ -437,6 +480,8 @@ int RunCalibrate(int argc, char** argv) {
       ->capture_default_str();
   run->add_option("--threads", ro.rig.bundle.threads, "Ceres threads (0: all cores)")->capture_default_str();
   run->add_option("--out", ro.out, "Also write the calibration to this file");
+  run->add_option("--corners-out", ro.corners_out,
+                  "Also write the detected corners as mrcal's corners cache (mrcal-calibrate-cameras --corners-cache)");
   run->add_option("--format", ro.format, "Format of --out: anipose, pose2sim or opencv")->capture_default_str();
   run->add_option("--anipose-unit-m", ro.anipose_unit_m, "anipose translation unit in metres (0.001 = mm)")
       ->capture_default_str();
@@ -465,6 +510,7 @@ int RunCalibrate(int argc, char** argv) {
     if (*run) {
       ro.rig.bundle.refine_intrinsics = !fix_intrinsics;
       ro.rig.bundle.refine_distortion = !fix_distortion;
+      ro.rig.bundle.board_warp = !no_board_warp;
       std::unique_ptr<Catalog> catalog;
       if (!common.catalog.empty())
         catalog = std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);

@@ -24,6 +24,7 @@ struct CalibrateRunOptions {
   DetectOptions detect;
   RigCalibrationOptions rig;
   bool allow_excluded = false;     // a camera that cannot be calibrated is named and left out (else exit 1)
+  std::string corners_out;         // also write the detected corners as mrcal's corners cache (vnlog)
   std::string out;                 // also write the calibration to this file
   std::string format = "anipose";  // of --out
   double anipose_unit_m = 0.001;

@@ -28,6 +28,8 @@ void DetectOptions::Check() const {
   if (max_frames < 0) ThrowInput("--max-frames: {} must be >= 0", max_frames);
   if (pair_by != "auto" && pair_by != "name" && pair_by != "number" && pair_by != "order")
     ThrowInput("--pair-by: '{}' is not name, number or order", pair_by);
+  if (corner_refine != "sb" && corner_refine != "subpix")
+    ThrowInput("--corner-refine: '{}' is neither sb nor subpix", corner_refine);
 }
 
 std::string CameraDetections::Where(int64_t frame) const {
@@ -36,15 +38,15 @@ std::string CameraDetections::Where(int64_t frame) const {
 }
 
 nlohmann::json DetectOptions::ToJson() const {
-  return {{"min_corners", min_corners},
-          {"min_sharpness", min_sharpness},
-          {"frame_step", frame_step},
-          {"max_frames", max_frames},
-          {"pair_by", pair_by}};
+  return {{"min_corners", min_corners}, {"min_sharpness", min_sharpness},
+          {"frame_step", frame_step},   {"max_frames", max_frames},
+          {"pair_by", pair_by},         {"corner_refine", corner_refine}};
 }
 
-BoardDetector::BoardDetector(const BoardSpec& board) : board_(board) {
+BoardDetector::BoardDetector(const BoardSpec& board, std::string corner_refine)
+    : board_(board), corner_refine_(std::move(corner_refine)) {
   board_.Check();
+  HR_CHECK(corner_refine_ == "sb" || corner_refine_ == "subpix", "corner refinement '{}'", corner_refine_);
   if (board_.type == BoardType::kCharuco) {
     dictionary_ = cv::aruco::getPredefinedDictionary(ArucoDictionaryId(board_.dictionary));
     charuco_ = cv::aruco::CharucoBoard::create(board_.squares_x, board_.squares_y, static_cast<float>(board_.square_m),
@@ -108,6 +110,15 @@ std::optional<BoardDetection> BoardDetector::DetectCheckerboard(const cv::Mat& g
   const bool found = cv::findChessboardCornersSB(gray, cv::Size(cx, cy), corners,
                                                  cv::CALIB_CB_ACCURACY | cv::CALIB_CB_NORMALIZE_IMAGE);
   if (!found || static_cast<int>(corners.size()) != cx * cy) return std::nullopt;
+  if (corner_refine_ == "subpix") {
+    std::vector<double> spacing;
+    for (int r = 0; r < cy; ++r)
+      for (int c = 0; c + 1 < cx; ++c) spacing.push_back(cv::norm(corners[r * cx + c + 1] - corners[r * cx + c]));
+    std::nth_element(spacing.begin(), spacing.begin() + spacing.size() / 2, spacing.end());
+    const int half = std::clamp(static_cast<int>(0.25 * spacing[spacing.size() / 2]), 2, 12);
+    cv::cornerSubPix(gray, corners, cv::Size(half, half), cv::Size(-1, -1),
+                     cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 50, 1e-4));
+  }
   std::vector<Eigen::Vector2d> px(corners.size());
   for (size_t i = 0; i < corners.size(); ++i) px[i] = {corners[i].x, corners[i].y};
   auto at = [&](int col, int row) -> Eigen::Vector2d& { return px[row * cx + col]; };
@@ -517,7 +528,7 @@ std::vector<CameraDetections> DetectAll(const std::vector<CameraSource>& sources
     out.camera = src.camera;
     out.width = src.width;
     out.height = src.height;
-    const BoardDetector detector(board);
+    const BoardDetector detector(board, options.corner_refine);
     if (!src.image_dir.empty()) {
       const int f = folder_of[i];
       out.pair_by = pairing.rule;

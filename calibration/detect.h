@@ -53,14 +53,17 @@ struct DetectOptions {
   int frame_step = 1;            // use every n-th frame of a video
   int64_t max_frames = 0;        // per camera, 0 = all
   std::string pair_by = "auto";  // image folders: auto | name | number | order (PairImages)
-  void Check() const;            // InputError naming the field
+  // Checkerboards: "subpix" refines findChessboardCornersSB's corners with cornerSubPix in a window of a
+  // quarter of the squares' size in the image (3x closer to the truth on rendered boards); "sb" keeps SB's.
+  std::string corner_refine = "subpix";
+  void Check() const;  // InputError naming the field
   nlohmann::json ToJson() const;
 };
 
 // Detects one board. Not thread-safe per instance; make one per thread.
 class BoardDetector {
  public:
-  explicit BoardDetector(const BoardSpec& board);
+  explicit BoardDetector(const BoardSpec& board, std::string corner_refine = "subpix");
   // Gray or BGR image; nullopt when no corner is found.
   std::optional<BoardDetection> Detect(const cv::Mat& image, int64_t frame) const;
   const BoardSpec& board() const { return board_; }
@@ -70,6 +73,7 @@ class BoardDetector {
   std::optional<BoardDetection> DetectCharuco(const cv::Mat& gray) const;
 
   BoardSpec board_;
+  std::string corner_refine_;
   cv::Ptr<cv::aruco::Dictionary> dictionary_;
   cv::Ptr<cv::aruco::CharucoBoard> charuco_;
   cv::Ptr<cv::aruco::DetectorParameters> params_;

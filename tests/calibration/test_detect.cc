@@ -1,9 +1,8 @@
 // Boards: specs, board.toml, and detection on rendered views (OpenCV's board drawing warped into cameras).
 #include <catch2/catch.hpp>
-
+#include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-
 #include <random>
 
 #include "calibration/board.h"
@@ -88,7 +87,7 @@ TEST_CASE("ChArUco corners are found to sub-pixel accuracy in rendered views inc
       Pose({0, 0, 0.1}, board, 0.6),
       Pose({0.5, 0, 0}, board, 0.55),
       Pose({0.2, -0.6, 0.3}, board, 0.7),
-      Pose({0, 0, 3.14159}, board, 0.6),       // upside down: ids must follow the board, not the image
+      Pose({0, 0, 3.14159}, board, 0.6),            // upside down: ids must follow the board, not the image
       Pose({0.1, 0.2, 0}, board, 0.45, {0.25, 0}),  // off the right edge: partial
   };
   for (size_t k = 0; k < poses.size(); ++k) {
@@ -123,6 +122,117 @@ TEST_CASE("checkerboard corners are found and numbered the same way whichever wa
     CHECK(Rms(*d, v, &worst) < 0.1);
     CHECK(worst < 0.3);
   }
+}
+
+TEST_CASE("checkerboards whose outer squares are cut off are numbered the same way whichever way up", "[detect]") {
+  // The print (or the photo) ends 0.3 squares beyond the outermost corners: nothing of the outer squares'
+  // colour is left to see, only the inner squares.
+  const BoardSpec board = ParseBoardSpec("checkerboard:10x7:0.025");
+  const BoardDetector detector(board);
+  const int cx = board.corners_x(), cy = board.corners_y();
+  for (double roll : {0.1, 3.14159 - 0.1, 3.14159 + 0.4}) {
+    INFO("roll " << roll);
+    View v = Render(board, Pose({0.25, -0.15, roll}, board, 0.55));
+    const Eigen::Vector2d centre = 0.5 * (v.truth[0] + v.truth[board.num_corners() - 1]);
+    std::vector<cv::Point> outline;
+    for (int id : {0, cx - 1, cx * cy - 1, cx * (cy - 1)}) {
+      // 0.3 squares outwards along the board's diagonal from the end corner.
+      const Eigen::Vector2d diagonal = (v.truth[id] - centre).normalized();
+      const double square_px = (v.truth[1] - v.truth[0]).norm();
+      const Eigen::Vector2d p = v.truth[id] + 0.3 * std::sqrt(2.0) * square_px * diagonal;
+      outline.emplace_back(static_cast<int>(std::lround(p.x())), static_cast<int>(std::lround(p.y())));
+    }
+    cv::Mat mask(v.image.size(), CV_8UC1, cv::Scalar(0));
+    cv::fillConvexPoly(mask, outline, cv::Scalar(255));
+    v.image.setTo(cv::Scalar::all(255), mask == 0);
+    const auto d = detector.Detect(v.image, 0);
+    REQUIRE(d.has_value());
+    REQUIRE(static_cast<int>(d->ids.size()) == board.num_corners());
+    // The corners beside the cut lose some accuracy (measured up to 1.5 px with SB alone); numbered the wrong
+    // way round, every corner would be off by a square or more.
+    double worst = 0;
+    CHECK(Rms(*d, v, &worst) < 0.5);
+    CHECK(worst < 0.1 * (v.truth[1] - v.truth[0]).norm());
+  }
+}
+
+TEST_CASE("image folders pair by name, by the number in the name or by order, and say when they cannot", "[detect]") {
+  using Paths = std::vector<std::filesystem::path>;
+  const std::vector<std::string> cams = {"left", "right"};
+  SECTION("the same name is the same moment, and auto prefers it") {
+    const std::vector<Paths> images = {{"a/0001.png", "a/0002.png"}, {"b/0002.png", "b/0003.png"}};
+    const ImagePairing p = PairImages(cams, images, "auto");
+    CHECK(p.rule == "name");
+    CHECK(p.frames[0][1] == p.frames[1][0]);
+    CHECK(p.frames[0][0] != p.frames[1][1]);
+    CHECK(p.problems == std::vector<std::string>{"", ""});
+  }
+  SECTION("prefixed names pair by their number under auto, cam0_000123 style included") {
+    const std::vector<Paths> images = {{"l/left01.jpg", "l/left02.jpg", "l/left10.jpg"},
+                                       {"r/right01.jpg", "r/right10.jpg"}};
+    const ImagePairing p = PairImages(cams, images, "auto");
+    CHECK(p.rule == "number");
+    CHECK(p.frames[0] == std::vector<int64_t>{1, 2, 10});
+    CHECK(p.frames[1] == std::vector<int64_t>{1, 10});
+    const ImagePairing q =
+        PairImages(cams, {{"x/cam0_000123.png", "x/cam0_000124.png"}, {"y/cam1_000124.png"}}, "auto");
+    CHECK(q.rule == "number");
+    CHECK(q.frames[0] == std::vector<int64_t>{123, 124});
+    CHECK(q.frames[1] == std::vector<int64_t>{124});
+  }
+  SECTION("order pairs the k-th images and needs as many in every folder") {
+    const ImagePairing p = PairImages(cams, {{"l/a.png", "l/b.png"}, {"r/x.png", "r/y.png"}}, "order");
+    CHECK(p.frames[0] == std::vector<int64_t>{0, 1});
+    CHECK(p.frames[1] == std::vector<int64_t>{0, 1});
+    CHECK_THROWS_WITH(PairImages(cams, {{"l/a.png", "l/b.png"}, {"r/x.png"}}, "order"),
+                      Catch::Contains("as many images") && Catch::Contains("'right' has 1"));
+  }
+  SECTION("names without a shared name or number are refused under auto, naming a file of each") {
+    CHECK_THROWS_WITH(
+        PairImages(cams, {{"l/first.png"}, {"r/second.png"}}, "auto"),
+        Catch::Contains("first.png") && Catch::Contains("second.png") && Catch::Contains("--pair-by order"));
+  }
+  SECTION("a folder that shares no moment under the chosen rule is named with one file of each") {
+    const ImagePairing p = PairImages(cams, {{"l/left01.jpg"}, {"r/right01.jpg"}}, "name");
+    CHECK_THAT(p.problems[1], Catch::Contains("share no moment") && Catch::Contains("right01.jpg") &&
+                                  Catch::Contains("left01.jpg") && Catch::Contains("--pair-by name"));
+    CHECK(!p.problems[0].empty());
+  }
+  SECTION("number pairing refuses a name without a number and two images with one number") {
+    CHECK_THROWS_WITH(PairImages(cams, {{"l/a1.png", "l/b.png"}, {"r/c1.png"}}, "number"),
+                      Catch::Contains("b.png") && Catch::Contains("no frame number"));
+    CHECK_THROWS_WITH(PairImages(cams, {{"l/a1.png", "l/a01.png"}, {"r/c1.png"}}, "number"),
+                      Catch::Contains("a1.png") && Catch::Contains("a01.png"));
+  }
+}
+
+TEST_CASE("cornerSubPix after the SB detector brings checkerboard corners to a few hundredths of a pixel", "[detect]") {
+  const BoardSpec board = ParseBoardSpec("checkerboard:10x7:0.025");
+  std::map<std::string, double> rms_of;
+  for (const char* refine : {"sb", "subpix"}) {
+    const BoardDetector detector(board, refine);
+    double sum = 0;
+    int n = 0;
+    for (int k = 0; k < 6; ++k) {
+      INFO("refine " << refine << ", view " << k);
+      const View v =
+          Render(board, Pose({0.5 * std::sin(k), 0.4 * std::cos(1.7 * k), 0.3 * k}, board, 0.45 + 0.05 * k), 0.6);
+      const auto d = detector.Detect(v.image, 0);
+      REQUIRE(d.has_value());
+      double worst = 0;
+      const double rms = Rms(*d, v, &worst);
+      if (std::string(refine) == "subpix") {
+        CHECK(rms < 0.06);
+        CHECK(worst < 0.2);
+      }
+      sum += rms * rms;
+      ++n;
+    }
+    rms_of[refine] = std::sqrt(sum / n);
+  }
+  // Measured 0.031 px (subpix) and 0.095 px (SB's accuracy flag alone): the reason subpix is the default.
+  INFO("sb " << rms_of["sb"] << " px, subpix " << rms_of["subpix"] << " px");
+  CHECK(rms_of["subpix"] < 0.5 * rms_of["sb"]);
 }
 
 TEST_CASE("sharpness drops for a blurred view", "[detect]") {
