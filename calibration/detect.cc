@@ -115,9 +115,24 @@ std::optional<BoardDetection> BoardDetector::DetectCheckerboard(const cv::Mat& g
     for (int r = 0; r < cy; ++r)
       for (int c = 0; c + 1 < cx; ++c) spacing.push_back(cv::norm(corners[r * cx + c + 1] - corners[r * cx + c]));
     std::nth_element(spacing.begin(), spacing.begin() + spacing.size() / 2, spacing.end());
-    const int half = std::clamp(static_cast<int>(0.25 * spacing[spacing.size() / 2]), 2, 12);
-    cv::cornerSubPix(gray, corners, cv::Size(half, half), cv::Size(-1, -1),
-                     cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 50, 1e-4));
+    const double square_px = spacing[spacing.size() / 2];
+    // Corners on the board's edge get half the window: beyond them the outer squares may be cut by the
+    // photo or the print, and a window reaching past the cut pulls the corner towards it.
+    std::vector<cv::Point2f> inner, edge;
+    std::vector<int> inner_at, edge_at;
+    for (int r = 0; r < cy; ++r)
+      for (int c = 0; c < cx; ++c) {
+        const bool on_edge = r == 0 || c == 0 || r == cy - 1 || c == cx - 1;
+        (on_edge ? edge : inner).push_back(corners[r * cx + c]);
+        (on_edge ? edge_at : inner_at).push_back(r * cx + c);
+      }
+    const cv::TermCriteria stop(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 50, 1e-4);
+    const int half = std::clamp(static_cast<int>(0.25 * square_px), 2, 12);
+    const int edge_half = std::clamp(static_cast<int>(0.125 * square_px), 2, 6);
+    if (!inner.empty()) cv::cornerSubPix(gray, inner, cv::Size(half, half), cv::Size(-1, -1), stop);
+    cv::cornerSubPix(gray, edge, cv::Size(edge_half, edge_half), cv::Size(-1, -1), stop);
+    for (size_t k = 0; k < inner.size(); ++k) corners[inner_at[k]] = inner[k];
+    for (size_t k = 0; k < edge.size(); ++k) corners[edge_at[k]] = edge[k];
   }
   std::vector<Eigen::Vector2d> px(corners.size());
   for (size_t i = 0; i < corners.size(); ++i) px[i] = {corners[i].x, corners[i].y};

@@ -137,6 +137,43 @@ TEST_CASE("image folders calibrate into the catalogue and export and import keep
   CHECK(cat.Calibrations(cat.FindSession("lab")->id).size() == 2);
 }
 
+TEST_CASE("a camera that cannot be calibrated fails the run unless --allow-excluded, and is named either way",
+          "[cli]") {
+  test::TempDir dir;
+  ImageRig rig = WriteImageRig(dir / "images", 10);
+  // A fourth camera whose images show no board.
+  fs::create_directories(dir / "images" / "blind");
+  for (int k = 0; k < 10; ++k) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "%04d.png", k);
+    cv::imwrite((dir / "images" / "blind" / name).string(),
+                cv::Mat(kView.height, kView.width, CV_8UC1, cv::Scalar(90)));
+  }
+  rig.image_args.push_back("blind=" + (dir / "images" / "blind").string());
+  const auto catalog = dir / "cat.sqlite";
+  std::string args = "run --catalog " + catalog.string() + " --session lab --board " + kBoard;
+  for (const auto& a : rig.image_args) args += " --images " + a;
+  std::string out;
+  CHECK(test::Run(Calibrate(args), &out) == 1);
+  CHECK_THAT(out, Catch::Contains("camera 'blind'") && Catch::Contains("--allow-excluded"));
+  {
+    const Catalog cat(catalog, OpenMode::kReadOnly);
+    CHECK_FALSE(cat.FindSession("lab").has_value());
+  }
+  const auto summary = dir / "summary.json";
+  REQUIRE(test::Run(Calibrate(args + " --allow-excluded --summary-json " + summary.string()), &out) == 0);
+  const auto s = nlohmann::json::parse(test::ReadFile(summary));
+  CHECK(s["calibrated"] == 3);
+  REQUIRE(s["excluded"].size() == 1);
+  CHECK(s["excluded"][0]["name"] == "blind");
+  // Each of its images is a rejected view, named.
+  int blind_views = 0;
+  for (const auto& v : s["rejected_views"])
+    if (v["camera"] == "blind" && v["reason"] == "no board found") ++blind_views;
+  CHECK(blind_views == 10);
+  CHECK_THAT(out, Catch::Contains("view 0003.png rejected: no board found"));
+}
+
 TEST_CASE("bad input is named and stores nothing", "[cli]") {
   test::TempDir dir;
   const auto catalog = dir / "cat.sqlite";

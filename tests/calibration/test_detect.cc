@@ -230,7 +230,7 @@ TEST_CASE("cornerSubPix after the SB detector brings checkerboard corners to a f
     }
     rms_of[refine] = std::sqrt(sum / n);
   }
-  // Measured 0.031 px (subpix) and 0.095 px (SB's accuracy flag alone): the reason subpix is the default.
+  // Measured 0.034 px (subpix) and 0.095 px (SB's accuracy flag alone): the reason subpix is the default.
   INFO("sb " << rms_of["sb"] << " px, subpix " << rms_of["subpix"] << " px");
   CHECK(rms_of["subpix"] < 0.5 * rms_of["sb"]);
 }

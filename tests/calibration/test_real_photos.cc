@@ -74,8 +74,7 @@ TEST_CASE("OpenCV's left/right sample photos calibrate both cameras with every v
     INFO("camera " << c["name"]);
     CHECK(c["detections"] == 13);
     CHECK(c["views_used"] == 13);
-    // Measured: 0 and 2 of 702 corners outliers (mrcal drops 4 of 1404); a view numbered the wrong way
-    // round makes 54.
+    // Measured: no outlier corner (nor in mrcal's solve); a view numbered the wrong way round makes 54.
     CHECK(c["outlier_corners"].get<int>() <= 5);
     CHECK(c["inlier_corners"].get<int>() + c["outlier_corners"].get<int>() == 13 * 54);
     CHECK(c["rms_px"].get<double>() < 0.25);
@@ -111,7 +110,7 @@ TEST_CASE("OpenCV's left/right sample photos calibrate both cameras with every v
   }
   std::cout << table.str();
   INFO(table.str());
-  // Measured: at most 0.013 % on the focal lengths, 0.003 % on the baseline (docs/calibration.md). Without the
+  // Measured: at most 0.002 % on the focal lengths and the baseline (docs/calibration.md). Without the
   // board warp handrig's focal lengths fall 0.2-0.3 % below mrcal's, which this tolerance catches; it leaves
   // room for a different machine's floating point and Ceres/mrcal versions.
   const auto& m = ref["mrcal"];
