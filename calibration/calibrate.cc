@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <fstream>
 #include <iostream>
 #include <map>
 
@@ -33,9 +34,17 @@ void CalibrateRunOptions::Check() const {
 }
 
 nlohmann::json CalibrateRunOptions::ToJson() const {
-  return {{"session", session}, {"images", images},          {"board", board},
-          {"model", model},     {"detect", detect.ToJson()}, {"rig", rig.ToJson()},
-          {"out", out},         {"format", format},          {"anipose_unit_m", anipose_unit_m}};
+  return {{"session", session},
+          {"images", images},
+          {"board", board},
+          {"model", model},
+          {"detect", detect.ToJson()},
+          {"rig", rig.ToJson()},
+          {"out", out},
+          {"format", format},
+          {"anipose_unit_m", anipose_unit_m},
+          {"allow_excluded", allow_excluded},
+          {"corners_out", corners_out}};
 }
 
 void CalibrationExportOptions::Check() const {
@@ -192,6 +201,36 @@ std::vector<CameraSource> SessionSources(const Catalog& catalog, const SessionIn
   return sources;
 }
 
+// The corners as mrcal's corners cache ("filename x y level", every corner of the board per view, "- - -"
+// for one not seen), so mrcal-calibrate-cameras can solve from exactly handrig's detections. Footage
+// frames have no file: they are named CAMERA/frameNNNNNN (mrcal needs no image with a cache).
+void WriteMrcalCorners(const fs::path& path, const BoardSpec& board, const std::vector<CameraSource>& sources,
+                       const std::vector<CameraDetections>& detections) {
+  std::ofstream out(path);
+  if (!out) ThrowInput("{}: --corners-out cannot be written", path.string());
+  out << "# filename x y level\n";
+  for (size_t c = 0; c < detections.size(); ++c) {
+    const CameraDetections& det = detections[c];
+    const fs::path dir = c < sources.size() ? sources[c].image_dir : fs::path();
+    for (const auto& d : det.detections) {
+      const auto it = det.images.find(d.frame);
+      const std::string name = !dir.empty() && it != det.images.end()
+                                   ? fs::absolute(dir / it->second).lexically_normal().string()
+                                   : fmt::format("{}/frame{:06d}", det.camera, d.frame);
+      size_t k = 0;
+      for (int id = 0; id < board.num_corners(); ++id) {
+        if (k < d.ids.size() && d.ids[k] == id) {
+          out << fmt::format("{} {:.6f} {:.6f} 0\n", name, d.pixels[k].x(), d.pixels[k].y());
+          ++k;
+        } else {
+          out << name << " - - -\n";
+        }
+      }
+    }
+  }
+  if (!out) ThrowInput("{}: --corners-out: writing failed", path.string());
+}
+
 }  // namespace
 
 nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& options) {
@@ -235,6 +274,10 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   spdlog::info("calibrating {} cameras with board {}", sources.size(), board.ToString());
 
   std::vector<CameraDetections> detections = DetectAll(sources, board, options.detect);
+  if (!options.corners_out.empty()) {
+    WriteMrcalCorners(options.corners_out, board, sources, detections);
+    spdlog::info("wrote the corners to {} (mrcal's corners cache)", options.corners_out);
+  }
   for (const auto& name : without_footage) {
     CameraDetections d;
     d.camera = name;
@@ -243,11 +286,15 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
   }
   RigCalibrationOptions rig_options = options.rig;
   rig_options.intrinsics.model = ParseLensModel(options.model, "--model");
+  // A camera left out is a failed run unless the user said it may be: a rig silently one camera short
+  // is found out only at triangulation.
+  rig_options.strict = options.rig.strict || !options.allow_excluded;
   const RigCalibration rig = CalibrateRig(board, detections, rig_options);
   std::cout << FormatReport(rig);
 
   nlohmann::json summary = rig.report;
   summary["stage"] = "calibrate";
+  if (!options.images.empty() && !detections.empty()) summary["pair_by"] = detections.front().pair_by;
   if (!options.out.empty()) {
     CalibrationFile file{rig.cameras, rig.rms_px};
     WriteCalibrationFile(options.out, ParseCalibrationFormat(options.format), file, {options.anipose_unit_m, {}});
@@ -388,7 +435,14 @@ int RunCalibrate(int argc, char** argv) {
       ->capture_default_str();
   run->add_option("--world", ro.rig.world, "World frame: camera:NAME or board:FRAME (floor = board plane, z up)");
   run->add_option("--reference-camera", ro.rig.extrinsics.reference_camera, "Camera held fixed in the solve");
-  run->add_flag("--strict", ro.rig.strict, "A camera that has to be excluded is an error");
+  run->add_flag("--allow-excluded", ro.allow_excluded,
+                "Calibrate the other cameras when one cannot be (it is named in the log and the summary); without "
+                "it, such a run fails");
+  run->add_flag("--strict", ro.rig.strict, "A camera that has to be excluded is an error (the default now)");
+  run->add_option("--pair-by", ro.detect.pair_by,
+                  "Image folders: which images show the same moment: name (same file name), number (same number "
+                  "in the name: left01/right01), order (k-th image of each folder), auto (name, else number)")
+      ->capture_default_str();
   run->add_option("--min-detections", ro.rig.min_detections, "Fewer board detections exclude a camera")
       ->capture_default_str();
   run->add_option("--min-shared-frames", ro.rig.extrinsics.min_shared_frames,
@@ -404,11 +458,18 @@ int RunCalibrate(int argc, char** argv) {
       ->capture_default_str();
   run->add_option("--min-sharpness", ro.detect.min_sharpness, "Detections blurrier than this are dropped (0: keep)")
       ->capture_default_str();
+  run->add_option("--corner-refine", ro.detect.corner_refine,
+                  "Checkerboard corners: sb (findChessboardCornersSB's accuracy refinement) or subpix (then "
+                  "cornerSubPix in a window of a quarter square)")
+      ->capture_default_str();
   run->add_option("--frame-step", ro.detect.frame_step, "Use every n-th video frame")->capture_default_str();
   run->add_option("--max-frames", ro.detect.max_frames, "Frames per camera (0: all)")->capture_default_str();
   bool fix_intrinsics = false, fix_distortion = false;
   run->add_flag("--fix-intrinsics", fix_intrinsics, "Bundle adjustment keeps the per-camera intrinsics");
   run->add_flag("--fix-distortion", fix_distortion, "Bundle adjustment keeps the distortion");
+  bool no_board_warp = false;
+  run->add_flag("--no-board-warp", no_board_warp,
+                "Bundle adjustment takes the board as flat (default: a two-parameter bow, as mrcal)");
   run->add_option("--loss", ro.rig.bundle.loss, "huber, soft_l1, cauchy or none")->capture_default_str();
   run->add_option("--loss-scale", ro.rig.bundle.loss_scale_px, "Robust loss scale (px)")->capture_default_str();
   run->add_option("--outlier-rounds", ro.rig.bundle.outlier_rounds, "Solve / drop outliers rounds")
@@ -419,6 +480,8 @@ int RunCalibrate(int argc, char** argv) {
       ->capture_default_str();
   run->add_option("--threads", ro.rig.bundle.threads, "Ceres threads (0: all cores)")->capture_default_str();
   run->add_option("--out", ro.out, "Also write the calibration to this file");
+  run->add_option("--corners-out", ro.corners_out,
+                  "Also write the detected corners as mrcal's corners cache (mrcal-calibrate-cameras --corners-cache)");
   run->add_option("--format", ro.format, "Format of --out: anipose, pose2sim or opencv")->capture_default_str();
   run->add_option("--anipose-unit-m", ro.anipose_unit_m, "anipose translation unit in metres (0.001 = mm)")
       ->capture_default_str();
@@ -447,6 +510,7 @@ int RunCalibrate(int argc, char** argv) {
     if (*run) {
       ro.rig.bundle.refine_intrinsics = !fix_intrinsics;
       ro.rig.bundle.refine_distortion = !fix_distortion;
+      ro.rig.bundle.board_warp = !no_board_warp;
       std::unique_ptr<Catalog> catalog;
       if (!common.catalog.empty())
         catalog = std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);
