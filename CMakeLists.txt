@@ -10,6 +10,18 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 
 option(HANDRIG_WERROR "Treat warnings as errors" OFF)
+# libFuzzer targets (fuzz/, clang only, e.g. scripts/fuzz): the parsers' libraries are built with
+# -fsanitize=fuzzer-no-link,address,undefined and only they and the fuzz targets are built.
+option(HANDRIG_FUZZ "Build the libFuzzer targets in fuzz/ instead of the apps and tests" OFF)
+if(HANDRIG_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "HANDRIG_FUZZ needs clang (cmake -DCMAKE_CXX_COMPILER=clang++-14 -DCMAKE_C_COMPILER=clang-14)")
+  endif()
+  # -O1 and line tables only: the instrumented build compiles in a fraction of the time of -O2 -g.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer -O1 -gline-tables-only)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM)
@@ -39,6 +51,12 @@ find_package(Ceres REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d objdetect videoio)
 find_package(Catch2 2 REQUIRED)
 find_package(benchmark QUIET)
+
+# The fuzz build compiles the parsers it fuzzes (and what they need) itself, nothing else.
+if(HANDRIG_FUZZ)
+  add_subdirectory(fuzz)
+  return()
+endif()
 
 enable_testing()
 add_custom_target(handrig_apps)  # every executable; tests depend on it

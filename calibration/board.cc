@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "core/error.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -167,6 +168,7 @@ BoardSpec ParseBoardSpec(const std::string& spec) {
 
 BoardSpec ReadBoardToml(const fs::path& path) {
   if (!fs::exists(path)) ThrowInput("{}: no board file", path.string());
+  ExpectFile(path, "--board");
   toml::table root;
   try {
     root = toml::parse_file(path.string());

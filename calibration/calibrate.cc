@@ -8,6 +8,7 @@
 
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -262,7 +263,7 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
                              true,
                              options.images.empty() ? "session '" + options.session + "' footage" : "--images",
                              "handrig-calibrate",
-                             options.ToJson().dump()};
+                             DumpJson(options.ToJson())};
     const StoredCalibration stored = StoreCalibration(*catalog, target, rig.cameras, rig.rms_px);
     const session_id_t sid = stored.session;
     const calibration_id_t cid = stored.id;
@@ -273,8 +274,8 @@ nlohmann::json CalibrateAndStore(Catalog* catalog, const CalibrateRunOptions& op
     RunInfo run;
     run.stage = "calibrate";
     run.session = sid;
-    run.options_json = options.ToJson().dump();
-    run.summary_json = summary.dump();
+    run.options_json = DumpJson(options.ToJson());
+    run.summary_json = DumpJson(summary);
     catalog->AddRun(run);
     tx.Commit();
     spdlog::info("stored calibration version {} of session '{}' ({} cameras, RMS {:.3f} px)", version, options.session,
@@ -343,7 +344,7 @@ nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOption
   }
   auto tx = catalog.Begin();
   const StoreTarget target{options.session,        "import", "", false, options.file, "import:" + options.format,
-                           options.ToJson().dump()};
+                           DumpJson(options.ToJson())};
   const StoredCalibration stored = StoreCalibration(catalog, target, file.cameras, file.error_px);
   const session_id_t sid = stored.session;
   const calibration_id_t cid = stored.id;
@@ -360,8 +361,8 @@ nlohmann::json ImportCalibration(Catalog& catalog, const CalibrationImportOption
   RunInfo run;
   run.stage = "calibrate import";
   run.session = sid;
-  run.options_json = options.ToJson().dump();
-  run.summary_json = summary.dump();
+  run.options_json = DumpJson(options.ToJson());
+  run.summary_json = DumpJson(summary);
   catalog.AddRun(run);
   tx.Commit();
   spdlog::info("imported {} cameras from {} as calibration version {} of session '{}'", stored.cameras, options.file,

@@ -12,6 +12,8 @@
 #include <sstream>
 
 #include "core/error.h"
+#include "core/number.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -195,11 +197,9 @@ CalibrationFile ReadToml(const fs::path& path, CalibrationFormat format, const F
     CalibratedCamera c;
     c.name = t["name"].value<std::string>().value_or(key);
     const auto size = NumberArray(t.get("size"), where + ".size");
-    if (size.size() != 2 || size[0] < 1 || size[1] < 1 || size[0] != std::floor(size[0]) ||
-        size[1] != std::floor(size[1]))
-      ThrowInput("{}.size: must be [width, height] in pixels", where);
-    c.width = static_cast<int>(size[0]);
-    c.height = static_cast<int>(size[1]);
+    if (size.size() != 2) ThrowInput("{}.size: must be [width, height] in pixels", where);
+    c.width = CheckedInt<int>(size[0], where + ".size (width)", 1, kMaxImageSide);
+    c.height = CheckedInt<int>(size[1], where + ".size (height)", 1, kMaxImageSide);
     const auto* matrix = t.get("matrix") ? t.get("matrix")->as_array() : nullptr;
     if (!matrix || matrix->size() != 3) ThrowInput("{}.matrix: must be a 3x3 array", where);
     Eigen::Matrix3d k;
@@ -345,8 +345,10 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
         CameraFromYaml(ReadMat(fsr["camera_matrix"], where + ": camera_matrix"),
                        ReadMat(fsr["distortion_coefficients"], where + ": distortion_coefficients"), "", where);
     c.name = options.single_camera_name.empty() ? path.stem().string() : options.single_camera_name;
-    c.width = static_cast<int>(fsr["image_width"].empty() ? 0 : static_cast<double>(fsr["image_width"]));
-    c.height = static_cast<int>(fsr["image_height"].empty() ? 0 : static_cast<double>(fsr["image_height"]));
+    if (!fsr["image_width"].empty())
+      c.width = CheckedInt<int>(static_cast<double>(fsr["image_width"]), where + ": image_width", 1, kMaxImageSide);
+    if (!fsr["image_height"].empty())
+      c.height = CheckedInt<int>(static_cast<double>(fsr["image_height"]), where + ": image_height", 1, kMaxImageSide);
     if (!fsr["avg_reprojection_error"].empty()) c.rms_px = static_cast<double>(fsr["avg_reprojection_error"]);
     file.cameras.push_back(c);
   } else {
@@ -377,8 +379,8 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
       c.cam_from_world.translation = {t.at<double>(0), t.at<double>(1), t.at<double>(2)};
       const cv::FileNode size = fsr["size_" + name];
       if (size.isSeq() && size.size() == 2) {
-        c.width = static_cast<int>(size[0]);
-        c.height = static_cast<int>(size[1]);
+        c.width = CheckedInt<int>(static_cast<double>(size[0]), where + " size_" + name + " (width)", 1, kMaxImageSide);
+        c.height = CheckedInt<int>(static_cast<double>(size[1]), where + " size_" + name + " (height)", 1, kMaxImageSide);
       }
       const cv::FileNode rms = fsr["rms_" + name];
       if (!rms.empty()) c.rms_px = static_cast<double>(rms);
@@ -394,6 +396,7 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
 void WriteCalibrationFile(const fs::path& path, CalibrationFormat format, const CalibrationFile& file,
                           const FormatOptions& options) {
   options.Check();
+  ExpectOutputFile(path, "calibration file");
   CheckAll(file, path);
   if (format == CalibrationFormat::kOpenCV) {
     WriteYaml(path, file);
@@ -412,9 +415,19 @@ void WriteCalibrationFile(const fs::path& path, CalibrationFormat format, const 
 
 CalibrationFile ReadCalibrationFile(const fs::path& path, CalibrationFormat format, const FormatOptions& options) {
   options.Check();
-  if (!fs::exists(path)) ThrowInput("{}: no such calibration file", path.string());
-  CalibrationFile file =
-      format == CalibrationFormat::kOpenCV ? ReadYaml(path, options) : ReadToml(path, format, options);
+  ExpectFile(path, "calibration file");
+  CalibrationFile file;
+  if (format == CalibrationFormat::kOpenCV) {
+    // OpenCV asserts on nodes of an unexpected kind (a root that is not a map, a sequence where a scalar
+    // belongs): its exceptions are the file's fault (found by fuzz_calibration).
+    try {
+      file = ReadYaml(path, options);
+    } catch (const cv::Exception& e) {
+      ThrowInput("{}: not an OpenCV YAML calibration file this reader understands ({})", path.string(), e.err);
+    }
+  } else {
+    file = ReadToml(path, format, options);
+  }
   for (auto& c : file.cameras) {
     if (c.width <= 0 || c.height <= 0)
       ThrowInput("{}: camera '{}' has no image size (image_width/image_height or size_<camera>)", path.string(),

@@ -34,8 +34,9 @@ void CameraSettings::Check() const {
   if (pixel_format != "Mono8" && pixel_format != "BGR8")
     ThrowInput("{}: pixel_format '{}' is not Mono8 or BGR8", where, pixel_format);
   if (!(fps > 0) || fps > 1000) ThrowInput("{}: fps {} must be in (0, 1000]", where, fps);
-  if (exposure_us && !(*exposure_us > 0)) ThrowInput("{}: exposure_us {} must be positive", where, *exposure_us);
-  if (gain && !(*gain >= 0)) ThrowInput("{}: gain {} must be non-negative", where, *gain);
+  if (exposure_us && !(*exposure_us > 0 && *exposure_us <= 1e8))
+    ThrowInput("{}: exposure_us {} must be in (0, 1e8] microseconds", where, *exposure_us);
+  if (gain && !(*gain >= 0 && *gain <= 1000)) ThrowInput("{}: gain {} must be in [0, 1000]", where, *gain);
   if (trigger != "software" && trigger != "hardware" && trigger != "off")
     ThrowInput("{}: trigger '{}' is not software, hardware or off", where, trigger);
   if (buffers < 2 || buffers > 1024) ThrowInput("{}: buffers {} must be within 2..1024", where, buffers);

@@ -10,6 +10,7 @@
 #include "capture/session_layout.h"
 #include "core/error.h"
 #include "core/npy.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -172,7 +173,7 @@ void RegisterGroundTruth(Catalog& catalog, session_id_t session, const fs::path&
     info.session = session;
     info.method = "synthetic-truth";
     info.rms_px = 0.0;
-    info.options_json = nlohmann::json{{"source", (gt / "cameras.json").string()}}.dump();
+    info.options_json = DumpJson({{"source", (gt / "cameras.json").string()}});
     catalog.AddCalibration(info, params);
   }
   tx.Commit();

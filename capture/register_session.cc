@@ -11,6 +11,8 @@
 #include "capture/session_layout.h"
 #include "capture/video_io.h"
 #include "core/error.h"
+#include "core/safe_text.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -122,7 +124,7 @@ nlohmann::json ManifestJson(const SessionManifest& m) {
 
 RegisterResult RegisterSessionFolder(Catalog& catalog, const fs::path& dir_in, const RegisterOptions& options) {
   options.Check();
-  if (!fs::is_directory(dir_in)) ThrowInput("{}: not a folder", dir_in.string());
+  ExpectDirectory(dir_in, "--input (session folder)");
   const fs::path dir = fs::absolute(dir_in).lexically_normal();
   const SessionManifest manifest = ReadManifest(dir);
   const std::string session_name = options.session_name.empty() ? manifest.name : options.session_name;
@@ -152,7 +154,7 @@ RegisterResult RegisterSessionFolder(Catalog& catalog, const fs::path& dir_in, c
   session_info.name = session_name;
   session_info.root_dir = dir.string();
   session_info.source = manifest.source;
-  session_info.options_json = ManifestJson(manifest).dump();
+  session_info.options_json = DumpJson(ManifestJson(manifest));
   result.session = catalog.AddSession(session_info);
 
   std::vector<camera_id_t> camera_ids;

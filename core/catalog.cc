@@ -8,11 +8,15 @@
 #include <cstring>
 #include <ctime>
 #include <fstream>
+#include <set>
 #include <unordered_map>
 
+#include "core/catalog_check.h"
 #include "core/catalog_internal.h"
 #include "core/catalog_schema.h"
 #include "core/error.h"
+#include "core/paths.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -77,8 +81,14 @@ class Catalog::StatementCache {
 
 namespace {
 
+// Problems a catalogue's schema has for its version (missing tables, tables of a later version, a version
+// <= 0 over existing tables), and the first rows breaking the foreign keys, the blob contract or the
+// project's rules (at most `limit` rows per check; 0: schema only). Defined with Catalog::Check below.
+std::vector<std::string> SchemaProblems(sqlite3* db, int64_t version);
+std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_checked);
+
 // Inspects an existing file read-only; never writes. Returns true when it is an empty SQLite database.
-bool ProbeExisting(const fs::path& path) {
+bool ProbeExisting(const fs::path& path, bool check_contents) {
   std::error_code ec;
   if (!fs::is_regular_file(path, ec)) ThrowInput("{}: not a regular file", path.string());
   const auto size = fs::file_size(path, ec);
@@ -123,7 +133,8 @@ bool ProbeExisting(const fs::path& path) {
   const int64_t page_count = pragma_int("PRAGMA page_count");
   const int64_t page_size = pragma_int("PRAGMA page_size");
   std::string check_result = "ok";
-  if (size < (64u << 20) && tables > 0) {
+  const bool small = size < (64u << 20);
+  if (small && tables > 0) {
     sqlite3_stmt* st = nullptr;
     if (sqlite3_prepare_v2(db, "PRAGMA quick_check(1)", -1, &st, nullptr) == SQLITE_OK &&
         sqlite3_step(st) == SQLITE_ROW) {
@@ -132,6 +143,18 @@ bool ProbeExisting(const fs::path& path) {
       check_result = sqlite3_errmsg(db);
     }
     sqlite3_finalize(st);
+  }
+  // A handrig catalogue whose schema or rows are damaged (a dropped table, a version of 0 over existing
+  // tables, rows of a deleted camera, blobs of the wrong size or type): the schema always, the rows (foreign
+  // keys, blobs, rules: one row each) where quick_check runs too; `handrig-catalog check` scans everything.
+  std::vector<std::string> damage;
+  if (check_contents && check_result == "ok" && tables > 0 && app_id == kCatalogApplicationId &&
+      version <= kCatalogSchemaVersion) {
+    damage = SchemaProblems(db, version);
+    if (damage.empty() && small) {
+      int64_t unused = 0;
+      damage = ContentProblems(db, 1, &unused);
+    }
   }
   sqlite3_close(db);
 
@@ -149,6 +172,10 @@ bool ProbeExisting(const fs::path& path) {
   if (version > kCatalogSchemaVersion)
     ThrowInput("{}: catalogue schema v{} is newer than this handrig understands (v{}); upgrade handrig. "
                "The file was left as it is", path.string(), version, kCatalogSchemaVersion);
+  if (!damage.empty())
+    ThrowInput("{}: damaged catalogue: {}{}; the file was left as it is (handrig-catalog check lists every "
+               "problem)", path.string(), damage.front(),
+               damage.size() > 1 ? fmt::format(" (and {} more)", damage.size() - 1) : std::string());
   return false;
 }
 
@@ -156,11 +183,14 @@ bool ProbeExisting(const fs::path& path) {
 
 Catalog::Catalog(const fs::path& path, OpenMode mode) : path_(path), mode_(mode), cache_(new StatementCache) {
   std::error_code ec;
+  // Something at the path that is not a regular file (a FIFO would block the probe's read; a directory, a
+  // device, a link loop) is refused by name; a dangling link is not "no catalogue here" either.
+  if (fs::symlink_status(path, ec).type() != fs::file_type::not_found) ExpectFile(path, "--catalog");
   const bool exists = fs::exists(path, ec);
   if (!exists && mode != OpenMode::kCreate)
     ThrowInput("{}: no catalogue here (create one with 'handrig-catalog init --catalog {}')", path.string(),
                path.string());
-  if (exists) ProbeExisting(path);
+  if (exists) ProbeExisting(path, /*check_contents=*/true);
   if (!exists && path.has_parent_path() && !fs::exists(path.parent_path()))
     ThrowInput("{}: folder {} does not exist", path.string(), path.parent_path().string());
 
@@ -224,6 +254,10 @@ void Catalog::Migrate() {
     tx.Commit();
     return;
   }
+  // Never create tables over existing ones: a version that does not match the tables present is damage the
+  // probe reports (another process may have changed the file since): refuse, leaving it as it is.
+  if (const auto problems = SchemaProblems(db_, version); !problems.empty())
+    ThrowInput("{}: damaged catalogue: {}; not migrated, the file was left as it is", path_.string(), problems.front());
   if (version < 1) {
     Exec(schema::kV1);
     Exec(fmt::format("PRAGMA application_id={}", kCatalogApplicationId).c_str());
@@ -1120,52 +1154,145 @@ constexpr BlobRule kBlobRules[] = {
     {"ground_truth_views", "occlusion", kFrameJoints * 4, 4, false},
     {"generated_motions", "joints", -1, kFrameJoints * 3 * 4, false},
 };
-}  // namespace
 
-CheckReport Catalog::Check() const {
-  CheckReport report;
-  auto collect = [&](const std::string& sql, const std::string& prefix, bool ok_row_is_ok) {
-    sqlite3_stmt* st = nullptr;
-    int rc = sqlite3_prepare_v2(db_, sql.c_str(), -1, &st, nullptr);
-    if (rc != SQLITE_OK) {
-      report.problems.push_back(prefix + sqlite3_errmsg(db_));
-      return;
+// Runs `sql` (read-only) and returns each row's columns joined by spaces, at most `limit` rows (0: all).
+std::vector<std::string> QueryRows(sqlite3* db, const std::string& sql, int limit, const std::string& prefix) {
+  std::vector<std::string> out;
+  sqlite3_stmt* st = nullptr;
+  int rc = sqlite3_prepare_v2(db, sql.c_str(), -1, &st, nullptr);
+  if (rc != SQLITE_OK) {
+    out.push_back(prefix + SafeText(sqlite3_errmsg(db)));
+    return out;
+  }
+  while ((rc = sqlite3_step(st)) == SQLITE_ROW) {
+    std::string row;
+    for (int c = 0; c < sqlite3_column_count(st); ++c) {
+      const auto* t = sqlite3_column_text(st, c);
+      row += (c ? " " : "") + std::string(t ? reinterpret_cast<const char*>(t) : "NULL");
     }
-    while ((rc = sqlite3_step(st)) == SQLITE_ROW) {
-      std::string row;
-      for (int c = 0; c < sqlite3_column_count(st); ++c) {
-        const auto* t = sqlite3_column_text(st, c);
-        row += (c ? " " : "") + std::string(t ? reinterpret_cast<const char*>(t) : "NULL");
-      }
-      if (ok_row_is_ok && row == "ok") continue;
-      report.problems.push_back(prefix + row);
-    }
-    if (rc != SQLITE_DONE) report.problems.push_back(prefix + sqlite3_errmsg(db_));
-    sqlite3_finalize(st);
+    out.push_back(prefix + SafeText(row));
+    if (limit > 0 && static_cast<int>(out.size()) >= limit) break;
+  }
+  if (rc != SQLITE_DONE && rc != SQLITE_ROW) out.push_back(prefix + SafeText(sqlite3_errmsg(db)));
+  sqlite3_finalize(st);
+  return out;
+}
+
+// The first kV1Tables of schema::kTables belong to v1, the rest to v2.
+constexpr size_t kV1Tables = 20;
+
+std::vector<std::string> SchemaProblems(sqlite3* db, int64_t version) {
+  std::vector<std::string> out;
+  std::set<std::string> present;
+  for (const auto& row : QueryRows(db, "SELECT name FROM sqlite_master WHERE type = 'table'", 0, ""))
+    present.insert(row);
+  const size_t n = sizeof(schema::kTables) / sizeof(schema::kTables[0]);
+  bool any = false;
+  for (size_t i = 0; i < n; ++i) any = any || present.count(schema::kTables[i]);
+  if (version <= 0) {
+    if (any)
+      out.push_back(fmt::format("schema version {} (user_version) but the catalogue's tables exist: the version "
+                                "was lost, not a new file", version));
+    return out;
+  }
+  for (size_t i = 0; i < n; ++i) {
+    const bool expected = i < kV1Tables || version >= 2;
+    if (expected && !present.count(schema::kTables[i]))
+      out.push_back(fmt::format("table {} is missing (schema v{})", schema::kTables[i], version));
+    if (!expected && present.count(schema::kTables[i]))
+      out.push_back(fmt::format("table {} of schema v2 exists in a v{} catalogue (a half-made migration)",
+                                schema::kTables[i], version));
+  }
+  return out;
+}
+
+std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_checked) {
+  std::vector<std::string> out;
+  auto add = [&](std::vector<std::string> rows) {
+    for (auto& r : rows) out.push_back(std::move(r));
   };
-  collect("PRAGMA integrity_check", "integrity: ", true);
-  collect("PRAGMA foreign_key_check", "foreign key (table rowid parent fkid): ", false);
+  add(QueryRows(db, "PRAGMA foreign_key_check", limit, "foreign key (table rowid parent fkid): "));
   for (const auto& rule : kBlobRules) {
-    // Identifiers come from the constant table above.
+    // Identifiers come from the constant table above. A blob of another type (text, a number) breaks the
+    // contract as much as one of the wrong size.
     std::string cond = rule.bytes >= 0 ? fmt::format("length({0}) != {1}", rule.column, rule.bytes)
                                        : fmt::format("length({0}) % {1} != 0", rule.column, rule.unit);
+    cond = fmt::format("typeof({0}) != 'blob' OR {1}", rule.column, cond);
     if (!rule.nullable) cond = fmt::format("{0} IS NULL OR {1}", rule.column, cond);
     else cond = fmt::format("{0} IS NOT NULL AND ({1})", rule.column, cond);
-    const std::string sql =
-        fmt::format("SELECT rowid, length({1}) FROM {0} WHERE {2} LIMIT 20", rule.table, rule.column, cond);
-    const bool without_rowid = std::string(rule.table) == "view_scores" || std::string(rule.table) == "frame_images" ||
-                               std::string(rule.table) == "ground_truth_views" ||
-                               std::string(rule.table) == "keypoints2d";
-    const std::string sql2 = without_rowid ? fmt::format("SELECT frame_id, camera_id, length({1}) FROM {0} WHERE {2} "
-                                                         "LIMIT 20", rule.table, rule.column, cond)
-                                           : sql;
-    collect(sql2, fmt::format("blob shape {}.{}: bad row ", rule.table, rule.column), false);
-    sqlite3_stmt* st = nullptr;
-    const std::string count = fmt::format("SELECT count(*) FROM {}", rule.table);
-    if (sqlite3_prepare_v2(db_, count.c_str(), -1, &st, nullptr) == SQLITE_OK && sqlite3_step(st) == SQLITE_ROW)
-      report.blobs_checked += sqlite3_column_int64(st, 0);
-    sqlite3_finalize(st);
+    const std::string table = rule.table;
+    const bool without_rowid = table == "view_scores" || table == "frame_images" || table == "ground_truth_views" ||
+                               table == "keypoints2d";
+    const std::string keys = without_rowid ? "frame_id, camera_id" : "rowid";
+    const std::string sql = fmt::format("SELECT {3}, typeof({1}), length({1}) FROM {0} WHERE {2} LIMIT {4}",
+                                        rule.table, rule.column, cond, keys, limit > 0 ? limit : 20);
+    add(QueryRows(db, sql, limit, fmt::format("blob shape {}.{}: bad row ", rule.table, rule.column)));
+    if (limit == 0) {
+      const auto count = QueryRows(db, fmt::format("SELECT count(*) FROM {}", rule.table), 1, "");
+      if (!count.empty()) *blobs_checked += std::atoll(count[0].c_str());
+    }
+    if (limit > 0 && static_cast<int>(out.size()) >= limit) return out;
   }
+  // The project's own rules, which the schema's CHECKs may not have enforced (ignore_check_constraints, other
+  // programs): sizes > 0 and names CheckName accepts. Only in the full check (`limit` 0), not on every open.
+  if (limit > 0) return out;
+  add(QueryRows(db, "SELECT camera_id, name, width, height FROM cameras WHERE width <= 0 OR height <= 0 "
+                "OR typeof(width) != 'integer' OR typeof(height) != 'integer'",
+                limit, "rule cameras (camera_id name width height): image size must be positive: "));
+  for (const auto& [table, key] : {std::pair{"sessions", "session_id"}, std::pair{"cameras", "camera_id"},
+                                   std::pair{"sequences", "sequence_id"}, std::pair{"models", "model_id"}}) {
+    sqlite3_stmt* st = nullptr;
+    const std::string sql = fmt::format("SELECT {}, name FROM {}", key, table);
+    if (sqlite3_prepare_v2(db, sql.c_str(), -1, &st, nullptr) != SQLITE_OK) continue;
+    while (sqlite3_step(st) == SQLITE_ROW) {
+      const auto* t = sqlite3_column_text(st, 1);
+      const std::string name = t ? std::string(reinterpret_cast<const char*>(t), sqlite3_column_bytes(st, 1)) : "";
+      try {
+        CheckName(name, fmt::format("{}.name", table));
+      } catch (const InputError& e) {
+        out.push_back(fmt::format("rule {} ({} {}): {}", table, key, sqlite3_column_int64(st, 0), e.what()));
+        if (limit > 0 && static_cast<int>(out.size()) >= limit) break;
+      }
+    }
+    sqlite3_finalize(st);
+    if (limit > 0 && static_cast<int>(out.size()) >= limit) return out;
+  }
+  return out;
+}
+
+}  // namespace
+
+namespace {
+CheckReport CheckDatabase(sqlite3* db, int64_t version) {
+  CheckReport report;
+  for (auto& p : QueryRows(db, "PRAGMA integrity_check", 0, "integrity: "))
+    if (p != "integrity: ok") report.problems.push_back(std::move(p));
+  for (auto& p : SchemaProblems(db, version)) report.problems.push_back("schema: " + p);
+  for (auto& p : ContentProblems(db, 0, &report.blobs_checked)) report.problems.push_back(std::move(p));
+  return report;
+}
+}  // namespace
+
+CheckReport Catalog::Check() const { return CheckDatabase(db_, schema_version()); }
+
+CheckReport CheckCatalogFile(const fs::path& path) {
+  if (fs::symlink_status(path).type() == fs::file_type::not_found)
+    ThrowInput("{}: no catalogue here (create one with 'handrig-catalog init --catalog {}')", path.string(),
+               path.string());
+  ExpectFile(path, "--catalog");
+  // What is not a handrig catalogue at all (not SQLite, another application, a newer schema, truncated) is
+  // refused as on open; a damaged one is opened and every problem listed.
+  ProbeExisting(path, /*check_contents=*/false);
+  sqlite3* db = nullptr;
+  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX, nullptr) != SQLITE_OK) {
+    const std::string msg = sqlite3_errmsg(db);
+    sqlite3_close(db);
+    ThrowInput("{}: cannot open catalogue ({})", path.string(), msg);
+  }
+  sqlite3_busy_timeout(db, 15000);
+  const auto version = QueryRows(db, "PRAGMA user_version", 1, "");
+  const CheckReport report = CheckDatabase(db, version.empty() ? 0 : std::atoll(version[0].c_str()));
+  sqlite3_close(db);
   return report;
 }
 

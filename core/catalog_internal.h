@@ -22,7 +22,8 @@ namespace handrig {
 template <typename T>
 std::vector<T> BlobTo(const void* data, int bytes) {
   std::vector<T> out(bytes / sizeof(T));
-  if (bytes > 0) std::memcpy(out.data(), data, out.size() * sizeof(T));
+  // Not for bytes > 0 alone: a blob shorter than one value gives no element and no buffer (fuzz_catalog_blobs).
+  if (!out.empty()) std::memcpy(out.data(), data, out.size() * sizeof(T));
   return out;
 }
 
@@ -86,9 +87,14 @@ class Statement {
   }
   std::optional<double> OptReal(int col) const { return IsNull(col) ? std::nullopt : std::optional(Real(col)); }
   std::optional<int64_t> OptInt(int col) const { return IsNull(col) ? std::nullopt : std::optional(Int(col)); }
+  // A variable-length blob of T; InputError when its size is not a whole number of values.
   template <typename T>
   std::vector<T> Blob(int col) const {
-    return BlobTo<T>(sqlite3_column_blob(stmt_, col), sqlite3_column_bytes(stmt_, col));
+    const int bytes = sqlite3_column_bytes(stmt_, col);
+    if (bytes % sizeof(T) != 0)
+      ThrowInput("{}: a blob of {} bytes is not a whole number of {}-byte values (the blob contract, "
+                 "docs/catalogue.md)", catalog_.path().string(), bytes, sizeof(T));
+    return BlobTo<T>(sqlite3_column_blob(stmt_, col), bytes);
   }
   // Copies a fixed-size blob into `out`; throws InputError when its size breaks the contract.
   template <typename C>

@@ -11,6 +11,9 @@
 #include "core/error.h"
 #include "core/evaluate.h"
 #include "core/npy.h"
+#include "core/safe_text.h"
+#include "core/catalog_check.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -179,9 +182,7 @@ nlohmann::json ExportSequence(const Catalog& catalog, const ExportOptions& optio
                NameList(names));
   }
   const auto frames = catalog.Frames(seq->id);
-  std::error_code ec;
-  fs::create_directories(options.out_dir, ec);
-  if (ec) ThrowInput("{}: cannot create folder ({})", options.out_dir.string(), ec.message());
+  ExpectOutputDirectory(options.out_dir, "--out");
   if (options.format == "trc" || options.format == "csv") {
     const auto k3d = catalog.Keypoints3dOfSequence(seq->id);
     std::map<int64_t, const Keypoints3dRow*> by_frame;
@@ -367,8 +368,7 @@ int RunCatalog(int argc, char** argv) {
       summary["file_size_bytes"] = size;
       summary["counts"] = counts;
     } else if (*check) {
-      Catalog catalog(common.catalog, OpenMode::kReadOnly);
-      const auto report = catalog.Check();
+      const auto report = CheckCatalogFile(common.catalog);
       for (const auto& p : report.problems) std::printf("problem: %s\n", p.c_str());
       std::printf("%s: %zu problem(s); %lld blob rows checked\n", common.catalog.c_str(), report.problems.size(),
                   static_cast<long long>(report.blobs_checked));
@@ -455,8 +455,8 @@ int RunCatalog(int argc, char** argv) {
                                        {"sequence", evaluate_options.sequence},
                                        {"pck_mm", evaluate_options.pck_threshold_mm}};
       auto tx = catalog.Begin();
-      catalog.AddRun({run_id_t(), "evaluate", catalog.FindSession(evaluate_options.session)->id, "", resolved.dump(),
-                      result.dump()});
+      catalog.AddRun({run_id_t(), "evaluate", catalog.FindSession(evaluate_options.session)->id, "", DumpJson(resolved),
+                      DumpJson(result)});
       tx.Commit();
     }
     WriteSummaryJson(common.summary_json, summary);

@@ -6,6 +6,8 @@
 
 #include "core/error.h"
 #include "core/log.h"
+#include "core/paths.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -36,27 +38,30 @@ int RunStage(CLI::App& app, int argc, char** argv, const CommonOptions& common, 
     SetLogLevel(common.log_level);
     return body();
   } catch (const InputError& e) {
-    spdlog::error("{}", e.what());
+    spdlog::error("{}", SafeText(e.what()));
     return 1;
   } catch (const Bug& e) {
-    spdlog::critical("bug: {}", e.what());
+    spdlog::critical("bug: {}", SafeText(e.what()));
     return 2;
   } catch (const std::exception& e) {
-    spdlog::critical("unexpected error (a bug): {}", e.what());
+    spdlog::critical("unexpected error (a bug): {}", SafeText(e.what()));
     return 2;
   }
 }
 
 void WriteSummaryJson(const std::string& path, const nlohmann::json& summary) {
   if (path.empty()) return;
+  ExpectOutputFile(path, "--summary-json");
   const std::string tmp = path + ".partial";
   {
     std::ofstream out(tmp);
     if (!out) ThrowInput("{}: cannot write summary", path);
-    out << summary.dump(2) << "\n";
+    out << DumpJson(summary, 2) << "\n";
     if (!out) ThrowInput("{}: cannot write summary (disk full?)", path);
   }
-  std::filesystem::rename(tmp, path);
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) ThrowInput("{}: cannot write summary ({})", path, ec.message());
 }
 
 }  // namespace handrig

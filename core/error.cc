@@ -1,9 +1,11 @@
 #include "core/error.h"
 
+#include "core/safe_text.h"
+
 namespace handrig {
 
 void ThrowBug(const std::string& message, std::source_location where) {
-  throw Bug(fmt::format("{}:{}: {}", where.file_name(), where.line(), message));
+  throw Bug(SafeText(fmt::format("{}:{}: {}", where.file_name(), where.line(), message)));
 }
 
 }  // namespace handrig

@@ -9,6 +9,8 @@
 #include <sstream>
 
 #include "core/error.h"
+#include "core/number.h"
+#include "core/paths.h"
 #include "core/log.h"
 #include "core/npy.h"
 
@@ -31,10 +33,17 @@ std::string Shape(const std::vector<size_t>& shape) {
 const NpyArray& Get(const std::map<std::string, NpyArray>& arrays, const std::string& key, const std::string& what) {
   const auto it = arrays.find(key);
   if (it == arrays.end()) ThrowInput("{}: missing array '{}'", what, key);
-  if (it->second.descr == "|O") {
+  const NpyArray& a = it->second;
+  if (a.descr == "|O") {
     ThrowInput("{}: array '{}' is a Python object (a pickled sparse matrix?); store it dense", what, key);
   }
-  return it->second;
+  // Every dtype NpyArray::ToDoubles converts; any other is named here with the file and the key.
+  static const char* kReadable[] = {"<f4", "<f8", "<i4", "<i8", "<u4", "<u8", "|u1", "<u1", "|b1", "<b1"};
+  if (std::find(std::begin(kReadable), std::end(kReadable), a.descr) == std::end(kReadable))
+    ThrowInput("{}: array '{}' has dtype '{}', which cannot be read as numbers (f4, f8, i4, i8, u1, u4, u8, b1)",
+               what, key, a.descr);
+  if (a.size() == 0) ThrowInput("{}: array '{}' is empty (shape {})", what, key, Shape(a.shape));
+  return a;
 }
 
 std::vector<double> Values(const NpyArray& a, const std::string& key, const std::string& what) {
@@ -169,6 +178,7 @@ void WriteManoNpz(const HandMesh& mesh, const std::filesystem::path& path) {
 HandMesh ReadManoNpz(const std::filesystem::path& path, const ManoReadOptions& options, ManoReadReport* report) {
   options.Check();
   const std::string what = path.string();
+  ExpectFile(path, "MANO .npz");
   const auto arrays = ReadNpz(path);
   HandMesh mesh;
   mesh.name = path.stem().string();
@@ -205,7 +215,8 @@ HandMesh ReadManoNpz(const std::filesystem::path& path, const ManoReadOptions& o
   if (arrays.count("f")) {
     const NpyArray& f = Get(arrays, "f", what);
     if (f.shape.size() != 2 || f.shape[1] != 3) ThrowInput("{}: array 'f' has shape {}, expected F x 3", what, Shape(f.shape));
-    for (double x : f.ToDoubles()) mesh.faces.push_back(static_cast<int64_t>(x));
+    for (double x : f.ToDoubles()) mesh.faces.push_back(CheckedInt<int64_t>(x, what + ": array 'f' (a vertex id)", 0,
+                                                                          static_cast<int64_t>(V) - 1));
   }
   if (arrays.count("hands_mean")) {
     const NpyArray& hm = Get(arrays, "hands_mean", what);
@@ -252,7 +263,8 @@ HandMesh ReadManoNpz(const std::filesystem::path& path, const ManoReadOptions& o
   if (options.tips == "auto" && arrays.count("tip_vertex_ids")) {
     const auto ids = Get(arrays, "tip_vertex_ids", what).ToDoubles();
     if (ids.size() != kFingertips) ThrowInput("{}: array 'tip_vertex_ids' must hold 5 ids", what);
-    for (int t = 0; t < kFingertips; ++t) mesh.tip_vertex_ids[t] = static_cast<int>(ids[t]);
+    for (int t = 0; t < kFingertips; ++t)
+      mesh.tip_vertex_ids[t] = CheckedInt<int>(ids[t], what + ": array 'tip_vertex_ids'", 0, static_cast<int>(V) - 1);
   } else if (options.tips == "auto" || options.tips == "manopth") {
     mesh.tip_vertex_ids = rep.hand == Hand::kLeft ? kManopthTipsLeft : kManopthTips;
   } else if (options.tips == "smplx") {
@@ -260,8 +272,15 @@ HandMesh ReadManoNpz(const std::filesystem::path& path, const ManoReadOptions& o
   } else {
     std::stringstream ss(options.tips);
     std::string item;
-    for (int t = 0; t < kFingertips && std::getline(ss, item, ','); ++t) mesh.tip_vertex_ids[t] = std::stoi(item);
+    for (int t = 0; t < kFingertips && std::getline(ss, item, ','); ++t)
+      mesh.tip_vertex_ids[t] = static_cast<int>(
+          ParseInt(item, fmt::format("--tips (a vertex id of {}, which has {} vertices)", what, V), 0,
+                   static_cast<int64_t>(V) - 1));
   }
+  for (int t = 0; t < kFingertips; ++t)
+    if (mesh.tip_vertex_ids[t] < 0 || mesh.tip_vertex_ids[t] >= static_cast<int>(V))
+      ThrowInput("{}: fingertip vertex {} ({} tips) is outside the model's {} vertices", what, mesh.tip_vertex_ids[t],
+                 options.tips, V);
 
   // The left-hand shapedirs fix: MANO's left model shipped with the right model's x component.
   if (rep.hand == Hand::kLeft && options.left_fix != "no") {

@@ -6,6 +6,8 @@
 #include <cmath>
 
 #include "core/error.h"
+#include "core/number.h"
+#include "core/paths.h"
 #include "core/npy.h"
 
 namespace handrig {
@@ -98,6 +100,7 @@ void SaveHandModel(const HandModel& model, const std::filesystem::path& path) {
 
 HandModel LoadHandModel(const std::filesystem::path& path) {
   const std::string what = path.string();
+  ExpectFile(path, "hand model");
   const auto arrays = ReadNpz(path);
   const auto version = Finite(Require(arrays, "format_version", {1}, what), "format_version", what);
   if (version[0] != kHandModelFormatVersion) {
@@ -130,7 +133,8 @@ HandModel LoadHandModel(const std::filesystem::path& path) {
   }
   if (arrays.count("tip_vertex_ids")) {
     const auto ids = Require(arrays, "tip_vertex_ids", {kFingertips}, what).ToDoubles();
-    for (int t = 0; t < kFingertips; ++t) model.tip_vertex_ids[t] = static_cast<int>(ids[t]);
+    for (int t = 0; t < kFingertips; ++t)
+      model.tip_vertex_ids[t] = CheckedInt<int>(ids[t], what + ": array 'tip_vertex_ids'", -1);
   }
   if (arrays.count("hands_mean")) {
     model.hands_mean = Finite(Require(arrays, "hands_mean", {kHandPoseDims}, what), "hands_mean", what);

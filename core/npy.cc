@@ -2,20 +2,33 @@
 
 #include <zip.h>
 
+#include <charconv>
 #include <cstring>
 #include <fstream>
+#include <memory>
 #include <regex>
 
 #include "core/error.h"
+#include "core/paths.h"
 
 namespace handrig {
 
 namespace {
 
+// Bytes per element of a numeric little-endian descr ('<f4', '|u1', ...); InputError for anything else.
 size_t ItemSize(const std::string& descr, const std::string& what) {
   if (descr.size() < 3) ThrowInput("{}: unsupported dtype '{}'", what, descr);
   if (descr[0] == '>') ThrowInput("{}: big-endian dtype '{}' is not supported", what, descr);
-  return static_cast<size_t>(std::stoul(descr.substr(2)));
+  if (descr[0] != '<' && descr[0] != '|' && descr[0] != '=')
+    ThrowInput("{}: dtype '{}' has no byte order this reader knows (<, | or =)", what, descr);
+  if (descr[1] != 'f' && descr[1] != 'i' && descr[1] != 'u' && descr[1] != 'b')
+    ThrowInput("{}: dtype '{}' is not a number type (f, i, u or b)", what, descr);
+  size_t size = 0;
+  const char* end = descr.data() + descr.size();
+  const auto [ptr, ec] = std::from_chars(descr.data() + 2, end, size);
+  if (ec != std::errc() || ptr != end || (size != 1 && size != 2 && size != 4 && size != 8))
+    ThrowInput("{}: dtype '{}' has an item size other than 1, 2, 4 or 8 bytes", what, descr);
+  return size;
 }
 
 template <typename T>
@@ -111,13 +124,32 @@ NpyArray DecodeNpy(const std::string& bytes, const std::string& what) {
   if (!std::regex_search(header, m, shape_re)) ThrowInput("{}: .npy header has no shape", what);
   const std::string dims = m[1];
   static const std::regex num_re(R"(\d+)");
-  for (auto it = std::sregex_iterator(dims.begin(), dims.end(), num_re); it != std::sregex_iterator(); ++it)
-    a.shape.push_back(std::stoull(it->str()));
   if (a.descr == "|O" || a.descr.find('U') != std::string::npos || a.descr.find('S') != std::string::npos)
     ThrowInput("{}: dtype '{}' is not numeric (save with allow_pickle=False)", what, a.descr);
-  const size_t nbytes = a.size() * ItemSize(a.descr, what);
-  if (bytes.size() - offset - header_len < nbytes)
-    ThrowInput("{}: truncated .npy data ({} of {} bytes)", what, bytes.size() - offset - header_len, nbytes);
+  // The element count is checked against the bytes present while it is multiplied: a header claiming
+  // 10^30 elements is refused, never allocated or wrapped.
+  const size_t available = bytes.size() - offset - header_len;
+  const size_t item = ItemSize(a.descr, what);
+  size_t elements = 1;
+  bool too_many = false;
+  for (auto it = std::sregex_iterator(dims.begin(), dims.end(), num_re); it != std::sregex_iterator(); ++it) {
+    const std::string d = it->str();
+    size_t n = 0;
+    const auto [ptr, ec] = std::from_chars(d.data(), d.data() + d.size(), n);
+    if (ec != std::errc() || ptr != d.data() + d.size()) ThrowInput("{}: shape dimension {} is out of range", what, d);
+    a.shape.push_back(n);
+    if (n != 0 && elements > available / item / n) too_many = true;
+    elements = too_many ? elements : elements * n;
+  }
+  if (a.shape.size() > 32) ThrowInput("{}: {} dimensions (NumPy allows 32)", what, a.shape.size());
+  if (too_many) {
+    bool any_zero = false;
+    for (size_t n : a.shape) any_zero = any_zero || n == 0;
+    if (!any_zero) ThrowInput("{}: truncated .npy data (the shape holds more than the {} bytes present)", what, available);
+    elements = 0;
+  }
+  const size_t nbytes = elements * item;
+  if (available < nbytes) ThrowInput("{}: truncated .npy data ({} of {} bytes)", what, available, nbytes);
   a.data.assign(bytes.begin() + offset + header_len, bytes.begin() + offset + header_len + nbytes);
   return a;
 }
@@ -158,8 +190,11 @@ void WriteNpz(const std::filesystem::path& path, const std::map<std::string, Npy
 }
 
 std::map<std::string, NpyArray> ReadNpz(const std::filesystem::path& path) {
+  ExpectFile(path, ".npz archive");
   int err = 0;
-  zip_t* zip = zip_open(path.c_str(), ZIP_RDONLY, &err);
+  // Owned from here on: every refusal below (a member that does not decode included) frees the archive
+  // and its file descriptor (the fuzzer found the leak of the early versions).
+  std::unique_ptr<zip_t, void (*)(zip_t*)> zip(zip_open(path.c_str(), ZIP_RDONLY, &err), zip_discard);
   if (!zip) {
     zip_error_t ze;
     zip_error_init_with_code(&ze, err);
@@ -168,27 +203,27 @@ std::map<std::string, NpyArray> ReadNpz(const std::filesystem::path& path) {
     ThrowInput("{}: cannot open as .npz: {}", path.string(), msg);
   }
   std::map<std::string, NpyArray> out;
-  const zip_int64_t n = zip_get_num_entries(zip, 0);
+  const zip_int64_t n = zip_get_num_entries(zip.get(), 0);
   for (zip_int64_t i = 0; i < n; ++i) {
     zip_stat_t st;
-    if (zip_stat_index(zip, i, 0, &st) != 0) continue;
+    if (zip_stat_index(zip.get(), i, 0, &st) != 0) continue;
+    const zip_uint64_t need = ZIP_STAT_NAME | ZIP_STAT_SIZE | ZIP_STAT_COMP_SIZE | ZIP_STAT_COMP_METHOD;
+    if ((st.valid & need) != need || !st.name)
+      ThrowInput("{}: member {} has no name or size in the archive's directory", path.string(), i);
+    // The directory's sizes are checked before anything is allocated: deflate expands at most 1032:1, and a
+    // stored member is as large as its data.
+    if ((st.comp_method == ZIP_CM_STORE && st.size != st.comp_size) || st.size > st.comp_size * 1032 + 1024)
+      ThrowInput("{}: member {} claims {} bytes from {} stored: a damaged archive", path.string(), st.name, st.size,
+                 st.comp_size);
     std::string name = st.name;
-    zip_file_t* f = zip_fopen_index(zip, i, 0);
-    if (!f) {
-      zip_close(zip);
-      ThrowInput("{}: cannot read member {}", path.string(), name);
-    }
+    std::unique_ptr<zip_file_t, int (*)(zip_file_t*)> f(zip_fopen_index(zip.get(), i, 0), zip_fclose);
+    if (!f) ThrowInput("{}: cannot read member {}", path.string(), name);
     std::string bytes(st.size, '\0');
-    const zip_int64_t got = zip_fread(f, bytes.data(), st.size);
-    zip_fclose(f);
-    if (got != static_cast<zip_int64_t>(st.size)) {
-      zip_close(zip);
-      ThrowInput("{}: member {} is truncated", path.string(), name);
-    }
+    const zip_int64_t got = zip_fread(f.get(), bytes.data(), st.size);
+    if (got != static_cast<zip_int64_t>(st.size)) ThrowInput("{}: member {} is truncated", path.string(), name);
     if (name.size() > 4 && name.ends_with(".npy")) name.resize(name.size() - 4);
     out[name] = DecodeNpy(bytes, path.string() + ":" + st.name);
   }
-  zip_close(zip);
   return out;
 }
 

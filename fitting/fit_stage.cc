@@ -18,6 +18,8 @@
 #include "core/error.h"
 #include "core/hand_model_standin.h"
 #include "core/log.h"
+#include "core/paths.h"
+#include "core/safe_text.h"
 #include "core/progress.h"
 
 namespace handrig {
@@ -104,9 +106,9 @@ void FitStageOptions::Check() const {
   CheckName(session, "--session");
   if (!sequence.empty()) CheckName(sequence, "--sequence");
   if (reference != "compressed" && reference != "mesh") ThrowInput("--reference: '{}' is not compressed or mesh", reference);
-  if (!model.empty() && !std::filesystem::exists(model)) ThrowInput("{}: --model: no such file", model);
-  if (!left_model.empty() && !std::filesystem::exists(left_model)) ThrowInput("{}: --left-model: no such file", left_model);
-  if (!mesh.empty() && !std::filesystem::exists(mesh)) ThrowInput("{}: --mesh: no such file", mesh);
+  if (!model.empty()) ExpectFile(model, "--model");
+  if (!left_model.empty()) ExpectFile(left_model, "--left-model");
+  if (!mesh.empty()) ExpectFile(mesh, "--mesh");
   if (reference == "compressed" && !mesh.empty()) ThrowInput("--mesh: only used with --reference mesh");
   if (reference == "mesh" && (!model.empty() || !left_model.empty())) {
     ThrowInput("--reference mesh: give the full model with --mesh, not --model/--left-model");
@@ -181,23 +183,6 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
                options.sequence.empty() ? "" : " named '" + options.sequence + "'");
   }
   const FitModels models = LoadFitModels(options);
-  std::array<model_id_t, 2> model_ids;
-  {
-    auto tx = catalog.Begin();
-    for (int h = 0; h < 2; ++h) {
-      const HandModel& m = models.compressed[h];
-      ModelInfo info;
-      info.name = m.name;
-      info.kind = "hand_model";
-      info.path = models.paths[h];
-      info.data = ModelBytes(m);
-      info.options_json = nlohmann::json{{"hand", HandName(m.hand)}, {"num_betas", m.num_betas}, {"num_pca", m.num_pca},
-                                         {"format", "handrig compressed hand model v1 (docs/hand-model.md)"}}
-                              .dump();
-      model_ids[h] = catalog.AddModel(info);
-    }
-    tx.Commit();
-  }
 
   // Observations of every sequence and hand.
   struct Chain {
@@ -273,7 +258,21 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
   }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 
-  // Store: per sequence, the old fits go and the new ones come in one transaction.
+  // Store, after everything was read and validated (a refused input leaves the catalogue as it was): the
+  // models and, per sequence, the old fits out and the new ones in, all in one transaction.
+  auto tx = catalog.Begin();
+  std::array<model_id_t, 2> model_ids;
+  for (int h = 0; h < 2; ++h) {
+    const HandModel& m = models.compressed[h];
+    ModelInfo info;
+    info.name = m.name;
+    info.kind = "hand_model";
+    info.path = models.paths[h];
+    info.data = ModelBytes(m);
+    info.options_json = DumpJson({{"hand", HandName(m.hand)}, {"num_betas", m.num_betas}, {"num_pca", m.num_pca},
+                                  {"format", "handrig compressed hand model v1 (docs/hand-model.md)"}});
+    model_ids[h] = catalog.AddModel(info);
+  }
   int64_t rows_written = 0;
   for (size_t s = 0; s < sequences.size(); ++s) {
     std::vector<HandFitRow> rows;
@@ -302,12 +301,11 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
         rows.push_back(std::move(row));
       }
     }
-    auto tx = catalog.Begin();
     DeleteHandFitsOfSequence(catalog, sequences[s].id);
     catalog.PutHandFits(rows);
-    tx.Commit();
     rows_written += static_cast<int64_t>(rows.size());
   }
+  tx.Commit();
 
   // Summary and report.
   nlohmann::json summary;
@@ -349,7 +347,7 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
              "(one core); failed fits are stored with converged = 0\n");
   summary["sequences"] = seq_json;
   summary["totals"] = totals;
-  catalog.AddRun({run_id_t(), "fit", session->id, "", options.ToJson().dump(), summary.dump()});
+  catalog.AddRun({run_id_t(), "fit", session->id, "", DumpJson(options.ToJson()), DumpJson(summary)});
   return summary;
 }
 
@@ -400,12 +398,16 @@ int RunFit(int argc, char** argv) {
 
   return RunStage(app, argc, argv, common, [&]() -> int {
     if (standin->parsed()) {
+      ExpectOutputDirectory(standin_out, "--out");
       WriteStandinFiles(standin_out);
       fmt::print("wrote the stand-in models to {}\n", standin_out);
       WriteSummaryJson(common.summary_json, {{"out", standin_out}});
       return 0;
     }
     if (convert->parsed()) {
+      ExpectFile(npz, "--npz");
+      if (!mano.right_reference.empty()) ExpectFile(mano.right_reference, "--right-npz");
+      ExpectOutputFile(out, "--out");
       ManoReadReport report;
       const HandMesh mesh = ReadManoNpz(npz, mano, &report);
       HandModel model = CompressHandMesh(mesh);

@@ -8,6 +8,7 @@
 #include <map>
 
 #include "core/error.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -165,6 +166,7 @@ std::string ReadStringAttribute(const H5::H5Object& object, const char* name) {
 }  // namespace
 
 DlcTable ReadDlcH5Table(const std::filesystem::path& path) {
+  ExpectFile(path, "DeepLabCut .h5 file");
   H5::Exception::dontPrint();
   const std::string where = path.string();
   try {

@@ -30,7 +30,9 @@
 #include "core/catalog_sessions.h"
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/paths.h"
 #include "core/progress.h"
+#include "core/safe_text.h"
 #include "triangulation/dlc_h5.h"
 #include "triangulation/frame_triangulation.h"
 #include "triangulation/json_scan.h"
@@ -147,7 +149,8 @@ std::vector<DetectionEntry> ListDetectionEntries(const fs::path& root) {
     if (name.empty() || name[0] == '.') continue;
     DetectionEntry d;
     d.path = e.path();
-    if (e.is_directory()) {
+    std::error_code ec;
+    if (e.is_directory(ec)) {
       // OpenPose and Pose2Sim name a camera's output folder <camera>_json.
       d.camera = name.size() > 5 && name.ends_with("_json") ? name.substr(0, name.size() - 5) : name;
       d.layout = Layout::kFrameFiles;
@@ -161,6 +164,8 @@ std::vector<DetectionEntry> ListDetectionEntries(const fs::path& root) {
         d.layout = Layout::kH5;
       else
         continue;
+      // A camera's file that is a FIFO, a device, a dangling link or a link loop: refused by name, never opened.
+      ExpectFile(e.path(), "detections file");
       d.camera = e.path().stem().string();
     }
     out.push_back(std::move(d));
@@ -397,9 +402,10 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     root = fs::path(options.input) / "detections";
     if (session_name.empty()) session_name = folder->name;
     if (!fs::is_directory(root)) ThrowInput("{}: no detections/ folder in the session", options.input);
+    ExpectDirectory(root, "--input detections/");
   } else {
     root = options.detections;
-    if (!fs::is_directory(root)) ThrowInput("{}: not a folder", root.string());
+    ExpectDirectory(root, "--detections");
   }
   // One entry per camera: a folder of per-frame files, or a .jsonl / .ndjson / .csv / .h5 file.
   const std::vector<DetectionEntry> entries = ListDetectionEntries(root);
@@ -424,7 +430,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     SessionInfo info;
     info.name = session_name;
     info.source = "import";
-    info.options_json = options.ToJson().dump();
+    info.options_json = DumpJson(options.ToJson());
     const session_id_t id = catalog.AddSession(info);
     for (const DetectionEntry& e : entries) {
       CheckName(e.camera, e.path.string() + ": camera name");
@@ -1091,8 +1097,8 @@ int RunImport(int argc, char** argv) {
     run.stage = "import";
     run.session = catalog.FindSession(summary["session"].get<std::string>())->id;
     run.started_at = started;
-    run.options_json = o.ToJson().dump();
-    run.summary_json = summary.dump();
+    run.options_json = DumpJson(o.ToJson());
+    run.summary_json = DumpJson(summary);
     catalog.AddRun(run);
     WriteSummaryJson(common.summary_json, summary);
     return 0;

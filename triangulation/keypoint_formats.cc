@@ -11,6 +11,8 @@
 #include <map>
 
 #include "core/error.h"
+#include "core/number.h"
+#include "core/paths.h"
 #include "core/skeleton.h"
 
 namespace handrig {
@@ -43,6 +45,20 @@ KeypointFormat ParseFormatName(const std::string& name) {
 namespace {
 
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+
+// Accepted range of a detected coordinate in pixels (|x|, |y|): points may lie off the image, not a million
+// pixels off it. Larger values (1e308, a file in another unit) are refused before they are cast to f32.
+constexpr double kMaxPixel = 1e6;
+
+// A coordinate as stored (f32 pixels): checked against the accepted range before the cast, naming the field
+// only when it is out of range (the hot path builds no strings).
+template <typename Name>
+inline float Pixel(double v, Name&& name) {
+  if (v >= -kMaxPixel && v <= kMaxPixel) [[likely]]
+    return static_cast<float>(v);
+  CheckRange(v, std::string(name()) + " (pixels)", -kMaxPixel, kMaxPixel);
+  return kNaN;  // not reached: CheckRange throws
+}
 
 struct HandIn {
   std::array<float, kJointsPerHand * 3> xyc;
@@ -142,8 +158,8 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
       if (!(c >= 0 && c <= 1)) Confidence(c, name(score_key));
       ++*per_landmark;
     }
-    hand->xyc[j * 3] = static_cast<float>(xn * ctx.width - 0.5);
-    hand->xyc[j * 3 + 1] = static_cast<float>(yn * ctx.height - 0.5);
+    hand->xyc[j * 3] = Pixel(xn * ctx.width - 0.5, [&] { return name(".x"); });
+    hand->xyc[j * 3 + 1] = Pixel(yn * ctx.height - 0.5, [&] { return name(".y"); });
     hand->xyc[j * 3 + 2] = static_cast<float>(c);  // NaN: the hand's score fills it in
   }
 }
@@ -194,7 +210,7 @@ void ReadFrameFields(const JsonDocument& doc, const JsonNode& root, ParsedView* 
   if (const JsonNode* f = doc.Find(root, "frame")) {
     const double v = NumberOf(doc, *f, "frame");
     if (v != std::floor(v) || v < 0) ThrowInput("frame: {} is not a frame index", doc.String(*f));
-    out->frame = static_cast<int64_t>(v);
+    out->frame = CheckedInt<int64_t>(v, "frame", 0, kMaxFrameIndex);
   }
   if (const JsonNode* t = doc.Find(root, "timestamp_s")) out->timestamp_s = NumberOf(doc, *t, "timestamp_s");
   if (const JsonNode* t = doc.Find(root, "timestamp_ms")) out->timestamp_s = NumberOf(doc, *t, "timestamp_ms") / 1000.0;
@@ -277,7 +293,8 @@ void ParseOpenPose(const JsonDocument& doc, const JsonNode& root, const ParseCon
       int k = 0, present = 0;
       double sum = 0;
       for (uint32_t v = arr->first; v; v = doc.node(v).next, ++k)
-        hand.xyc[k] = static_cast<float>(NumberAt(doc, doc.node(v), [&] { return fmt::format("{}[{}]", f, k); }));
+        hand.xyc[k] = Pixel(NumberAt(doc, doc.node(v), [&] { return fmt::format("{}[{}]", f, k); }),
+                            [&] { return fmt::format("{}[{}]", f, k); });
       for (int j = 0; j < kJointsPerHand; ++j) {
         float* q = &hand.xyc[j * 3];
         if (q[0] == 0 && q[1] == 0 && q[2] == 0) {  // OpenPose writes zeros for a joint it did not find
@@ -446,6 +463,7 @@ std::optional<int> JointMap::Lookup(const std::string& bodypart) const {
 }
 
 JointMap ReadJointMap(const std::filesystem::path& path) {
+  ExpectFile(path, "--joint-map");
   toml::table root;
   try {
     root = toml::parse_file(path.string());
@@ -530,7 +548,19 @@ std::vector<CsvFrame> DlcTableToViews(const std::vector<std::string>& bodyparts,
     cf.view.format = KeypointFormat::kDlc;
     cf.view.frame = frames[f];
     for (size_t c = 0; c < columns; ++c)
-      if (joint[c] >= 0) cf.view.points[joint[c] * 3 + coord[c]] = static_cast<float>(values[f * columns + c]);
+      if (joint[c] >= 0) {
+        const double v = values[f * columns + c];
+        float& slot = cf.view.points[joint[c] * 3 + coord[c]];
+        auto name = [&] { return fmt::format("frame {}, bodypart '{}' {}", frames[f], bodyparts[c], coords[c]); };
+        if (std::isnan(v)) {
+          slot = kNaN;  // not found
+        } else if (coord[c] == 2) {
+          if (!(v >= 0 && v <= 1)) ThrowInput("{}: {} is outside [0, 1]", name(), v);
+          slot = static_cast<float>(v);
+        } else {
+          slot = Pixel(v, name);
+        }
+      }
     // A joint needs both coordinates; a missing likelihood counts as certain (as the importer's CSV).
     std::array<bool, kHands> hand{};
     int present = 0, scored = 0;
@@ -594,8 +624,8 @@ std::vector<CsvFrame> ParseDlcCsv(std::string_view text, const ParseContext& ctx
     size_t digits = index.size();
     while (digits > 0 && index[digits - 1] >= '0' && index[digits - 1] <= '9') --digits;
     if (digits == index.size()) ThrowInput("line {}, column 1: '{}' is not a frame number", line_no, cells[0]);
-    int64_t frame = 0;
-    std::from_chars(index.data() + digits, index.data() + index.size(), frame);
+    const int64_t frame = ParseInt(index.substr(digits), fmt::format("line {}, column 1 (frame)", line_no), 0,
+                                   kMaxFrameIndex);
     frames.push_back(frame);
     lines.push_back(line_no);
     for (size_t c = 1; c < cells.size(); ++c) {
@@ -665,7 +695,7 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
       const double f = CsvNumber(cells[col_frame], line_no, "frame");
       if (f != std::floor(f) || f < 0)
         ThrowInput("line {}, column 'frame': '{}' is not a frame index", line_no, cells[col_frame]);
-      frame = static_cast<int64_t>(f);
+      frame = CheckedInt<int64_t>(f, fmt::format("line {}, column 'frame'", line_no), 0, kMaxFrameIndex);
     }
     if (col_time >= 0) time = CsvNumber(cells[col_time], line_no, "timestamp_s");
     const std::string_view hand_cell = cells[col_hand];
@@ -702,8 +732,8 @@ std::vector<CsvFrame> ParseDetectionCsv(std::string_view text, const ParseContex
     float* p = &v.points[(slot * kJointsPerHand + joint) * 3];
     if (!std::isnan(p[0]))
       ThrowInput("line {}: {} {} {} appears twice in this frame", line_no, hand_cell, "joint", joint);
-    p[0] = static_cast<float>(x);
-    p[1] = static_cast<float>(y);
+    p[0] = Pixel(x, [&] { return fmt::format("line {}, column 'x'", line_no); });
+    p[1] = Pixel(y, [&] { return fmt::format("line {}, column 'y'", line_no); });
     p[2] = static_cast<float>(c);
     ++v.per_landmark_scores;
   }

@@ -22,6 +22,7 @@
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/progress.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -521,9 +522,9 @@ int RunTriangulate(int argc, char** argv) {
     run.started_at = started;
     nlohmann::json resolved = o.ToJson();
     resolved["threshold_px"] = summary["threshold_px"];
-    run.options_json = resolved.dump();
+    run.options_json = DumpJson(resolved);
     nlohmann::json stored = summary;
-    run.summary_json = stored.dump();
+    run.summary_json = DumpJson(stored);
     catalog.AddRun(run);
     WriteSummaryJson(common.summary_json, summary);
     return 0;

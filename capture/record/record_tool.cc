@@ -12,6 +12,7 @@
 #include "core/catalog.h"
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -122,7 +123,7 @@ int RunRecord(int argc, char** argv) {
       summary["ground_truth"] = ground_truth;
       nlohmann::json opts = {{"dir", fs::absolute(dir).string()}, {"session", session_name}};
       catalog->AddRun(
-          {run_id_t(), recovering ? "record.recover" : "record.replay", r.session, "", opts.dump(), summary.dump()});
+          {run_id_t(), recovering ? "record.recover" : "record.replay", r.session, "", DumpJson(opts), DumpJson(summary)});
       transaction.Commit();
       spdlog::info("{}: registered session {} ({} cameras, {} frames, {} images, {} holes{}{})", dir.string(),
                    catalog->GetSession(r.session).name, r.cameras, r.frames, r.images, r.holes,
@@ -164,7 +165,7 @@ int RunRecord(int argc, char** argv) {
       opts["rig"] = {{"name", rig.name},   {"sync", rig.sync},           {"fps", rig.fps},
                      {"codec", rig.codec}, {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()}};
       summary["registered"] = RegisterJson(r);
-      catalog->AddRun({run_id_t(), "record", r.session, "", opts.dump(), summary.dump()});
+      catalog->AddRun({run_id_t(), "record", r.session, "", DumpJson(opts), DumpJson(summary)});
       transaction.Commit();
     }
     WriteSummaryJson(common.summary_json, summary);

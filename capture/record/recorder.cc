@@ -23,6 +23,8 @@
 #include "capture/video_io.h"
 #include "core/catalog.h"
 #include "core/error.h"
+#include "core/safe_text.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -428,7 +430,8 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
     mallopt(M_MMAP_THRESHOLD, 32 << 20);
   });
   const fs::path dir = options.out_dir;
-  if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
+  ExpectOutputDirectory(dir, "--out (session folder)");
+  if (!fs::is_empty(dir))
     ThrowInput("{}: the session folder exists and is not empty", dir.string());
 
   // Open and configure every camera before anything is written: a camera at fault stops it here.
@@ -856,7 +859,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
                       {"writer_threads", rig.resolved_writer_threads()}};
     const fs::path json_path = dir / "recording.json";
     std::ofstream out(json_path.string() + ".partial");
-    out << summary.dump(2) << "\n";
+    out << DumpJson(summary, 2) << "\n";
     out.close();
     if (!out) ThrowInput("{}: cannot write (disk full?)", json_path.string());
     fs::rename(json_path.string() + ".partial", json_path);

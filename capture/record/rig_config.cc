@@ -9,10 +9,17 @@
 #include "capture/video_io.h"
 #include "core/catalog.h"
 #include "core/error.h"
+#include "core/number.h"
+#include "core/paths.h"
 
 namespace handrig {
 
 namespace fs = std::filesystem;
+
+namespace {
+// Accepted frame rates of a rig (rig.fps).
+constexpr double kMinRigFps = 1.0, kMaxRigFps = 1000.0;
+}  // namespace
 
 int64_t RigConfig::frames_per_segment() const {
   return std::max<int64_t>(1, std::llround(segment_s * fps));
@@ -31,18 +38,24 @@ void RigConfig::Check() const {
   CheckName(name, "rig.name");
   if (sync != "software" && sync != "hardware" && sync != "free" && sync != "replay")
     ThrowInput("rig.sync: '{}' is not software, hardware, free or replay", sync);
-  if (!(fps > 0) || fps > 1000) ThrowInput("rig.fps: {} must be in (0, 1000]", fps);
+  if (!(fps >= kMinRigFps && fps <= kMaxRigFps))
+    ThrowInput("rig.fps: {} must be in [{}, {}]", fps, kMinRigFps, kMaxRigFps);
   if (codec != "ffv1" && codec != "mjpeg" && codec != "raw") ThrowInput("output.codec: '{}' is not ffv1, mjpeg or raw", codec);
   if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("output.mjpeg_quality: {} must be in 1..100", mjpeg_quality);
-  if (!(segment_s > 0)) ThrowInput("output.segment_s: {} must be positive", segment_s);
+  if (!(segment_s > 0 && segment_s <= 86400)) ThrowInput("output.segment_s: {} must be in (0, 86400] seconds", segment_s);
   if (queue_frames < 2 || queue_frames > 100000) ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
   if (writer_threads < 0 || writer_threads > 1024)
     ThrowInput("output.writer_threads: {} must be within 0..1024 (0: one per CPU core)", writer_threads);
-  if (!(stall_timeout_s > 0)) ThrowInput("rig.stall_timeout_s: {} must be positive", stall_timeout_s);
+  if (!(stall_timeout_s > 0 && stall_timeout_s <= 3600))
+    ThrowInput("rig.stall_timeout_s: {} must be in (0, 3600] seconds", stall_timeout_s);
+  // Negative means "not given" (0.45 period); NaN is no tolerance at all.
+  if (std::isnan(sync_tolerance_ms) || sync_tolerance_ms > 1e6)
+    ThrowInput("rig.sync_tolerance_ms: {} must be in [0, half the frame period] ms", sync_tolerance_ms);
   if (sync == "free" && sync_tolerance_ms >= 0 && sync_tolerance_ms * 1e-3 > period_s() / 2)
     ThrowInput("rig.sync_tolerance_ms: {} ms exceeds half the frame period ({:.1f} ms): groups would overlap",
                sync_tolerance_ms, period_s() * 500);
-  if (!(disk.min_free_mb >= 0)) ThrowInput("disk.min_free_mb: {} must be non-negative", disk.min_free_mb);
+  if (!(disk.min_free_mb >= 0 && disk.min_free_mb <= 1e9))
+    ThrowInput("disk.min_free_mb: {} must be in [0, 1e9] MB", disk.min_free_mb);
   if (!(disk.max_used_percent > 0 && disk.max_used_percent <= 100))
     ThrowInput("disk.max_used_percent: {} must be in (0, 100]", disk.max_used_percent);
   if (cameras.empty()) ThrowInput("cameras: the rig has no cameras");
@@ -94,10 +107,11 @@ struct Reader {
       *out = *node->value<bool>();
     } else if constexpr (std::is_integral_v<T>) {
       if (!node->is_integer()) Fail(where + "." + key, "must be an integer");
-      *out = static_cast<T>(*node->value<int64_t>());
+      *out = CheckedNarrow<T>(*node->value<int64_t>(), fmt::format("{}: {}.{}", path.string(), where, key));
     } else {
       if (!node->is_number()) Fail(where + "." + key, "must be a number");
       *out = *node->value<double>();
+      if (!std::isfinite(*out)) Fail(where + "." + key, fmt::format("{} is not a finite number", *out));
     }
   }
   void GetOpt(const toml::table& t, const char* key, const std::string& where, std::optional<double>* out) const {
@@ -130,7 +144,7 @@ constexpr std::initializer_list<const char*> kCameraKeys = {
 }  // namespace
 
 RigConfig ReadRigConfig(const fs::path& path) {
-  if (!fs::exists(path)) ThrowInput("{}: no such rig config", path.string());
+  ExpectFile(path, "rig config");
   toml::table root;
   try {
     root = toml::parse_file(path.string());
@@ -147,6 +161,9 @@ RigConfig ReadRigConfig(const fs::path& path) {
     r.Get(*rig, "fps", "rig", &config.fps);
     r.Get(*rig, "queue_frames", "rig", &config.queue_frames);
     r.Get(*rig, "sync_tolerance_ms", "rig", &config.sync_tolerance_ms);
+    if (rig->get("sync_tolerance_ms") && !(config.sync_tolerance_ms >= 0))
+      r.Fail("rig.sync_tolerance_ms", fmt::format("{} must be in [0, half the frame period] ms (leave it out for 0.45 "
+                                                  "of the period)", config.sync_tolerance_ms));
     r.Get(*rig, "stall_timeout_s", "rig", &config.stall_timeout_s);
   } else {
     r.Fail("rig", "missing [rig] table");

@@ -1,0 +1,76 @@
+// What the fuzzers found (docs/hardening.md), each kept as a test with the fuzzer's own input
+// (tests/hardening/fuzz-findings/) and, where the input alone cannot show it, a hand-made case.
+#include <catch2/catch.hpp>
+#include <sqlite3.h>
+
+#include <filesystem>
+
+#include "calibration/formats.h"
+#include "core/catalog.h"
+#include "core/error.h"
+#include "core/npy.h"
+#include "tests/test_util.h"
+
+using namespace handrig;
+namespace fs = std::filesystem;
+
+namespace {
+fs::path Finding(const std::string& name) { return test::SourceDir() / "tests" / "hardening" / "fuzz-findings" / name; }
+
+size_t OpenDescriptors() {
+  size_t n = 0;
+  for (const auto& e : fs::directory_iterator("/proc/self/fd")) n += e.path().filename() != "";
+  return n;
+}
+}  // namespace
+
+TEST_CASE("fuzz_calibration: OpenCV YAML whose nodes are of another kind is an InputError, not cv::Exception",
+          "[hardening][fuzz]") {
+  // The fuzzer's input: a YAML header, then a root that is not a map (OpenCV asserted in operator[]).
+  CHECK_THROWS_AS(ReadCalibrationFile(Finding("calibration_yaml_not_a_map.yml"), CalibrationFormat::kOpenCV),
+                  InputError);
+  test::TempDir dir;
+  for (const std::string& text : {std::string("%YAML:1.0\n- a\n- b\n"), std::string("%YAML:1.0\nnames: [ c ]\nK_c: 3\n"),
+                                  std::string("%YAML:1.0\nnames: [ [ x ] ]\n")}) {
+    test::WriteFile(dir / "c.yml", text);
+    INFO(text);
+    CHECK_THROWS_AS(ReadCalibrationFile(dir / "c.yml", CalibrationFormat::kOpenCV), InputError);
+  }
+}
+
+TEST_CASE("fuzz_catalog_blobs: a variable-length blob shorter than one value is refused, not copied from null",
+          "[hardening][fuzz]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const session_id_t s = catalog.AddSession({session_id_t(), "s", "", "synth", "", ""});
+  CameraInfo cam;
+  cam.session = s;
+  cam.name = "cam00";
+  cam.width = 640;
+  cam.height = 480;
+  CameraParameters p;
+  p.camera = catalog.AddCamera(cam);
+  p.intrinsics = {500, 500, 320, 240};
+  p.distortion = {0, 0, 0, 0, 0};
+  CalibrationInfo info;
+  info.session = s;
+  info.method = "test";
+  const calibration_id_t c = catalog.AddCalibration(info, {p});
+  // What the fuzzer's input did: a 3-byte distortion (no whole f64; the old reader memcpy'd into an empty vector).
+  for (const char* blob : {"x'000000'", "x'00000000000000000000'"}) {
+    INFO(blob);
+    REQUIRE(sqlite3_exec(catalog.handle(), (std::string("UPDATE camera_parameters SET distortion = ") + blob).c_str(),
+                         nullptr, nullptr, nullptr) == SQLITE_OK);
+    CHECK_THROWS_WITH(catalog.CalibrationCameras(c), Catch::Contains("not a whole number of 8-byte values"));
+  }
+  CHECK(fs::file_size(Finding("catalog_blobs_short_blob.bin")) > 0);  // the fuzz input, for fuzz_catalog_blobs
+}
+
+TEST_CASE("fuzz_npy: an .npz whose member does not decode frees the archive and its file", "[hardening][fuzz]") {
+  const fs::path npz = Finding("npz_member_not_npy.npz");
+  CHECK_THROWS_AS(ReadNpz(npz), InputError);
+  // LeakSanitizer saw the archive leaked on that refusal; without it, the file descriptor shows it.
+  const size_t before = OpenDescriptors();
+  for (int i = 0; i < 50; ++i) CHECK_THROWS_AS(ReadNpz(npz), InputError);
+  CHECK(OpenDescriptors() == before);
+}
