@@ -297,6 +297,16 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
 cv::Mat ReadMat(const cv::FileNode& node, const std::string& where) {
   cv::Mat m;
   if (node.empty()) ThrowInput("{}: is missing", where);
+  // OpenCV allocates rows x cols from an !!opencv-matrix header before it reads the data (fuzz_calibration: a
+  // header of 51 GB): the header must be integers that match the values present.
+  if (node.isMap()) {
+    const cv::FileNode rows = node["rows"], cols = node["cols"], data = node["data"];
+    if (!rows.isInt() || !cols.isInt() || !data.isSeq())
+      ThrowInput("{}: is not a matrix (rows, cols and data)", where);
+    const int r = static_cast<int>(rows), c = static_cast<int>(cols);
+    if (r < 0 || c < 0 || static_cast<size_t>(r) * static_cast<size_t>(c) != data.size() || data.size() > 4096)
+      ThrowInput("{}: the matrix header says {} x {} but it holds {} values", where, r, c, data.size());
+  }
   try {
     node >> m;
   } catch (const cv::Exception&) {

@@ -88,6 +88,7 @@ std::vector<std::string> SchemaProblems(sqlite3* db, int64_t version);
 std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_checked);
 
 // Inspects an existing file read-only; never writes. Returns true when it is an empty SQLite database.
+// `check_contents` false (handrig-catalog check): corruption and damage are left to the caller to list.
 bool ProbeExisting(const fs::path& path, bool check_contents) {
   std::error_code ec;
   if (!fs::is_regular_file(path, ec)) ThrowInput("{}: not a regular file", path.string());
@@ -163,7 +164,8 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
   if (!wal_has_data && static_cast<int64_t>(size) < page_count * page_size)
     ThrowInput("{}: corrupt catalogue (truncated: {} bytes, {} expected); the file was left as it is",
                path.string(), size, page_count * page_size);
-  if (check_result != "ok")
+  // quick_check also reports broken CHECK and NOT NULL constraints; `check` lists them with everything else.
+  if (check_result != "ok" && check_contents)
     ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), check_result);
   if (tables == 0 && app_id == 0) return true;
   if (app_id != kCatalogApplicationId)
@@ -1276,7 +1278,8 @@ CheckReport CheckDatabase(sqlite3* db, int64_t version) {
 CheckReport Catalog::Check() const { return CheckDatabase(db_, schema_version()); }
 
 CheckReport CheckCatalogFile(const fs::path& path) {
-  if (fs::symlink_status(path).type() == fs::file_type::not_found)
+  std::error_code ec;
+  if (fs::symlink_status(path, ec).type() == fs::file_type::not_found)
     ThrowInput("{}: no catalogue here (create one with 'handrig-catalog init --catalog {}')", path.string(),
                path.string());
   ExpectFile(path, "--catalog");

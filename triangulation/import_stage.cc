@@ -413,6 +413,10 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
 
   // What this import creates (a session, a take) is removed again when it fails: nothing half-made stays.
   CreatedRows created(catalog);
+  // --strict: what the import creates (a session, a take) stays in one open transaction until every detection
+  // passed the check, so a refusal rolls it back and leaves the catalogue byte for byte as it was.
+  std::optional<Catalog::Transaction> strict_pending;
+  if (options.strict) strict_pending.emplace(&catalog);
   std::optional<SessionInfo> session = catalog.FindSession(session_name);
   if (!session) {
     if (!options.create_session)
@@ -955,6 +959,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
                  check.malformed, check.out_of_range, check.duplicates, check.units, list);
     }
   }
+  if (strict_pending) strict_pending->Commit();
   run(true, &stats);
   created.Keep();
   for (size_t i = 0; i < std::min<size_t>(stats.errors.size(), 20); ++i) spdlog::warn("skipped {}", stats.errors[i]);

@@ -46,7 +46,7 @@ TEST_CASE("Any bytes in a JSON summary dump without throwing", "[hardening]") {
   CHECK(back["bad\\xC3key"][0] == "v\\xE9rifi\\xE9");
   // A message quoting the bytes goes into a summary (RunStage logs it through SafeText too).
   try {
-    ThrowInput("{}: label '{}' is neither Left nor Right", "cam00/000001.json", "L\xe9ft");
+    ThrowInput("{}: label '{}' is neither Left nor Right", "cam00/000001.json", "L\xe9" "ft");
   } catch (const InputError& e) {
     CHECK(SafeText(e.what()) == "cam00/000001.json: label 'L\\xE9ft' is neither Left nor Right");
     CHECK(nlohmann::json::parse(DumpJson({{"error", e.what()}}))["error"] ==
@@ -77,7 +77,7 @@ std::string Refusal(const std::function<void()>& f) {
 
 }  // namespace
 
-TEST_CASE("Special files are refused by name, and a FIFO is never opened", "[hardening]") {
+TEST_CASE("Special files are refused by name, a FIFO never opened", "[hardening]") {
   test::TempDir dir;
   const fs::path fifo = dir / "fifo.csv", loop = dir / "loop.toml", dangling = dir / "dangling.yml",
                  folder = dir / "folder.npz", file = dir / "file.txt", sock = dir / "s.sock";
@@ -121,7 +121,7 @@ TEST_CASE("Special files are refused by name, and a FIFO is never opened", "[har
   ::close(s);
 }
 
-TEST_CASE("Checked numbers refuse overflow, NaN and out-of-range values before any cast", "[hardening]") {
+TEST_CASE("Checked numbers refuse overflow, NaN and ranges before a cast", "[hardening]") {
   CHECK(ParseDouble("1.5", "x") == 1.5);
   CHECK_THAT(Refusal([] { ParseDouble("1e400", "line 3, column 'x'"); }),
              Catch::Contains("line 3, column 'x'") && Catch::Contains("beyond the range of a double"));

@@ -24,11 +24,13 @@ size_t OpenDescriptors() {
 }
 }  // namespace
 
-TEST_CASE("fuzz_calibration: OpenCV YAML whose nodes are of another kind is an InputError, not cv::Exception",
-          "[hardening][fuzz]") {
+TEST_CASE("fuzz_calibration: OpenCV YAML of odd node kinds or sizes", "[hardening][fuzz]") {
   // The fuzzer's input: a YAML header, then a root that is not a map (OpenCV asserted in operator[]).
   CHECK_THROWS_AS(ReadCalibrationFile(Finding("calibration_yaml_not_a_map.yml"), CalibrationFormat::kOpenCV),
                   InputError);
+  // And a matrix header of 51 GB (OpenCV allocated rows x cols before reading the data): refused at once.
+  CHECK_THROWS_WITH(ReadCalibrationFile(Finding("calibration_yaml_matrix_header.yml"), CalibrationFormat::kOpenCV),
+                    Catch::Contains("K_cam00"));
   test::TempDir dir;
   for (const std::string& text : {std::string("%YAML:1.0\n- a\n- b\n"), std::string("%YAML:1.0\nnames: [ c ]\nK_c: 3\n"),
                                   std::string("%YAML:1.0\nnames: [ [ x ] ]\n")}) {
@@ -38,8 +40,7 @@ TEST_CASE("fuzz_calibration: OpenCV YAML whose nodes are of another kind is an I
   }
 }
 
-TEST_CASE("fuzz_catalog_blobs: a variable-length blob shorter than one value is refused, not copied from null",
-          "[hardening][fuzz]") {
+TEST_CASE("fuzz_catalog_blobs: a blob shorter than one value", "[hardening][fuzz]") {
   test::TempDir dir;
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
   const session_id_t s = catalog.AddSession({session_id_t(), "s", "", "synth", "", ""});
@@ -66,7 +67,7 @@ TEST_CASE("fuzz_catalog_blobs: a variable-length blob shorter than one value is 
   CHECK(fs::file_size(Finding("catalog_blobs_short_blob.bin")) > 0);  // the fuzz input, for fuzz_catalog_blobs
 }
 
-TEST_CASE("fuzz_npy: an .npz whose member does not decode frees the archive and its file", "[hardening][fuzz]") {
+TEST_CASE("fuzz_npy: a refused .npz frees its archive", "[hardening][fuzz]") {
   const fs::path npz = Finding("npz_member_not_npy.npz");
   CHECK_THROWS_AS(ReadNpz(npz), InputError);
   // LeakSanitizer saw the archive leaked on that refusal; without it, the file descriptor shows it.

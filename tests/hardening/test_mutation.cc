@@ -77,15 +77,14 @@ struct Pristine {
 
 }  // namespace
 
-TEST_CASE("Mutated detection files (JSON, CSV, DeepLabCut CSV): strict imports exit 0 or 1 and refusals store nothing",
-          "[hardening][mutation]") {
+TEST_CASE("Mutated detections (JSON, CSV, DLC CSV) through RunImport", "[hardening][mutation]") {
   Pristine p;
   const fs::path det = p.dir / "mut";
   int refused_with_rows = 0;
   auto import = [&](const std::string& file, const std::string& input) {
     p.Reset();
     fs::remove_all(det);
-    fs::create_directories(det / "cam00");
+    fs::create_directories((det / file).parent_path());
     WriteFile(det / file, input);
     const int rc = InProcess(RunImport, {"handrig-import", "--quiet", "--catalog", p.work.string(), "--detections",
                                          det.string(), "--session", "hr", "--sequence", "mut", "--strict"});
@@ -109,8 +108,7 @@ TEST_CASE("Mutated detection files (JSON, CSV, DeepLabCut CSV): strict imports e
   }
 }
 
-TEST_CASE("Mutated calibration files (anipose, Pose2Sim, OpenCV YAML): imports exit 0 or 1, refusals store nothing",
-          "[hardening][mutation]") {
+TEST_CASE("Mutated calibration files through RunCalibrate import", "[hardening][mutation]") {
   Pristine p;
   int refused_with_rows = 0;
   const auto files = samples::CalibrationFiles(SourceDir());
@@ -131,7 +129,7 @@ TEST_CASE("Mutated calibration files (anipose, Pose2Sim, OpenCV YAML): imports e
   CHECK(t.refused > 0);
 }
 
-TEST_CASE("Mutated rig configs: the reader returns a checked config or an InputError", "[hardening][mutation]") {
+TEST_CASE("Mutated rig configs through ReadRigConfig", "[hardening][mutation]") {
   TempDir dir;
   const auto rigs = samples::RigConfigs(SourceDir());
   const Tally t = Mutations(rigs, 1000, 5, [&](const samples::Sample& s, const std::string& in) {
@@ -148,7 +146,7 @@ TEST_CASE("Mutated rig configs: the reader returns a checked config or an InputE
   CHECK(t.refused > 0);
 }
 
-TEST_CASE("Mutated .npy arrays and .npz models: decoded and checked, or an InputError", "[hardening][mutation]") {
+TEST_CASE("Mutated .npy arrays and .npz hand models", "[hardening][mutation]") {
   TempDir dir;
   const auto files = samples::NpyFiles(SourceDir());
   std::vector<samples::Sample> npy, npz;
@@ -178,8 +176,7 @@ TEST_CASE("Mutated .npy arrays and .npz models: decoded and checked, or an Input
   CHECK(tz.refused > 0);
 }
 
-TEST_CASE("Mutated catalogue blobs: every stage exits 0 or 1 and a refused catalogue stays as it was",
-          "[hardening][mutation]") {
+TEST_CASE("Mutated catalogue blobs through RunCatalog and RunTriangulate", "[hardening][mutation]") {
   Pristine p;
   const char* kColumns[] = {"camera_parameters SET intrinsics", "camera_parameters SET distortion",
                             "camera_parameters SET cam_from_world", "keypoints2d SET points"};
@@ -240,7 +237,7 @@ TEST_CASE("Mutated catalogue blobs: every stage exits 0 or 1 and a refused catal
   CHECK(t.refused > 0);
 }
 
-TEST_CASE("Mutated inputs through the executables: exit 0 or 1, never a signal or a hang", "[hardening][mutation]") {
+TEST_CASE("Mutated inputs through the executables", "[hardening][mutation]") {
   Pristine p;
   const auto csv = samples::DetectionCsv(SourceDir());
   const auto calib = samples::CalibrationFiles(SourceDir());

@@ -49,8 +49,7 @@ size_t Runs(const fs::path& db) { return Catalog(db, OpenMode::kReadOnly).Runs()
 
 }  // namespace
 
-TEST_CASE("Bytes that are not UTF-8 in a CSV value, a JSON label and a folder name: messages and summaries survive",
-          "[hardening][utf8]") {
+TEST_CASE("Invalid UTF-8 in a CSV value, a JSON label, a folder name", "[hardening][utf8]") {
   TempDir dir;
   const fs::path db = dir / "c.db";
   MakeCatalogue(dir.path(), db);
@@ -85,6 +84,7 @@ TEST_CASE("Bytes that are not UTF-8 in a CSV value, a JSON label and a folder na
   const auto json = samples::DetectionJson(SourceDir());
   fs::create_directories(js / "cam00");
   WriteFile(js / "cam00" / "000000.json", Replace(Find(json, "cam00_000000.json").bytes, "\"Right\"", "\"R\xe9ght\""));
+  WriteFile(js / "cam00" / "000005.json", Find(json, "cam00_000005.json").bytes);
   before = HashFile(db);
   CHECK(Exec("handrig-import", {"--catalog", db.string(), "--detections", js.string(), "--session", "hr",
                                 "--sequence", "take3", "--strict", "--quiet", "--summary-json",
@@ -109,8 +109,7 @@ TEST_CASE("Bytes that are not UTF-8 in a CSV value, a JSON label and a folder na
   CHECK(HashFile(db) == before);
 }
 
-TEST_CASE("FIFOs, devices, link loops, dangling links and folders where a file belongs: exit 1, no hang",
-          "[hardening][paths]") {
+TEST_CASE("Special files where a file or folder belongs: exit 1, no hang", "[hardening][paths]") {
   TempDir dir;
   const fs::path db = dir / "c.db";
   MakeCatalogue(dir.path(), db);
@@ -160,8 +159,7 @@ TEST_CASE("FIFOs, devices, link loops, dangling links and folders where a file b
   CHECK(HashFile(db) == before);
 }
 
-TEST_CASE("Numbers beyond double or the field's integer type, and absurd calibration and rig values: exit 1",
-          "[hardening][numbers]") {
+TEST_CASE("Numbers out of range in detections, calibrations and rigs: exit 1", "[hardening][numbers]") {
   TempDir dir;
   const fs::path db = dir / "c.db";
   MakeCatalogue(dir.path(), db);
@@ -183,7 +181,7 @@ TEST_CASE("Numbers beyond double or the field's integer type, and absurd calibra
   };
   import("frame1e400", Replace(plain, "\n0,", "\n1e400,"), "column 'frame'");
   import("frame3e9", Replace(plain, "\n0,", "\n3000000000,"), "3000000000 is not an integer in [0, 2147483647]");
-  import("x1e300", std::regex_replace(plain, std::regex("\n(0,[a-z]+,[0-9]+,)[0-9.-]+,"), "\n$1" "1e300,",
+  import("x1e300", std::regex_replace(plain, std::regex("\n(0,[a-z]+,[0-9]+,)[0-9.-]+,"), "\n$1 1e300,",
                                       std::regex_constants::format_first_only),
          "outside the accepted range [-1000000, 1000000]");
   import("dlcframe", Replace(dlc, "\n0,", "\n99999999999999999999,"), "beyond a 64-bit integer");
@@ -232,8 +230,7 @@ TEST_CASE("Numbers beyond double or the field's integer type, and absurd calibra
   CHECK(HashFile(db) == before);
 }
 
-TEST_CASE("Damaged catalogues are refused on open by every stage, naming the table, and left as they were",
-          "[hardening][catalogue]") {
+TEST_CASE("Damaged catalogues: every stage refuses on open, naming the table", "[hardening][catalogue]") {
   TempDir dir;
   const fs::path pristine = dir / "pristine.db";
   MakeCatalogue(dir.path(), pristine);
@@ -283,7 +280,7 @@ TEST_CASE("Damaged catalogues are refused on open by every stage, naming the tab
   }
 }
 
-TEST_CASE("handrig-catalog check reports rows breaking the project's rules", "[hardening][catalogue]") {
+TEST_CASE("handrig-catalog check reports rows breaking the rules", "[hardening][catalogue]") {
   TempDir dir;
   const fs::path db = dir / "c.db";
   MakeCatalogue(dir.path(), db);
@@ -300,7 +297,7 @@ TEST_CASE("handrig-catalog check reports rows breaking the project's rules", "[h
   CHECK(summary["problems"].size() == 3);
 }
 
-TEST_CASE("A stage that refuses its input leaves the catalogue byte for byte as it was", "[hardening][refuse]") {
+TEST_CASE("A refusing stage leaves the catalogue byte for byte as it was", "[hardening][refuse]") {
   TempDir dir;
   const fs::path db = dir / "c.db";
   MakeCatalogue(dir.path(), db);
@@ -343,8 +340,7 @@ TEST_CASE("A stage that refuses its input leaves the catalogue byte for byte as 
   }
 }
 
-TEST_CASE("convert-mano refuses empty arrays, out-of-range --tips and unreadable dtypes, naming file and key",
-          "[hardening][mano]") {
+TEST_CASE("convert-mano: empty arrays, --tips, dtypes name file and key", "[hardening][mano]") {
   TempDir dir;
   const fs::path mano = SourceDir() / "data-samples" / "models" / "handrig_standin_mesh_right.npz";
   std::string out;
