@@ -344,6 +344,9 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
     fsr.open(path.string(), cv::FileStorage::READ | cv::FileStorage::FORMAT_YAML);
   } catch (const cv::Exception& e) {
     ThrowInput("{}: not a readable OpenCV YAML file ({})", path.string(), e.err);
+  } catch (const std::exception& e) {
+    // OpenCV's parser also lets std::length_error out of a damaged file (fuzz_calibration).
+    ThrowInput("{}: not a readable OpenCV YAML file ({})", path.string(), e.what());
   }
   if (!fsr.isOpened()) ThrowInput("{}: not a readable OpenCV YAML file", path.string());
   CalibrationFile file;
@@ -432,8 +435,14 @@ CalibrationFile ReadCalibrationFile(const fs::path& path, CalibrationFormat form
     // belongs): its exceptions are the file's fault (found by fuzz_calibration).
     try {
       file = ReadYaml(path, options);
+    } catch (const InputError&) {
+      throw;
+    } catch (const Bug&) {
+      throw;
     } catch (const cv::Exception& e) {
       ThrowInput("{}: not an OpenCV YAML calibration file this reader understands ({})", path.string(), e.err);
+    } catch (const std::exception& e) {
+      ThrowInput("{}: not an OpenCV YAML calibration file this reader understands ({})", path.string(), e.what());
     }
   } else {
     file = ReadToml(path, format, options);

@@ -430,8 +430,11 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
     mallopt(M_MMAP_THRESHOLD, 32 << 20);
   });
   const fs::path dir = options.out_dir;
-  ExpectOutputDirectory(dir, "--out (session folder)");
-  if (!fs::is_empty(dir))
+  // Inspected, not created: the folder is made only once every camera opened. Something at the path must be
+  // an empty folder (a FIFO, a link loop or a file is refused by name).
+  std::error_code ec;
+  if (fs::symlink_status(dir, ec).type() != fs::file_type::not_found) ExpectDirectory(dir, "--out (session folder)");
+  if (fs::exists(dir, ec) && !fs::is_empty(dir, ec))
     ThrowInput("{}: the session folder exists and is not empty", dir.string());
 
   // Open and configure every camera before anything is written: a camera at fault stops it here.

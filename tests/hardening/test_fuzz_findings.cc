@@ -31,6 +31,9 @@ TEST_CASE("fuzz_calibration: OpenCV YAML of odd node kinds or sizes", "[hardenin
   // And a matrix header of 51 GB (OpenCV allocated rows x cols before reading the data): refused at once.
   CHECK_THROWS_WITH(ReadCalibrationFile(Finding("calibration_yaml_matrix_header.yml"), CalibrationFormat::kOpenCV),
                     Catch::Contains("K_cam00"));
+  // And a file on which OpenCV's parser throws std::length_error while opening.
+  CHECK_THROWS_AS(ReadCalibrationFile(Finding("calibration_yaml_open_length_error.yml"), CalibrationFormat::kOpenCV),
+                  InputError);
   test::TempDir dir;
   for (const std::string& text : {std::string("%YAML:1.0\n- a\n- b\n"), std::string("%YAML:1.0\nnames: [ c ]\nK_c: 3\n"),
                                   std::string("%YAML:1.0\nnames: [ [ x ] ]\n")}) {
