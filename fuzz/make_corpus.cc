@@ -18,9 +18,12 @@ int main(int argc, char** argv) {
   using namespace handrig::samples;
   const fs::path root = argv[1], out = argv[2];
   const std::pair<const char*, std::function<std::vector<Sample>(const fs::path&)>> targets[] = {
-      {"fuzz_detection_json", DetectionJson}, {"fuzz_detection_csv", DetectionCsv},
-      {"fuzz_calibration", CalibrationFiles}, {"fuzz_rig_config", RigConfigs},
-      {"fuzz_npy", NpyFiles},                 {"fuzz_catalog_blobs", CatalogBlobs},
+      {"fuzz_detection_json", DetectionJson},
+      {"fuzz_detection_csv", DetectionCsv},
+      {"fuzz_calibration", CalibrationFiles},
+      {"fuzz_rig_config", RigConfigs},
+      {"fuzz_npy", NpyFiles},
+      {"fuzz_catalog_blobs", CatalogBlobs},
   };
   for (const auto& [target, make] : targets) {
     const auto samples = make(root);

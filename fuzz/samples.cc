@@ -1,12 +1,12 @@
 #include "fuzz/samples.h"
 
 #include <fmt/format.h>
-#include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 
 #include "calibration/formats.h"
@@ -72,8 +72,8 @@ std::vector<Sample> DetectionCsv(const fs::path& root) {
     std::string dlc = "scorer";
     std::string parts = "bodyparts", coords = "coords";
     for (int j = 0; j < kFrameJoints; ++j) {
-      const std::string part =
-          fmt::format("{}_{}", HandName(static_cast<Hand>(j / kJointsPerHand)), JointName(static_cast<Joint>(j % kJointsPerHand)));
+      const std::string part = fmt::format("{}_{}", HandName(static_cast<Hand>(j / kJointsPerHand)),
+                                           JointName(static_cast<Joint>(j % kJointsPerHand)));
       for (const char* c : {"x", "y", "likelihood"}) {
         dlc += ",DLC_resnet50";
         parts += "," + part;
@@ -164,7 +164,7 @@ std::vector<Sample> CatalogBlobs(const fs::path& root) {
     const auto d = DecodeNpy(Read(gt / name), name).ToDoubles();
     return std::vector<float>(d.begin(), d.end());
   };
-  const auto joints = floats("joints.npy");  // F x 42 x 3
+  const auto joints = floats("joints.npy");   // F x 42 x 3
   const auto pose = floats("hand_pose.npy");  // F x 2 x 45
   const auto betas = floats("betas.npy");     // 2 x 10
   const auto frames = ParsedFrames(root, "cam00", 3);
@@ -176,9 +176,9 @@ std::vector<Sample> CatalogBlobs(const fs::path& root) {
     const auto dist = cam["distortion"].get<std::vector<double>>();
     auto pose7 = cam["cam_from_world_quaternion"].get<std::vector<double>>();
     for (double t : cam["cam_from_world_translation"].get<std::vector<double>>()) pose7.push_back(t);
-    AppendBlob(&in, intr.data(), intr.size() * 8);    // camera_parameters.intrinsics
-    AppendBlob(&in, dist.data(), dist.size() * 8);    // camera_parameters.distortion
-    AppendBlob(&in, pose7.data(), pose7.size() * 8);  // camera_parameters.cam_from_world
+    AppendBlob(&in, intr.data(), intr.size() * 8);                  // camera_parameters.intrinsics
+    AppendBlob(&in, dist.data(), dist.size() * 8);                  // camera_parameters.distortion
+    AppendBlob(&in, pose7.data(), pose7.size() * 8);                // camera_parameters.cam_from_world
     AppendBlob(&in, frames[s].second.data(), sizeof(Keypoints2d));  // keypoints2d.points
     std::vector<float> j5(kFrameJoints * 5);
     const float* jf = joints.data() + s * kFrameJoints * 3;
@@ -187,17 +187,17 @@ std::vector<Sample> CatalogBlobs(const fs::path& root) {
       j5[j * 5 + 3] = 0.8f;
       j5[j * 5 + 4] = 12;
     }
-    AppendBlob(&in, j5.data(), j5.size() * 4);        // keypoints3d.joints
+    AppendBlob(&in, j5.data(), j5.size() * 4);  // keypoints3d.joints
     std::vector<uint8_t> flags(kFrameJoints, 1);
-    AppendBlob(&in, flags.data(), flags.size());      // keypoints3d.flags
+    AppendBlob(&in, flags.data(), flags.size());  // keypoints3d.flags
     std::vector<uint64_t> inl(kFrameJoints, 0xfff);
-    AppendBlob(&in, inl.data(), inl.size() * 8);      // keypoints3d.inliers
-    AppendBlob(&in, betas.data(), 10 * 4);            // hand_fits.betas
+    AppendBlob(&in, inl.data(), inl.size() * 8);  // keypoints3d.inliers
+    AppendBlob(&in, betas.data(), 10 * 4);        // hand_fits.betas
     const float* pf = pose.data() + s * 2 * 45;
-    AppendBlob(&in, pf, 12);                          // hand_fits.global_orient
-    AppendBlob(&in, pf, 180);                         // hand_fits.hand_pose
-    AppendBlob(&in, jf, 12);                          // hand_fits.translation
-    AppendBlob(&in, jf, kFrameJoints * 3 * 4);        // generated_motions.joints (one frame)
+    AppendBlob(&in, pf, 12);                    // hand_fits.global_orient
+    AppendBlob(&in, pf, 180);                   // hand_fits.hand_pose
+    AppendBlob(&in, jf, 12);                    // hand_fits.translation
+    AppendBlob(&in, jf, kFrameJoints * 3 * 4);  // generated_motions.joints (one frame)
     out.push_back({fmt::format("blobs_{}.bin", s), in});
   }
   return out;

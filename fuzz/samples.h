@@ -11,12 +11,12 @@
 namespace handrig::samples {
 
 struct Sample {
-  std::string name;   // file name the sample would have (its extension says the format)
+  std::string name;  // file name the sample would have (its extension says the format)
   std::string bytes;
 };
 
 std::vector<Sample> DetectionJson(const std::filesystem::path& source_dir);
-std::vector<Sample> DetectionCsv(const std::filesystem::path& source_dir);  // plain and DeepLabCut CSV
+std::vector<Sample> DetectionCsv(const std::filesystem::path& source_dir);      // plain and DeepLabCut CSV
 std::vector<Sample> CalibrationFiles(const std::filesystem::path& source_dir);  // .anipose.toml .pose2sim.toml .yml
 std::vector<Sample> RigConfigs(const std::filesystem::path& source_dir);
 std::vector<Sample> NpyFiles(const std::filesystem::path& source_dir);  // .npy under 64 KiB and the small .npz

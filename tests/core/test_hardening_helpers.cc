@@ -1,15 +1,15 @@
 // The guarded helpers every stage uses for bad input: SafeText (any bytes into messages and JSON), the path
 // checks (special files refused, never opened), and checked numbers (range before any cast).
-#include <catch2/catch.hpp>
-#include <nlohmann/json.hpp>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/un.h>
 #include <unistd.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <functional>
 #include <limits>
+#include <nlohmann/json.hpp>
 
 #include "core/error.h"
 #include "core/number.h"
@@ -23,9 +23,9 @@ namespace fs = std::filesystem;
 TEST_CASE("SafeText escapes every invalid UTF-8 byte and keeps valid text", "[hardening]") {
   CHECK(SafeText("caméra ✓ 手") == "caméra ✓ 手");
   CHECK(SafeText("cam\xff") == "cam\\xFF");
-  CHECK(SafeText("\xc3\x28") == "\\xC3(");               // a lead byte without its continuation
-  CHECK(SafeText("\xed\xa0\x80") == "\\xED\\xA0\\x80");  // a UTF-16 surrogate
-  CHECK(SafeText("\xc0\xaf") == "\\xC0\\xAF");           // an overlong '/'
+  CHECK(SafeText("\xc3\x28") == "\\xC3(");                        // a lead byte without its continuation
+  CHECK(SafeText("\xed\xa0\x80") == "\\xED\\xA0\\x80");           // a UTF-16 surrogate
+  CHECK(SafeText("\xc0\xaf") == "\\xC0\\xAF");                    // an overlong '/'
   CHECK(SafeText("\xf4\x90\x80\x80") == "\\xF4\\x90\\x80\\x80");  // above U+10FFFF
   CHECK(SafeText(std::string("a\0b", 3)) == "a\\x00b");
   CHECK(SafeText("\xe2\x9c") == "\\xE2\\x9C");  // truncated at the end
@@ -46,7 +46,9 @@ TEST_CASE("Any bytes in a JSON summary dump without throwing", "[hardening]") {
   CHECK(back["bad\\xC3key"][0] == "v\\xE9rifi\\xE9");
   // A message quoting the bytes goes into a summary (RunStage logs it through SafeText too).
   try {
-    ThrowInput("{}: label '{}' is neither Left nor Right", "cam00/000001.json", "L\xe9" "ft");
+    ThrowInput("{}: label '{}' is neither Left nor Right", "cam00/000001.json",
+               "L\xe9"
+               "ft");
   } catch (const InputError& e) {
     CHECK(SafeText(e.what()) == "cam00/000001.json: label 'L\\xE9ft' is neither Left nor Right");
     CHECK(nlohmann::json::parse(DumpJson({{"error", e.what()}}))["error"] ==

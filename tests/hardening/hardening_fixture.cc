@@ -1,7 +1,6 @@
 #include "tests/hardening/hardening_fixture.h"
 
 #include <catch2/catch.hpp>
-
 #include <fstream>
 
 #include "calibration/calibrate.h"

@@ -31,11 +31,28 @@ class Mutator {
   size_t Pos(const std::string& s) { return s.empty() ? 0 : Next() % (s.size() + 1); }
 
   void Edit(std::string* s) {
-    static constexpr const char* kNumbers[] = {"1e400", "-1", "NaN", "nan", "9223372036854775808", "1e308",
-                                               "-1e308", "4294967936", "0", "-0", "inf", "1e-400", "2147483648"};
-    static constexpr const char* kBytes[] = {"\xff", "\xfe\xff", "\xc3\x28", "\xed\xa0\x80", "\xf4\x90\x80\x80",
-                                             "\xc0\xaf", std::string_view("\0", 1).data(), "\"", ",", "{", "}",
-                                             "[", "]", "\n", "=", ":", "'", "\\", "%YAML"};
+    static constexpr const char* kNumbers[] = {"1e400", "-1",     "NaN",        "nan", "9223372036854775808",
+                                               "1e308", "-1e308", "4294967936", "0",   "-0",
+                                               "inf",   "1e-400", "2147483648"};
+    static constexpr const char* kBytes[] = {"\xff",
+                                             "\xfe\xff",
+                                             "\xc3\x28",
+                                             "\xed\xa0\x80",
+                                             "\xf4\x90\x80\x80",
+                                             "\xc0\xaf",
+                                             std::string_view("\0", 1).data(),
+                                             "\"",
+                                             ",",
+                                             "{",
+                                             "}",
+                                             "[",
+                                             "]",
+                                             "\n",
+                                             "=",
+                                             ":",
+                                             "'",
+                                             "\\",
+                                             "%YAML"};
     switch (Next() % 8) {
       case 0:  // bit flip
         if (!s->empty()) (*s)[Next() % s->size()] ^= static_cast<char>(1u << (Next() % 8));

@@ -1,8 +1,8 @@
 // What the fuzzers found (docs/hardening.md), each kept as a test with the fuzzer's own input
 // (tests/hardening/fuzz-findings/) and, where the input alone cannot show it, a hand-made case.
-#include <catch2/catch.hpp>
 #include <sqlite3.h>
 
+#include <catch2/catch.hpp>
 #include <filesystem>
 
 #include "calibration/formats.h"
@@ -35,8 +35,9 @@ TEST_CASE("fuzz_calibration: OpenCV YAML of odd node kinds or sizes", "[hardenin
   CHECK_THROWS_AS(ReadCalibrationFile(Finding("calibration_yaml_open_length_error.yml"), CalibrationFormat::kOpenCV),
                   InputError);
   test::TempDir dir;
-  for (const std::string& text : {std::string("%YAML:1.0\n- a\n- b\n"), std::string("%YAML:1.0\nnames: [ c ]\nK_c: 3\n"),
-                                  std::string("%YAML:1.0\nnames: [ [ x ] ]\n")}) {
+  for (const std::string& text :
+       {std::string("%YAML:1.0\n- a\n- b\n"), std::string("%YAML:1.0\nnames: [ c ]\nK_c: 3\n"),
+        std::string("%YAML:1.0\nnames: [ [ x ] ]\n")}) {
     test::WriteFile(dir / "c.yml", text);
     INFO(text);
     CHECK_THROWS_AS(ReadCalibrationFile(dir / "c.yml", CalibrationFormat::kOpenCV), InputError);

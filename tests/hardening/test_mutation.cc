@@ -5,9 +5,9 @@
 // Each asserts exit 0 or 1 (never 2, never an exception, never a signal), at most a few seconds, and that a
 // refused strict import or a refused catalogue leaves the file byte for byte as it was. A few mutations of
 // each also run through the executables, where a signal or a hang would show.
-#include <catch2/catch.hpp>
 #include <sqlite3.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <functional>
 
@@ -95,10 +95,10 @@ TEST_CASE("Mutated detections (JSON, CSV, DLC CSV) through RunImport", "[hardeni
   const auto csv = samples::DetectionCsv(SourceDir());
   std::vector<samples::Sample> plain, dlc;
   for (const auto& s : csv) (s.name.find("dlc") == std::string::npos ? plain : dlc).push_back(s);
-  const Tally tj = Mutations(json, 250, 1, [&](const auto&, const std::string& in) {
-    return import("cam00/000000.json", in);
-  });
-  const Tally tc = Mutations(plain, 250, 2, [&](const auto&, const std::string& in) { return import("cam00.csv", in); });
+  const Tally tj =
+      Mutations(json, 250, 1, [&](const auto&, const std::string& in) { return import("cam00/000000.json", in); });
+  const Tally tc =
+      Mutations(plain, 250, 2, [&](const auto&, const std::string& in) { return import("cam00.csv", in); });
   const Tally td = Mutations(dlc, 150, 3, [&](const auto&, const std::string& in) { return import("cam00.csv", in); });
   CHECK(refused_with_rows == 0);
   // The mutations reach both outcomes: they are neither all harmless nor all rejected at the first byte.
@@ -118,7 +118,7 @@ TEST_CASE("Mutated calibration files through RunCalibrate import", "[hardening][
     WriteFile(f, in);
     const std::string format = s.name.find("anipose") != std::string::npos    ? "anipose"
                                : s.name.find("pose2sim") != std::string::npos ? "pose2sim"
-                                                                               : "opencv";
+                                                                              : "opencv";
     const int rc = InProcess(RunCalibrate, {"handrig-calibrate", "import", "--catalog", p.work.string(), "--session",
                                             "hr", "--format", format, "--file", f.string()});
     if (rc == 1 && HashFile(p.work) != p.hash) ++refused_with_rows;
@@ -185,9 +185,9 @@ TEST_CASE("Mutated catalogue blobs through RunCatalog and RunTriangulate", "[har
   {
     sqlite3* h = nullptr;
     REQUIRE(sqlite3_open_v2(p.pristine.c_str(), &h, SQLITE_OPEN_READONLY, nullptr) == SQLITE_OK);
-    for (const char* sql : {"SELECT intrinsics FROM camera_parameters LIMIT 1",
-                            "SELECT distortion FROM camera_parameters LIMIT 1",
-                            "SELECT cam_from_world FROM camera_parameters LIMIT 1", "SELECT points FROM keypoints2d LIMIT 1"}) {
+    for (const char* sql :
+         {"SELECT intrinsics FROM camera_parameters LIMIT 1", "SELECT distortion FROM camera_parameters LIMIT 1",
+          "SELECT cam_from_world FROM camera_parameters LIMIT 1", "SELECT points FROM keypoints2d LIMIT 1"}) {
       sqlite3_stmt* st = nullptr;
       REQUIRE(sqlite3_prepare_v2(h, sql, -1, &st, nullptr) == SQLITE_OK);
       REQUIRE(sqlite3_step(st) == SQLITE_ROW);
@@ -203,9 +203,9 @@ TEST_CASE("Mutated catalogue blobs through RunCatalog and RunTriangulate", "[har
     {
       sqlite3* h = nullptr;
       REQUIRE(sqlite3_open(p.work.c_str(), &h) == SQLITE_OK);
-      const std::string sql =
-          std::string("UPDATE ") + kColumns[std::stoi(s.name)] + " = ?1 WHERE rowid = (SELECT min(rowid) FROM " +
-          (std::stoi(s.name) < 3 ? "camera_parameters" : "keypoints2d") + ")";
+      const std::string sql = std::string("UPDATE ") + kColumns[std::stoi(s.name)] +
+                              " = ?1 WHERE rowid = (SELECT min(rowid) FROM " +
+                              (std::stoi(s.name) < 3 ? "camera_parameters" : "keypoints2d") + ")";
       sqlite3_stmt* st = nullptr;
       // keypoints2d is WITHOUT ROWID: its first row by key instead.
       const std::string k2 =
@@ -222,8 +222,9 @@ TEST_CASE("Mutated catalogue blobs through RunCatalog and RunTriangulate", "[har
     const std::string db = p.work.string();
     int worst = 0;
     for (const auto& [run, args] : std::vector<std::pair<int (*)(int, char**), std::vector<std::string>>>{
-             {RunCatalog, {"handrig-catalog", "export", "--catalog", db, "--sequence", "take", "--format", "npz",
-                           "--out", (p.dir / "export").string()}},
+             {RunCatalog,
+              {"handrig-catalog", "export", "--catalog", db, "--sequence", "take", "--format", "npz", "--out",
+               (p.dir / "export").string()}},
              {RunTriangulate, {"handrig-triangulate", "--catalog", db, "--session", "hr", "--threads", "1"}},
          }) {
       const int rc = InProcess(run, args);
@@ -254,10 +255,11 @@ TEST_CASE("Mutated inputs through the executables", "[hardening][mutation]") {
   const Tally tc = Mutations(calib, 12, 10, [&](const samples::Sample& s, const std::string& in) {
     p.Reset();
     WriteFile(p.dir / s.name, in);
-    return Exec("handrig-calibrate",
-                {"import", "--catalog", p.work.string(), "--session", "hr", "--format",
-                 s.name.ends_with(".yml") ? "opencv" : s.name.find("anipose") != std::string::npos ? "anipose" : "pose2sim",
-                 "--file", (p.dir / s.name).string()});
+    return Exec("handrig-calibrate", {"import", "--catalog", p.work.string(), "--session", "hr", "--format",
+                                      s.name.ends_with(".yml")                      ? "opencv"
+                                      : s.name.find("anipose") != std::string::npos ? "anipose"
+                                                                                    : "pose2sim",
+                                      "--file", (p.dir / s.name).string()});
   });
   const Tally tr = Mutations(rigs, 12, 11, [&](const samples::Sample& s, const std::string& in) {
     WriteFile(p.dir / s.name, in);

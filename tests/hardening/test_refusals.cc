@@ -1,12 +1,12 @@
 // Every class of bad input of issue 14 ends in exit 1 with a message naming the file and the problem, and
 // a stage that refuses leaves the catalogue byte for byte as it was. Each test generates its class.
-#include <catch2/catch.hpp>
-#include <nlohmann/json.hpp>
 #include <sqlite3.h>
 #include <sys/stat.h>
 
+#include <catch2/catch.hpp>
 #include <chrono>
 #include <functional>
+#include <nlohmann/json.hpp>
 #include <regex>
 
 #include "core/catalog.h"
@@ -60,14 +60,16 @@ TEST_CASE("Invalid UTF-8 in a CSV value, a JSON label, a folder name", "[hardeni
   WriteCameraCsvs(csv);
   WriteFile(csv / "cam01.csv", Replace(ReadFile(csv / "cam01.csv"), ",left,", ",le\xff\xfet,"));
   uint64_t before = HashFile(db);
-  CHECK(Exec("handrig-import", {"--catalog", db.string(), "--detections", csv.string(), "--session", "hr",
-                                "--sequence", "take2", "--strict", "--quiet"},
+  CHECK(Exec("handrig-import",
+             {"--catalog", db.string(), "--detections", csv.string(), "--session", "hr", "--sequence", "take2",
+              "--strict", "--quiet"},
              &out) == 1);
   CHECK_THAT(out, Catch::Contains("le\\xFF\\xFEt") && Catch::Contains("cam01.csv"));
   CHECK(HashFile(db) == before);
   const size_t runs = Runs(db);
-  CHECK(Exec("handrig-import", {"--catalog", db.string(), "--detections", csv.string(), "--session", "hr",
-                                "--sequence", "take2", "--quiet", "--summary-json", (dir / "s.json").string()},
+  CHECK(Exec("handrig-import",
+             {"--catalog", db.string(), "--detections", csv.string(), "--session", "hr", "--sequence", "take2",
+              "--quiet", "--summary-json", (dir / "s.json").string()},
              &out) == 0);
   const std::string summary = ReadFile(dir / "s.json");
   CHECK_NOTHROW(nlohmann::json::parse(summary));
@@ -86,14 +88,15 @@ TEST_CASE("Invalid UTF-8 in a CSV value, a JSON label, a folder name", "[hardeni
   WriteFile(js / "cam00" / "000000.json", Replace(Find(json, "cam00_000000.json").bytes, "\"Right\"", "\"R\xe9ght\""));
   WriteFile(js / "cam00" / "000005.json", Find(json, "cam00_000005.json").bytes);
   before = HashFile(db);
-  CHECK(Exec("handrig-import", {"--catalog", db.string(), "--detections", js.string(), "--session", "hr",
-                                "--sequence", "take3", "--strict", "--quiet", "--summary-json",
-                                (dir / "s3.json").string()},
+  CHECK(Exec("handrig-import",
+             {"--catalog", db.string(), "--detections", js.string(), "--session", "hr", "--sequence", "take3",
+              "--strict", "--quiet", "--summary-json", (dir / "s3.json").string()},
              &out) == 1);
   CHECK_THAT(out, Catch::Contains("R\\xE9ght") && Catch::Contains("000000.json"));
   CHECK(HashFile(db) == before);
-  CHECK(Exec("handrig-import", {"--catalog", db.string(), "--detections", js.string(), "--session", "hr",
-                                "--sequence", "take3", "--quiet", "--summary-json", (dir / "s3.json").string()},
+  CHECK(Exec("handrig-import",
+             {"--catalog", db.string(), "--detections", js.string(), "--session", "hr", "--sequence", "take3",
+              "--quiet", "--summary-json", (dir / "s3.json").string()},
              &out) == 0);
   CHECK_NOTHROW(nlohmann::json::parse(ReadFile(dir / "s3.json")));
 
@@ -102,8 +105,9 @@ TEST_CASE("Invalid UTF-8 in a CSV value, a JSON label, a folder name", "[hardeni
   fs::create_directories(folder / "cam\xff");
   WriteFile(folder / "cam\xff" / "000000.json", Find(json, "cam00_000000.json").bytes);
   before = HashFile(db);
-  CHECK(Exec("handrig-import", {"--catalog", db.string(), "--detections", folder.string(), "--session", "hr",
-                                "--sequence", "take4", "--quiet"},
+  CHECK(Exec("handrig-import",
+             {"--catalog", db.string(), "--detections", folder.string(), "--session", "hr", "--sequence", "take4",
+              "--quiet"},
              &out) == 1);
   CHECK_THAT(out, Catch::Contains("unknown camera 'cam\\xFF'"));
   CHECK(HashFile(db) == before);
@@ -138,7 +142,8 @@ TEST_CASE("Special files where a file or folder belongs: exit 1, no hang", "[har
       {"handrig-record", {"check", "--config", fifo.string()}, "FIFO"},
       {"handrig-record", {"check", "--config", (dir / "dangling").string()}, "dangling symlink"},
       {"handrig-fit", {"convert-mano", "--npz", fifo.string(), "--out", (dir / "m.npz").string()}, "FIFO"},
-      {"handrig-fit", {"convert-mano", "--npz", (dir / "loop").string(), "--out", (dir / "m.npz").string()},
+      {"handrig-fit",
+       {"convert-mano", "--npz", (dir / "loop").string(), "--out", (dir / "m.npz").string()},
        "symlink loop"},
       {"handrig-fit", {"--catalog", c, "--session", "hr", "--model", "/dev/zero"}, "character device"},
       {"handrig-catalog", {"info", "--catalog", fifo.string()}, "FIFO"},
@@ -173,16 +178,18 @@ TEST_CASE("Numbers out of range in detections, calibrations and rigs: exit 1", "
     WriteFile(d / "cam00.csv", text);
     std::string out;
     INFO(name);
-    CHECK(Exec("handrig-import", {"--catalog", c, "--detections", d.string(), "--session", "hr", "--sequence", "n",
-                                  "--strict", "--quiet"},
-               &out) == 1);
+    CHECK(
+        Exec("handrig-import",
+             {"--catalog", c, "--detections", d.string(), "--session", "hr", "--sequence", "n", "--strict", "--quiet"},
+             &out) == 1);
     CHECK_THAT(out, Catch::Contains(says));
     fs::remove_all(d);
   };
   import("frame1e400", Replace(plain, "\n0,", "\n1e400,"), "column 'frame'");
   import("frame3e9", Replace(plain, "\n0,", "\n3000000000,"), "3000000000 is not an integer in [0, 2147483647]");
-  import("x1e300", std::regex_replace(plain, std::regex("\n(0,[a-z]+,[0-9]+,)[0-9.-]+,"), "\n$1 1e300,",
-                                      std::regex_constants::format_first_only),
+  import("x1e300",
+         std::regex_replace(plain, std::regex("\n(0,[a-z]+,[0-9]+,)[0-9.-]+,"), "\n$1 1e300,",
+                            std::regex_constants::format_first_only),
          "outside the accepted range [-1000000, 1000000]");
   import("dlcframe", Replace(dlc, "\n0,", "\n99999999999999999999,"), "beyond a 64-bit integer");
 
@@ -193,19 +200,22 @@ TEST_CASE("Numbers out of range in detections, calibrations and rigs: exit 1", "
     WriteFile(dir / name, text);
     std::string out;
     INFO(name);
-    CHECK(Exec("handrig-calibrate", {"import", "--catalog", c, "--session", "hr", "--format", "anipose", "--file",
-                                     (dir / name).string()},
+    CHECK(Exec("handrig-calibrate",
+               {"import", "--catalog", c, "--session", "hr", "--format", "anipose", "--file", (dir / name).string()},
                &out) == 1);
     CHECK_THAT(out, Catch::Contains(says) && Catch::Contains(name));
   };
-  calibrate("focal.toml", std::regex_replace(toml, std::regex("matrix = \\[ \\[ [0-9.e+-]+,"), "matrix = [ [ 1e308,",
-                                             std::regex_constants::format_first_only),
+  calibrate("focal.toml",
+            std::regex_replace(toml, std::regex("matrix = \\[ \\[ [0-9.e+-]+,"), "matrix = [ [ 1e308,",
+                               std::regex_constants::format_first_only),
             "focal length fx (px): 1e+308 is outside the accepted range");
-  calibrate("dist.toml", std::regex_replace(toml, std::regex("distortions = \\[ [0-9.e+-]+,"),
-                                            "distortions = [ 1e300,", std::regex_constants::format_first_only),
+  calibrate("dist.toml",
+            std::regex_replace(toml, std::regex("distortions = \\[ [0-9.e+-]+,"), "distortions = [ 1e300,",
+                               std::regex_constants::format_first_only),
             "distortion[0]");
-  calibrate("size.toml", std::regex_replace(toml, std::regex("size = \\[ [0-9.]+,"), "size = [ 1e300,",
-                                            std::regex_constants::format_first_only),
+  calibrate("size.toml",
+            std::regex_replace(toml, std::regex("size = \\[ [0-9.]+,"), "size = [ 1e300,",
+                               std::regex_constants::format_first_only),
             "size (width)");
 
   // Rig configs: fps 0.0001, negative and NaN tolerances, a width beyond int.
@@ -217,8 +227,8 @@ TEST_CASE("Numbers out of range in detections, calibrations and rigs: exit 1", "
     CHECK(Exec("handrig-record", {"check", "--config", (dir / name).string()}, &out) == 1);
     CHECK_THAT(out, Catch::Contains(says) && Catch::Contains(name));
   };
-  const std::string fps_line = std::regex_replace(rig, std::regex("\nfps = [0-9.]+"), "\nfps = 0.0001",
-                                                  std::regex_constants::format_first_only);
+  const std::string fps_line =
+      std::regex_replace(rig, std::regex("\nfps = [0-9.]+"), "\nfps = 0.0001", std::regex_constants::format_first_only);
   REQUIRE(fps_line != rig);
   check("fps.toml", fps_line, "must be in [1, 1000]");
   check("tol.toml", Replace(rig, "[rig]\n", "[rig]\nsync_tolerance_ms = -5\n"), "sync_tolerance_ms");
@@ -258,12 +268,14 @@ TEST_CASE("Damaged catalogues: every stage refuses on open, naming the table", "
     const std::string c = db.string();
     for (const auto& [exe, args] : std::vector<std::pair<std::string, std::vector<std::string>>>{
              {"handrig-catalog", {"info", "--catalog", c}},
-             {"handrig-import", {"--catalog", c, "--detections", (dir / "csv").string(), "--session", "hr",
-                                 "--sequence", "again", "--quiet"}},
+             {"handrig-import",
+              {"--catalog", c, "--detections", (dir / "csv").string(), "--session", "hr", "--sequence", "again",
+               "--quiet"}},
              {"handrig-triangulate", {"--catalog", c, "--session", "hr"}},
              {"handrig-fit", {"--catalog", c, "--session", "hr"}},
-             {"handrig-calibrate", {"import", "--catalog", c, "--session", "hr", "--format", "anipose", "--file",
-                                    (dir / "calibration.toml").string()}},
+             {"handrig-calibrate",
+              {"import", "--catalog", c, "--session", "hr", "--format", "anipose", "--file",
+               (dir / "calibration.toml").string()}},
          }) {
       std::string out;
       INFO(exe);
@@ -310,13 +322,15 @@ TEST_CASE("A refusing stage leaves the catalogue byte for byte as it was", "[har
   CHECK(Exec("handrig-fit", {"--catalog", c, "--session", "hr", "--sequence", "nosuch"}, &out) == 1);
   CHECK(Exec("handrig-catalog", {"evaluate", "--catalog", c, "--session", "hr"}, &out) == 1);
   WriteFile(dir / "broken.toml", "[cam_0]\nname = \"cam00\"\nsize = [ 480, 270 ]\n");
-  CHECK(Exec("handrig-calibrate", {"import", "--catalog", c, "--session", "hr", "--format", "anipose", "--file",
-                                   (dir / "broken.toml").string()},
+  CHECK(Exec("handrig-calibrate",
+             {"import", "--catalog", c, "--session", "hr", "--format", "anipose", "--file",
+              (dir / "broken.toml").string()},
              &out) == 1);
   WriteCameraCsvs(dir / "strict");
   WriteFile(dir / "strict" / "cam02.csv", ReadFile(dir / "strict" / "cam02.csv") + "7,left,3,NaN,1,1\n");
-  CHECK(Exec("handrig-import", {"--catalog", c, "--detections", (dir / "strict").string(), "--session", "hr",
-                                "--sequence", "strict", "--strict", "--quiet"},
+  CHECK(Exec("handrig-import",
+             {"--catalog", c, "--detections", (dir / "strict").string(), "--session", "hr", "--sequence", "strict",
+              "--strict", "--quiet"},
              &out) == 1);
   CHECK(HashFile(db) == before);
 
@@ -352,8 +366,7 @@ TEST_CASE("convert-mano: empty arrays, --tips, dtypes name file and key", "[hard
     CHECK_THAT(out, Catch::Contains(says));
     CHECK_FALSE(fs::exists(dir / "out.npz"));
   };
-  REQUIRE(Exec("handrig-fit", {"convert-mano", "--npz", mano.string(), "--out", (dir / "ok.npz").string()}, &out) ==
-          0);
+  REQUIRE(Exec("handrig-fit", {"convert-mano", "--npz", mano.string(), "--out", (dir / "ok.npz").string()}, &out) == 0);
   convert(mano, {"--tips", "1,2,3,4,99999999999"}, "--tips");
   convert(mano, {"--tips", "1,2,3,4,100000"}, "--tips");
   const auto arrays = ReadNpz(mano);
@@ -364,8 +377,11 @@ TEST_CASE("convert-mano: empty arrays, --tips, dtypes name file and key", "[hard
     return dir / name;
   };
   convert(variant("empty.npz", [](auto& a) { a["f"] = NpyArray::Int64({0, 3}, {}); }), {}, "'f' is empty");
-  convert(variant("empty_template.npz", [](auto& a) { a["v_template"] = NpyArray::Float64({0, 3}, {}); }), {},
-          "empty_template.npz: array 'v_template' is empty");
+  convert(variant("empty_template.npz",
+                  [](auto& a) {
+                    a["v_template"] = NpyArray::Float64({0, 3}, {});
+                  }),
+          {}, "empty_template.npz: array 'v_template' is empty");
   convert(variant("f2.npz",
                   [](auto& a) {
                     NpyArray& s = a["shapedirs"];
@@ -373,8 +389,14 @@ TEST_CASE("convert-mano: empty arrays, --tips, dtypes name file and key", "[hard
                     s.data.resize(s.data.size() / 4);
                   }),
           {}, "f2.npz: array 'shapedirs' has dtype '<f2'");
-  convert(variant("tips.npz", [](auto& a) { a["tip_vertex_ids"] = NpyArray::Float64({5}, {1, 2, 3, 4, 1e300}); }),
+  convert(variant("tips.npz",
+                  [](auto& a) {
+                    a["tip_vertex_ids"] = NpyArray::Float64({5}, {1, 2, 3, 4, 1e300});
+                  }),
           {}, "tips.npz: array 'tip_vertex_ids'");
-  convert(variant("faces.npz", [](auto& a) { a["f"] = NpyArray::Int64({1, 3}, {0, 1, 1 << 30}); }), {},
-          "faces.npz: array 'f'");
+  convert(variant("faces.npz",
+                  [](auto& a) {
+                    a["f"] = NpyArray::Int64({1, 3}, {0, 1, 1 << 30});
+                  }),
+          {}, "faces.npz: array 'f'");
 }
