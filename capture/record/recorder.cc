@@ -23,6 +23,8 @@
 #include "capture/video_io.h"
 #include "core/catalog.h"
 #include "core/error.h"
+#include "core/safe_text.h"
+#include "core/paths.h"
 
 namespace handrig {
 
@@ -428,7 +430,11 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
     mallopt(M_MMAP_THRESHOLD, 32 << 20);
   });
   const fs::path dir = options.out_dir;
-  if (fs::exists(dir) && !(fs::is_directory(dir) && fs::is_empty(dir)))
+  // Inspected, not created: the folder is made only once every camera opened. Something at the path must be
+  // an empty folder (a FIFO, a link loop or a file is refused by name).
+  std::error_code ec;
+  if (fs::symlink_status(dir, ec).type() != fs::file_type::not_found) ExpectDirectory(dir, "--out (session folder)");
+  if (fs::exists(dir, ec) && !fs::is_empty(dir, ec))
     ThrowInput("{}: the session folder exists and is not empty", dir.string());
 
   // Open and configure every camera before anything is written: a camera at fault stops it here.
@@ -901,7 +907,7 @@ RecordResult Record(const RigConfig& rig, const RecordOptions& options) {
                       {"writer_threads", rig.resolved_writer_threads()}};
     const fs::path json_path = dir / "recording.json";
     std::ofstream out(json_path.string() + ".partial");
-    out << summary.dump(2) << "\n";
+    out << DumpJson(summary, 2) << "\n";
     out.close();
     if (!out) ThrowInput("{}: cannot write (disk full?)", json_path.string());
     fs::rename(json_path.string() + ".partial", json_path);
