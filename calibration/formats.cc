@@ -294,6 +294,42 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
   fs::rename(tmp, path);
 }
 
+// OpenCV 4.6's YAML reader spins forever on a '%' directive after the header line (fuzz_calibration:
+// "%YAML:1.0\n---%:1\n-\n-"). Its format has one directive, the first line's %YAML; a '%' anywhere else outside
+// quotes and comments is refused here, before the text reaches OpenCV.
+void CheckYamlDirectives(const std::string& text, const std::string& path) {
+  size_t line = 1;
+  bool in_single = false, in_double = false, comment = false;
+  for (size_t i = 0; i < text.size(); ++i) {
+    const char ch = text[i];
+    if (ch == '\n') {  // OpenCV's scalars are one line: a quote left open ends with it
+      ++line;
+      comment = in_single = in_double = false;
+      continue;
+    }
+    if (comment) continue;
+    if (in_double) {
+      if (ch == '\\' && i + 1 < text.size() && text[i + 1] != '\n')
+        ++i;
+      else if (ch == '"')
+        in_double = false;
+    } else if (in_single) {
+      if (ch == '\'') in_single = false;
+    } else if (ch == '"') {
+      in_double = true;
+    } else if (ch == '\'') {
+      in_single = true;
+    } else if (ch == '#') {
+      comment = true;
+    } else if (ch == '%' && !(line == 1 && i == 0)) {
+      ThrowInput(
+          "{}: line {}: a '%' directive outside the first line's %YAML header (OpenCV's YAML reader cannot "
+          "parse it; quote a value that holds '%')",
+          path, line);
+    }
+  }
+}
+
 cv::Mat ReadMat(const cv::FileNode& node, const std::string& where) {
   cv::Mat m;
   if (node.empty()) ThrowInput("{}: is missing", where);
@@ -301,8 +337,7 @@ cv::Mat ReadMat(const cv::FileNode& node, const std::string& where) {
   // header of 51 GB): the header must be integers that match the values present.
   if (node.isMap()) {
     const cv::FileNode rows = node["rows"], cols = node["cols"], data = node["data"];
-    if (!rows.isInt() || !cols.isInt() || !data.isSeq())
-      ThrowInput("{}: is not a matrix (rows, cols and data)", where);
+    if (!rows.isInt() || !cols.isInt() || !data.isSeq()) ThrowInput("{}: is not a matrix (rows, cols and data)", where);
     const int r = static_cast<int>(rows), c = static_cast<int>(cols);
     if (r < 0 || c < 0 || static_cast<size_t>(r) * static_cast<size_t>(c) != data.size() || data.size() > 4096)
       ThrowInput("{}: the matrix header says {} x {} but it holds {} values", where, r, c, data.size());
@@ -339,9 +374,11 @@ CalibratedCamera CameraFromYaml(const cv::Mat& K, const cv::Mat& dist, const std
 }
 
 CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
+  const std::string text = ReadFileBytes(path, "OpenCV YAML calibration file");
+  CheckYamlDirectives(text, path.string());
   cv::FileStorage fsr;
   try {
-    fsr.open(path.string(), cv::FileStorage::READ | cv::FileStorage::FORMAT_YAML);
+    fsr.open(text, cv::FileStorage::READ | cv::FileStorage::MEMORY | cv::FileStorage::FORMAT_YAML);
   } catch (const cv::Exception& e) {
     ThrowInput("{}: not a readable OpenCV YAML file ({})", path.string(), e.err);
   } catch (const std::exception& e) {
@@ -393,7 +430,8 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
       const cv::FileNode size = fsr["size_" + name];
       if (size.isSeq() && size.size() == 2) {
         c.width = CheckedInt<int>(static_cast<double>(size[0]), where + " size_" + name + " (width)", 1, kMaxImageSide);
-        c.height = CheckedInt<int>(static_cast<double>(size[1]), where + " size_" + name + " (height)", 1, kMaxImageSide);
+        c.height =
+            CheckedInt<int>(static_cast<double>(size[1]), where + " size_" + name + " (height)", 1, kMaxImageSide);
       }
       const cv::FileNode rms = fsr["rms_" + name];
       if (!rms.empty()) c.rms_px = static_cast<double>(rms);

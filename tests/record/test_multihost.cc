@@ -546,7 +546,7 @@ TEST_CASE("fake Aravis cameras on one node and a GigE Vision fake camera on anot
   gv.Kill(SIGTERM);
 }
 
-TEST_CASE("--gather leave: footage stays on the nodes, footage.csv says where, visible files are linked",
+TEST_CASE("record with gather leave: footage stays on the nodes, footage.csv says where, visible files are linked",
           "[multihost][gather]") {
   test::TempDir dir;
   auto nodes = MakeNodes(dir, {"la", "lb"});
