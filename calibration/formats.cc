@@ -294,9 +294,10 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
   fs::rename(tmp, path);
 }
 
-// OpenCV 4.6's YAML reader spins forever on a '%' directive after the header line (fuzz_calibration:
-// "%YAML:1.0\n---%:1\n-\n-"). Its format has one directive, the first line's %YAML; a '%' anywhere else outside
-// quotes and comments is refused here, before the text reaches OpenCV.
+// OpenCV 4.6's YAML reader spins forever on a '%' directive after the header line and on text after a "---"
+// marker (fuzz_calibration: "%YAML:1.0\n---%:1\n-\n-", "%YAML:1.0\n---L:1\n--\n-"). Its format has one
+// directive, the first line's %YAML, and writes the marker alone: anything else is refused here, before the text
+// reaches OpenCV.
 void CheckYamlDirectives(const std::string& text, const std::string& path) {
   size_t line = 1;
   bool in_single = false, in_double = false, comment = false;
@@ -308,6 +309,21 @@ void CheckYamlDirectives(const std::string& text, const std::string& path) {
       continue;
     }
     if (comment) continue;
+    if (i == 0 || text[i - 1] == '\n') {
+      // A "---" document marker with more on its line: OpenCV's reader spins on "---key: 1" or "--- %:1" followed
+      // by "-" lines (fuzz_calibration); its own files write the marker alone.
+      if (text.compare(i, 3, "---") == 0) {
+        const size_t end = std::min(text.find('\n', i), text.size());
+        const size_t rest = text.find_first_not_of(" \t\r", i + 3);
+        if (rest < end && text[rest] != '#')
+          ThrowInput(
+              "{}: line {}: text after the '---' document marker on the same line (OpenCV's YAML reader "
+              "cannot parse it; put it on the next line)",
+              path, line);
+        i = end - 1;
+        continue;
+      }
+    }
     if (in_double) {
       if (ch == '\\' && i + 1 < text.size() && text[i + 1] != '\n')
         ++i;
