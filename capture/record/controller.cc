@@ -129,16 +129,6 @@ double ProcessCpuS() {
   return u.ru_utime.tv_sec + u.ru_utime.tv_usec * 1e-6 + u.ru_stime.tv_sec + u.ru_stime.tv_usec * 1e-6;
 }
 
-void WriteJsonFile(const fs::path& path, const nlohmann::json& j) {
-  const fs::path tmp = path.string() + ".partial";
-  {
-    std::ofstream out(tmp);
-    out << j.dump(2) << "\n";
-    if (!out) ThrowInput("{}: cannot write (disk full?)", path.string());
-  }
-  fs::rename(tmp, path);
-}
-
 nlohmann::json ReadJsonFile(const fs::path& path) {
   std::ifstream in(path);
   if (!in) ThrowInput("{}: cannot read", path.string());
@@ -335,7 +325,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
                          {"created_at", NowUtc()},
                          {"state", "arming"},
                          {"nodes", hellos}};
-  WriteJsonFile(dir / "take.json", take);
+  WriteJsonFileAtomic(dir / "take.json", take);
   std::ofstream clock_csv(dir / "clock.csv");
   clock_csv << "host,t_ns,offset_ns,rtt_ns\n" << std::flush;
 
@@ -498,7 +488,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
   }
   take["state"] = "recording";
   take["start_at_ns"] = result.start_at_ns;
-  WriteJsonFile(dir / "take.json", take);
+  WriteJsonFileAtomic(dir / "take.json", take);
   spdlog::info("rig '{}': {} hosts armed; {} start at {} (controller clock)", rig.name, links.size(), rig.sync,
                result.start_at_ns);
   if (rig.sync == "hardware") spdlog::info("hardware sync: every camera is armed; the pulse train may start");
@@ -592,7 +582,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
   for (auto& l : links) l->command->Call(NodeMessage("bye"), 300, Peer(l->settings));
   take["state"] = "stopped";
   take["result"] = result.ToJson();
-  WriteJsonFile(dir / "take.json", take);
+  WriteJsonFileAtomic(dir / "take.json", take);
   return result;
 }
 
@@ -874,7 +864,7 @@ GatherResult GatherTake(const fs::path& dir, const GatherOptions& options) {
       {"hosts", host_summaries},
       {"take", take_result},
       {"cameras", camera_entries}};
-  WriteJsonFile(dir / "recording.json", recording);
+  WriteJsonFileAtomic(dir / "recording.json", recording);
   WriteManifest(dir, merged);  // last: the folder is a session once every part is here
   return result;
 }

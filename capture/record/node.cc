@@ -72,16 +72,6 @@ struct Take {
   nlohmann::json node_info;
 };
 
-void WriteJsonFile(const fs::path& path, const nlohmann::json& j) {
-  const fs::path tmp = path.string() + ".partial";
-  {
-    std::ofstream out(tmp);
-    out << j.dump(2) << "\n";
-    if (!out) ThrowInput("{}: cannot write (disk full?)", path.string());
-  }
-  fs::rename(tmp, path);
-}
-
 class NodeService {
  public:
   explicit NodeService(const NodeOptions& options)
@@ -388,7 +378,7 @@ class NodeService {
         info["stop_cause"] = t->stop_cause;
         info["error"] = t->error;
         info["start_at_ns"] = t->start_at.load();
-        if (fs::is_directory(t->dir)) WriteJsonFile(t->dir / "node.json", info);
+        if (fs::is_directory(t->dir)) WriteJsonFileAtomic(t->dir / "node.json", info);
       } catch (const std::exception& e) {
         spdlog::error("node '{}': {}", name_, e.what());
       }

@@ -8,6 +8,7 @@
 #include <set>
 
 #include "core/error.h"
+#include "core/safe_text.h"
 
 #ifndef HANDRIG_VERSION
 #error "HANDRIG_VERSION must be defined by the build (capture/CMakeLists.txt)"
@@ -242,6 +243,16 @@ RigConfig HostRig(const RigConfig& rig, const std::string& host) {
       part.cameras.push_back(c);
     }
   return part;
+}
+
+void WriteJsonFileAtomic(const fs::path& path, const nlohmann::json& j) {
+  const fs::path tmp = path.string() + ".partial";
+  {
+    std::ofstream out(tmp);
+    out << DumpJson(j, 2) << "\n";
+    if (!out) ThrowInput("{}: cannot write (disk full?)", path.string());
+  }
+  fs::rename(tmp, path);
 }
 
 }  // namespace handrig

@@ -6,6 +6,7 @@
 #include <atomic>
 #include <cstdint>
 #include <deque>
+#include <filesystem>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -90,5 +91,9 @@ RigConfig RigFromJson(const nlohmann::json& j);  // InputError naming the key
 
 // The cameras of one host as a single-host rig (hosts cleared): what that host's node records.
 RigConfig HostRig(const RigConfig& rig, const std::string& host);
+
+// Writes `j` (indented, any bytes escaped) to path.partial, then renames it over `path`: a reader sees the old
+// file or the whole new one. InputError naming `path` when the write fails (disk full).
+void WriteJsonFileAtomic(const std::filesystem::path& path, const nlohmann::json& j);
 
 }  // namespace handrig
