@@ -28,6 +28,17 @@ std::atomic<bool> g_stop{false};
 
 extern "C" void OnSignal(int) { g_stop = true; }
 
+// Ctrl-C and SIGTERM set g_stop (a stop in order) from here until RestoreSignals().
+void StopOnSignals() {
+  g_stop = false;
+  std::signal(SIGINT, OnSignal);
+  std::signal(SIGTERM, OnSignal);
+}
+void RestoreSignals() {
+  std::signal(SIGINT, SIG_DFL);
+  std::signal(SIGTERM, SIG_DFL);
+}
+
 nlohmann::json RegisterJson(const RegisterResult& r) {
   return {{"session", r.session.value},  {"cameras", r.cameras}, {"frames", r.frames},
           {"images", r.images},          {"holes", r.holes},     {"dropped_lines", r.dropped_lines},
@@ -146,9 +157,7 @@ int RunRecord(int argc, char** argv) {
       node_options.ready_file = ready_file;
       if (min_free_mb >= 0) node_options.min_free_mb = min_free_mb;
       node_options.stop = &g_stop;
-      g_stop = false;
-      std::signal(SIGINT, OnSignal);
-      std::signal(SIGTERM, OnSignal);
+      StopOnSignals();
       RunNodeService(node_options);
       return 0;
     }
@@ -223,8 +232,8 @@ int RunRecord(int argc, char** argv) {
       nlohmann::json summary = RegisterJson(r);
       summary["ground_truth"] = ground_truth;
       nlohmann::json opts = {{"dir", fs::absolute(dir).string()}, {"session", session_name}};
-      catalog->AddRun(
-          {run_id_t(), recovering ? "record.recover" : "record.replay", r.session, "", DumpJson(opts), DumpJson(summary)});
+      catalog->AddRun({run_id_t(), recovering ? "record.recover" : "record.replay", r.session, "", DumpJson(opts),
+                       DumpJson(summary)});
       transaction.Commit();
       spdlog::info("{}: registered session {} ({} cameras, {} frames, {} images, {} holes{}{})", dir.string(),
                    catalog->GetSession(r.session).name, r.cameras, r.frames, r.images, r.holes,
@@ -245,12 +254,9 @@ int RunRecord(int argc, char** argv) {
       m.duration_s = duration_s;
       m.max_groups = frames;
       m.stop = &g_stop;
-      g_stop = false;
-      std::signal(SIGINT, OnSignal);
-      std::signal(SIGTERM, OnSignal);
+      StopOnSignals();
       const MultiHostResult result = RecordMultiHost(rig, m);
-      std::signal(SIGINT, SIG_DFL);
-      std::signal(SIGTERM, SIG_DFL);
+      RestoreSignals();
       nlohmann::json summary = result.ToJson();
       spdlog::info("take stopped ({}) after {:.1f} s; gathering ({})", result.stop_reason, result.elapsed_s,
                    gather_mode);
@@ -282,12 +288,9 @@ int RunRecord(int argc, char** argv) {
     options.duration_s = duration_s;
     options.max_groups = frames;
     options.stop = &g_stop;
-    g_stop = false;
-    std::signal(SIGINT, OnSignal);
-    std::signal(SIGTERM, OnSignal);
+    StopOnSignals();
     const RecordResult result = Record(rig, options);
-    std::signal(SIGINT, SIG_DFL);
-    std::signal(SIGTERM, SIG_DFL);
+    RestoreSignals();
     nlohmann::json summary = result.ToJson();
     spdlog::info("stopped ({}): {} groups, {} complete, {} holes, spread median {:.0f} us / max {:.0f} us, {:.1f} MB",
                  result.stop_reason, result.spread.groups, result.spread.complete, result.spread.holes,
