@@ -128,9 +128,13 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
     sqlite3_finalize(st);
     return value;
   };
+  // Every read below in one read transaction: another process migrating or writing between two of them
+  // would otherwise make a consistent file look damaged (version 1 read before its commit, the v2 tables
+  // after it). The first SELECT takes the snapshot (or, without WAL, a shared lock the writer waits for).
+  sqlite3_exec(db, "BEGIN", nullptr, nullptr, nullptr);
+  const int64_t tables = pragma_int("SELECT count(*) FROM sqlite_master");
   const int64_t app_id = pragma_int("PRAGMA application_id");
   const int64_t version = pragma_int("PRAGMA user_version");
-  const int64_t tables = pragma_int("SELECT count(*) FROM sqlite_master");
   const int64_t page_count = pragma_int("PRAGMA page_count");
   const int64_t page_size = pragma_int("PRAGMA page_size");
   std::string check_result = "ok";
@@ -157,13 +161,16 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
       damage = ContentProblems(db, 1, &unused);
     }
   }
-  sqlite3_close(db);
-
+  // The file's size is measured again inside the read transaction: a writer that checkpointed since the
+  // first measurement has grown it to the page count this snapshot reads.
   const fs::path wal = path.string() + "-wal";
   const bool wal_has_data = fs::exists(wal, ec) && fs::file_size(wal, ec) > 0;
-  if (!wal_has_data && static_cast<int64_t>(size) < page_count * page_size)
+  const auto size_now = fs::file_size(path, ec);
+  sqlite3_exec(db, "COMMIT", nullptr, nullptr, nullptr);
+  sqlite3_close(db);
+  if (!ec && !wal_has_data && static_cast<int64_t>(size_now) < page_count * page_size)
     ThrowInput("{}: corrupt catalogue (truncated: {} bytes, {} expected); the file was left as it is",
-               path.string(), size, page_count * page_size);
+               path.string(), size_now, page_count * page_size);
   // quick_check also reports broken CHECK and NOT NULL constraints; `check` lists them with everything else.
   if (check_result != "ok" && check_contents)
     ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), check_result);
