@@ -4,5 +4,5 @@
 file(GLOB _calibration_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cc)
 handrig_add_library(handrig_calibration
   SOURCES ${_calibration_sources}
-  DEPS handrig_core ${OpenCV_LIBS} opencv_aruco Ceres::ceres TBB::tbb tomlplusplus::tomlplusplus)
+  DEPS handrig_core ${OpenCV_LIBS} opencv_aruco Ceres::ceres TBB::tbb tomlplusplus::tomlplusplus PkgConfig::LIBYAML)
 target_include_directories(handrig_calibration SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})

@@ -6,14 +6,17 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <optional>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core.hpp>
 #include <set>
 #include <sstream>
 
+#include "calibration/opencv_yaml.h"
 #include "core/error.h"
 #include "core/number.h"
 #include "core/paths.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -294,79 +297,41 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
   fs::rename(tmp, path);
 }
 
-// OpenCV 4.6's YAML reader spins forever on a '%' directive after the header line and on text after a "---"
-// marker (fuzz_calibration: "%YAML:1.0\n---%:1\n-\n-", "%YAML:1.0\n---L:1\n--\n-"). Its format has one
-// directive, the first line's %YAML, and writes the marker alone: anything else is refused here, before the text
-// reaches OpenCV.
-void CheckYamlDirectives(const std::string& text, const std::string& path) {
-  size_t line = 1;
-  bool in_single = false, in_double = false, comment = false;
-  for (size_t i = 0; i < text.size(); ++i) {
-    const char ch = text[i];
-    if (ch == '\n') {  // OpenCV's scalars are one line: a quote left open ends with it
-      ++line;
-      comment = in_single = in_double = false;
-      continue;
-    }
-    if (comment) continue;
-    if (i == 0 || text[i - 1] == '\n') {
-      // A "---" document marker with more on its line: OpenCV's reader spins on "---key: 1" or "--- %:1" followed
-      // by "-" lines (fuzz_calibration); its own files write the marker alone.
-      if (text.compare(i, 3, "---") == 0) {
-        const size_t end = std::min(text.find('\n', i), text.size());
-        const size_t rest = text.find_first_not_of(" \t\r", i + 3);
-        if (rest < end && text[rest] != '#')
-          ThrowInput(
-              "{}: line {}: text after the '---' document marker on the same line (OpenCV's YAML reader "
-              "cannot parse it; put it on the next line)",
-              path, line);
-        i = end - 1;
-        continue;
-      }
-    }
-    if (in_double) {
-      if (ch == '\\' && i + 1 < text.size() && text[i + 1] != '\n')
-        ++i;
-      else if (ch == '"')
-        in_double = false;
-    } else if (in_single) {
-      if (ch == '\'') in_single = false;
-    } else if (ch == '"') {
-      in_double = true;
-    } else if (ch == '\'') {
-      in_single = true;
-    } else if (ch == '#') {
-      comment = true;
-    } else if (ch == '%' && !(line == 1 && i == 0)) {
-      ThrowInput(
-          "{}: line {}: a '%' directive outside the first line's %YAML header (OpenCV's YAML reader cannot "
-          "parse it; quote a value that holds '%')",
-          path, line);
-    }
+// An OpenCV matrix: a map of rows, cols, dt and data (what FileStorage writes, tagged !!opencv-matrix), or a
+// plain sequence of numbers read as a column. Its header must agree with the values present, and stay small.
+cv::Mat ReadMat(const YamlNode* node, const std::string& where) {
+  if (!node) ThrowInput("{}: is missing", where);
+  if (node->IsSequence()) {
+    if (node->items.empty() || node->items.size() > 4096)
+      ThrowInput("{} (line {}): a sequence of {} values is not a matrix", where, node->line, node->items.size());
+    cv::Mat m(static_cast<int>(node->items.size()), 1, CV_64F);
+    for (size_t i = 0; i < node->items.size(); ++i)
+      m.at<double>(static_cast<int>(i)) = YamlDouble(node->items[i], fmt::format("{}[{}]", where, i));
+    return m;
   }
-}
-
-cv::Mat ReadMat(const cv::FileNode& node, const std::string& where) {
-  cv::Mat m;
-  if (node.empty()) ThrowInput("{}: is missing", where);
-  // OpenCV allocates rows x cols from an !!opencv-matrix header before it reads the data (fuzz_calibration: a
-  // header of 51 GB): the header must be integers that match the values present.
-  if (node.isMap()) {
-    const cv::FileNode rows = node["rows"], cols = node["cols"], data = node["data"];
-    if (!rows.isInt() || !cols.isInt() || !data.isSeq()) ThrowInput("{}: is not a matrix (rows, cols and data)", where);
-    const int r = static_cast<int>(rows), c = static_cast<int>(cols);
-    if (r < 0 || c < 0 || static_cast<size_t>(r) * static_cast<size_t>(c) != data.size() || data.size() > 4096)
-      ThrowInput("{}: the matrix header says {} x {} but it holds {} values", where, r, c, data.size());
+  const YamlNode* rows = node->Find("rows");
+  const YamlNode* cols = node->Find("cols");
+  const YamlNode* data = node->Find("data");
+  if (!node->IsMap() || !rows || !cols || !data || !data->IsSequence())
+    ThrowInput("{} (line {}): is not a matrix (rows, cols and data)", where, node->line);
+  const int r = static_cast<int>(YamlInt(*rows, where + ": rows", 1, 4096));
+  const int c = static_cast<int>(YamlInt(*cols, where + ": cols", 1, 4096));
+  int channels = 1;
+  if (const YamlNode* dt = node->Find("dt")) {
+    // OpenCV's element types: an optional channel count, then one of u c w s i f d h.
+    const std::string t = YamlText(*dt, where + ": dt");
+    const bool ok = (t.size() == 1 || (t.size() == 2 && t[0] >= '1' && t[0] <= '4')) &&
+                    std::string_view("ucwsifdh").find(t.back()) != std::string_view::npos;
+    if (!ok) ThrowInput("{} (line {}): dt '{}' is not an OpenCV element type", where, dt->line, SafeText(t));
+    if (t.size() == 2) channels = t[0] - '0';
   }
-  try {
-    node >> m;
-  } catch (const cv::Exception&) {
-    ThrowInput("{}: is not a matrix", where);
-  }
-  if (m.empty()) ThrowInput("{}: is not a matrix", where);
-  m.convertTo(m, CV_64F);
-  for (int i = 0; i < static_cast<int>(m.total()); ++i)
-    if (!std::isfinite(m.at<double>(i))) ThrowInput("{}: holds a value that is not finite", where);
+  const size_t expected = static_cast<size_t>(r) * static_cast<size_t>(c) * static_cast<size_t>(channels);
+  if (expected != data->items.size() || expected > 4096)
+    ThrowInput("{} (line {}): the matrix header says {} x {}{} but it holds {} values", where, node->line, r, c,
+               channels > 1 ? fmt::format(" x {} channels", channels) : std::string(), data->items.size());
+  cv::Mat m(r, c * channels, CV_64F);
+  for (size_t i = 0; i < expected; ++i)
+    m.at<double>(static_cast<int>(i)) = YamlDouble(data->items[i], fmt::format("{}: data[{}]", where, i));
   return m;
 }
 
@@ -389,72 +354,75 @@ CalibratedCamera CameraFromYaml(const cv::Mat& K, const cv::Mat& dist, const std
   return c;
 }
 
+// A number or an integer of an optional key.
+std::optional<double> OptionalDouble(const YamlNode& root, const std::string& key, const std::string& where) {
+  const YamlNode* n = root.Find(key);
+  if (!n) return std::nullopt;
+  return YamlDouble(*n, where + ": " + key);
+}
+
 CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
   const std::string text = ReadFileBytes(path, "OpenCV YAML calibration file");
-  CheckYamlDirectives(text, path.string());
-  cv::FileStorage fsr;
-  try {
-    fsr.open(text, cv::FileStorage::READ | cv::FileStorage::MEMORY | cv::FileStorage::FORMAT_YAML);
-  } catch (const cv::Exception& e) {
-    ThrowInput("{}: not a readable OpenCV YAML file ({})", path.string(), e.err);
-  } catch (const std::exception& e) {
-    // OpenCV's parser also lets std::length_error out of a damaged file (fuzz_calibration).
-    ThrowInput("{}: not a readable OpenCV YAML file ({})", path.string(), e.what());
-  }
-  if (!fsr.isOpened()) ThrowInput("{}: not a readable OpenCV YAML file", path.string());
+  if (text.size() > (64u << 20))
+    ThrowInput("{}: {} bytes; not a calibration file (at most 64 MiB)", path.string(), text.size());
+  const YamlNode root = ParseOpenCvYaml(text, path.string());
+  if (!root.IsMap())
+    ThrowInput("{}: line {}: the file's top level is a {}, not a map of names to values", path.string(), root.line,
+               root.IsSequence() ? "sequence" : "scalar");
   CalibrationFile file;
-  const cv::FileNode names = fsr["names"];
-  if (names.empty() || !names.isSeq()) {
+  const YamlNode* names = root.Find("names");
+  if (!names) {
     // A single-camera OpenCV calibration (camera_matrix, distortion_coefficients, image_width, image_height).
     const std::string where = path.string();
     CalibratedCamera c =
-        CameraFromYaml(ReadMat(fsr["camera_matrix"], where + ": camera_matrix"),
-                       ReadMat(fsr["distortion_coefficients"], where + ": distortion_coefficients"), "", where);
+        CameraFromYaml(ReadMat(root.Find("camera_matrix"), where + ": camera_matrix"),
+                       ReadMat(root.Find("distortion_coefficients"), where + ": distortion_coefficients"), "", where);
     c.name = options.single_camera_name.empty() ? path.stem().string() : options.single_camera_name;
-    if (!fsr["image_width"].empty())
-      c.width = CheckedInt<int>(static_cast<double>(fsr["image_width"]), where + ": image_width", 1, kMaxImageSide);
-    if (!fsr["image_height"].empty())
-      c.height = CheckedInt<int>(static_cast<double>(fsr["image_height"]), where + ": image_height", 1, kMaxImageSide);
-    if (!fsr["avg_reprojection_error"].empty()) c.rms_px = static_cast<double>(fsr["avg_reprojection_error"]);
+    if (const YamlNode* w = root.Find("image_width"))
+      c.width = static_cast<int>(YamlInt(*w, where + ": image_width", 1, kMaxImageSide));
+    if (const YamlNode* h = root.Find("image_height"))
+      c.height = static_cast<int>(YamlInt(*h, where + ": image_height", 1, kMaxImageSide));
+    c.rms_px = OptionalDouble(root, "avg_reprojection_error", where);
     file.cameras.push_back(c);
   } else {
-    for (const auto& n : names) {
-      const std::string name = static_cast<std::string>(n);
-      const std::string where = fmt::format("{}: camera '{}'", path.string(), name);
-      const cv::FileNode model = fsr["model_" + name];
-      CalibratedCamera c = CameraFromYaml(ReadMat(fsr["K_" + name], where + " K_" + name),
-                                          ReadMat(fsr["dist_" + name], where + " dist_" + name),
-                                          model.empty() ? "" : static_cast<std::string>(model), where);
+    if (!names->IsSequence() || names->items.empty())
+      ThrowInput("{}: names (line {}): must be a list of camera names", path.string(), names->line);
+    for (const auto& n : names->items) {
+      const std::string name = YamlText(n, path.string() + ": names");
+      const std::string where = fmt::format("{}: camera '{}'", path.string(), SafeText(name));
+      const YamlNode* model = root.Find("model_" + name);
+      CalibratedCamera c = CameraFromYaml(ReadMat(root.Find("K_" + name), where + " K_" + name),
+                                          ReadMat(root.Find("dist_" + name), where + " dist_" + name),
+                                          model ? YamlText(*model, where + " model_" + name) : "", where);
       c.name = name;
-      if (!fsr["Rot_" + name].empty()) {
-        const cv::Mat R = ReadMat(fsr["Rot_" + name], where + " Rot_" + name);
+      if (const YamlNode* rot = root.Find("Rot_" + name)) {
+        const cv::Mat R = ReadMat(rot, where + " Rot_" + name);
         if (R.rows != 3 || R.cols != 3) ThrowInput("{} Rot_{}: is not 3x3", where, name);
         Eigen::Matrix3d m;
         for (int i = 0; i < 3; ++i)
           for (int j = 0; j < 3; ++j) m(i, j) = R.at<double>(i, j);
         c.cam_from_world.rotation = RotationFromMatrix(m, where + " Rot_" + name);
       } else {
-        const cv::Mat r = ReadMat(fsr["R_" + name], where + " R_" + name);
+        const cv::Mat r = ReadMat(root.Find("R_" + name), where + " R_" + name);
         if (r.total() != 3) ThrowInput("{} R_{}: is not a Rodrigues vector", where, name);
         c.cam_from_world.rotation =
             Rigid3d::FromRotationVector({r.at<double>(0), r.at<double>(1), r.at<double>(2)}, Eigen::Vector3d::Zero())
                 .rotation;
       }
-      const cv::Mat t = ReadMat(fsr["T_" + name], where + " T_" + name);
+      const cv::Mat t = ReadMat(root.Find("T_" + name), where + " T_" + name);
       if (t.total() != 3) ThrowInput("{} T_{}: is not 3 values", where, name);
       c.cam_from_world.translation = {t.at<double>(0), t.at<double>(1), t.at<double>(2)};
-      const cv::FileNode size = fsr["size_" + name];
-      if (size.isSeq() && size.size() == 2) {
-        c.width = CheckedInt<int>(static_cast<double>(size[0]), where + " size_" + name + " (width)", 1, kMaxImageSide);
-        c.height =
-            CheckedInt<int>(static_cast<double>(size[1]), where + " size_" + name + " (height)", 1, kMaxImageSide);
+      if (const YamlNode* size = root.Find("size_" + name)) {
+        if (!size->IsSequence() || size->items.size() != 2)
+          ThrowInput("{} size_{} (line {}): must be [ width, height ]", where, name, size->line);
+        c.width = static_cast<int>(YamlInt(size->items[0], where + " size_" + name + " (width)", 1, kMaxImageSide));
+        c.height = static_cast<int>(YamlInt(size->items[1], where + " size_" + name + " (height)", 1, kMaxImageSide));
       }
-      const cv::FileNode rms = fsr["rms_" + name];
-      if (!rms.empty()) c.rms_px = static_cast<double>(rms);
+      c.rms_px = OptionalDouble(root, "rms_" + name, where);
       file.cameras.push_back(c);
     }
   }
-  if (!fsr["avg_reprojection_error"].empty()) file.error_px = static_cast<double>(fsr["avg_reprojection_error"]);
+  file.error_px = OptionalDouble(root, "avg_reprojection_error", path.string());
   return file;
 }
 

@@ -56,7 +56,7 @@ Keypoints2dRow ManualRow(const Catalog& c, int frame_index, const std::string& c
   return none;
 }
 
-TEST_CASE("handrig-annotate: move, undo, redo, triangulate, submit; a new process finds it all", "[annotator][app]") {
+TEST_CASE("handrig-annotate: move, undo, redo, triangulate, submit, a new process finds it all", "[annotator][app]") {
   TempDir dir;
   const fs::path db = test::CopyCatalog(dir);
   test::WriteFile(dir / "edit.txt",

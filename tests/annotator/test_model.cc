@@ -193,7 +193,7 @@ TEST_CASE("undo and redo on a frame another annotator has claimed since are refu
   CHECK(a_cat.AnnotationsOfFrame(f1).size() == 3);  // place, undo place, place
 }
 
-TEST_CASE("the six views shown are the six best-ranked; the view picker swaps one and it is remembered",
+TEST_CASE("the six views shown are the six best-ranked, the view picker swaps one and it is remembered",
           "[annotator][model][views]") {
   test::EnsureQtApp();
   TempDir dir;
@@ -347,8 +347,7 @@ TEST_CASE("Check Label flags a joint moved 3 cm off and a left/right mix-up", "[
   }));
 }
 
-TEST_CASE(
-    "Clear current, Clear Auto and Clear All; occluded and cleared stay apart in the catalogue; handrig-triangulate "
+TEST_CASE("Clear current, Clear Auto and Clear All, occluded and cleared stay apart in the catalogue, handrig-triangulate "
     "honours both",
     "[annotator][model][clear]") {
   test::EnsureQtApp();
@@ -448,7 +447,7 @@ TEST_CASE(
   for (int j = 0; j < kFrameJoints; ++j) CHECK_FALSE(std::isfinite(m.frame().joints3d->joints[j * 5]));
 }
 
-TEST_CASE("Submit stores the joints as annotated and clears needs_review; Download writes JSON and NPZ",
+TEST_CASE("Submit stores the joints as annotated and clears needs_review, Download writes JSON and NPZ",
           "[annotator][model][submit]") {
   test::EnsureQtApp();
   TempDir dir;
@@ -536,8 +535,7 @@ TEST_CASE("a missing or truncated recording gives a placeholder with the reason,
   CHECK(shown == static_cast<int>(m.cameras().size()) - 2);
 }
 
-TEST_CASE(
-    "clicking the true projections of the detector's outliers lowers the frames' MPJPE, also after "
+TEST_CASE("clicking the true projections of the detector's outliers lowers the frames' MPJPE, also after "
     "handrig-triangulate re-runs",
     "[annotator][model][e2e]") {
   test::EnsureQtApp();

@@ -90,7 +90,7 @@ TEST_CASE("a click in a view places the selected joint there, a drag moves it, a
   CHECK(std::isnan(w.model.frame().views[cam].manual[joint * 3]));
 }
 
-TEST_CASE("shortcuts: frames, joints, views, triangulate, occluded, submit; the help dialog lists them",
+TEST_CASE("shortcuts: frames, joints, views, triangulate, occluded, submit, the help dialog lists them",
           "[annotator][window][shortcuts]") {
   test::EnsureQtApp();
   TempDir dir;

@@ -1,5 +1,6 @@
 // Calibration files: round trips through anipose, Pose2Sim and OpenCV YAML; malformed files are refused.
 #include <catch2/catch.hpp>
+#include <filesystem>
 
 #include <random>
 
@@ -9,6 +10,7 @@
 #include "tests/test_util.h"
 
 using namespace handrig;
+namespace fs = std::filesystem;
 
 namespace {
 
@@ -157,4 +159,102 @@ TEST_CASE("malformed calibration files are refused with the file and the key nam
   file.cameras[0].name = "cam.0";
   CHECK_THROWS_WITH(WriteCalibrationFile(dir / "out.yml", CalibrationFormat::kOpenCV, file), Catch::Contains("cam.0"));
   CHECK_FALSE(std::filesystem::exists(dir / "out.yml"));
+}
+
+TEST_CASE("an OpenCV YAML file written by OpenCV's own FileStorage (Python cv2) is read value for value",
+          "[formats]") {
+  // The reader is libyaml, not OpenCV (calibration/opencv_yaml.h): real OpenCV output, with what OpenCV's
+  // calibration sample writes beside the camera (per-view extrinsics, 2-channel float image points, a date,
+  // base64-free), is the oracle.
+  test::TempDir dir;
+  const fs::path script = dir / "write.py";
+  test::WriteFile(script, R"(import sys, numpy as np, cv2
+fs = cv2.FileStorage(sys.argv[1], cv2.FILE_STORAGE_WRITE)
+fs.write("calibration_time", "Thu 17 Dec 2026 18:00:00 UTC")
+fs.write("nr_of_frames", 3)
+fs.write("image_width", 1920)
+fs.write("image_height", 1080)
+fs.write("flags", 0)
+K = np.array([[1402.25, 0, 959.5], [0, 1403.125, 541.75], [0, 0, 1]])
+fs.write("camera_matrix", K)
+fs.write("distortion_coefficients", np.array([[-0.125, 0.0625, 1e-4, -2.5e-4, 0.001953125]]))
+fs.write("avg_reprojection_error", 0.2734375)
+fs.write("per_view_reprojection_errors", np.array([[0.25], [0.3], [0.27]], dtype=np.float32))
+fs.write("extrinsic_parameters", np.arange(18, dtype=np.float64).reshape(3, 6) / 7.0)
+fs.write("image_points", np.arange(3 * 54 * 2, dtype=np.float32).reshape(3, 54, 2) / 3.0)
+fs.release()
+)");
+  const std::string python = fs::exists("/usr/bin/python3") ? "/usr/bin/python3" : "python3";
+  std::string out;
+  REQUIRE(test::Run(python + " " + script.string() + " " + (dir / "cam.yml").string(), &out) == 0);
+  INFO(test::ReadFile(dir / "cam.yml"));
+  const auto file = ReadCalibrationFile(dir / "cam.yml", CalibrationFormat::kOpenCV);
+  REQUIRE(file.cameras.size() == 1);
+  const auto& c = file.cameras[0];
+  CHECK(c.name == "cam");
+  CHECK(c.width == 1920);
+  CHECK(c.height == 1080);
+  CHECK(c.intrinsics[0] == 1402.25);
+  CHECK(c.intrinsics[1] == 1403.125);
+  CHECK(c.intrinsics[2] == 959.5);
+  CHECK(c.intrinsics[3] == 541.75);
+  REQUIRE(c.distortion.size() == 5);
+  CHECK(c.distortion[0] == -0.125);
+  CHECK(c.distortion[4] == 0.001953125);
+  REQUIRE(c.rms_px);
+  CHECK(*c.rms_px == 0.2734375);
+
+  // And handrig's own writer (OpenCV's FileStorage in C++) read back by cv2: the file is OpenCV's format.
+  WriteCalibrationFile(dir / "rig.yml", CalibrationFormat::kOpenCV, file);
+  test::WriteFile(dir / "read.py", R"(import sys, cv2
+fs = cv2.FileStorage(sys.argv[1], cv2.FILE_STORAGE_READ)
+print(fs.getNode("names").at(0).string(), fs.getNode("K_cam").mat()[0, 0], fs.getNode("dist_cam").mat()[0, 4])
+)");
+  REQUIRE(test::Run(python + " " + (dir / "read.py").string() + " " + (dir / "rig.yml").string(), &out) == 0);
+  CHECK(out.find("cam 1402.25 0.001953125") != std::string::npos);
+}
+
+TEST_CASE("OpenCV YAML files that are not calibration files are refused with the file, line and problem",
+          "[formats]") {
+  test::TempDir dir;
+  const fs::path path = dir / "bad.yml";
+  const std::string K = "K_a: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1, 0, 1, 0, 1, 1, 0, 0, 1 ]\n";
+  const std::string dist = "dist_a: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ 0, 0, 0, 0, 0 ]\n";
+  const std::string RT = "R_a: [ 0, 0, 0 ]\nT_a: [ 0, 0, 0 ]\nsize_a: [ 640, 480 ]\n";
+  struct Case {
+    std::string text, expected;
+  };
+  const Case cases[] = {
+      {"%YAML:1.0\n---\nnames: [ a ]\n" + K + dist + RT, ""},  // the good file, for contrast
+      {"%YAML:1.0\n---\nnames: [ a\n", "line "},
+      {"%YAML:1.0\n---\nnames: [ a ]\nnames: [ b ]\n", "line 4: key 'names' appears twice"},
+      {"%YAML:1.0\n---\nx: &v 1\nnames: [ a ]\ny: *v\n", "line 5: a YAML alias"},
+      {"%YAML:1.0\n---\nnames: [ a ]\n---\nnames: [ b ]\n", "line 4: a second YAML document"},
+      {"%YAML:1.0\n---\n" + std::string(40, '[') + std::string(40, ']') + "\n", "nested deeper than 32"},
+      {"%YAML:1.0\n---\nnames: [ a ]\n" + K + "dist_a: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
+                                              "   data: [ 0, 0, .NaN, 0, 0 ]\n" + RT,
+       "not finite"},
+      {"%YAML:1.0\n---\nnames: [ a ]\n" + K + "dist_a: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
+                                              "   data: [ 0, 0, \"0\", 0, 0 ]\n" + RT,
+       "dist_a: data[2] (line 13): is quoted text, not a number"},
+      {"%YAML:1.0\n---\nnames: [ a ]\n" + K + "dist_a: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: 3d\n"
+                                              "   data: [ 0, 0, 0, 0, 0 ]\n" + RT,
+       "1 x 5 x 3 channels but it holds 5 values"},
+      {"%YAML:1.0\n---\nnames: [ a ]\n" + K + "dist_a: !!opencv-matrix\n   rows: 100000\n   cols: 5\n   dt: d\n"
+                                              "   data: [ 0, 0, 0, 0, 0 ]\n" + RT,
+       "rows (line 10): 100000 is outside [1, 4096]"},
+      {"%YAML:1.0\n---\n- a\n", "line 3: the file's top level is a sequence"},
+      {"%YAML:1.0\n---\nnames: a\n", "names (line 3): must be a list"},
+      {"", "empty YAML file"},
+  };
+  for (const auto& c : cases) {
+    test::WriteFile(path, c.text);
+    INFO(c.text);
+    if (c.expected.empty()) {
+      CHECK(ReadCalibrationFile(path, CalibrationFormat::kOpenCV).cameras.size() == 1);
+    } else {
+      CHECK_THROWS_WITH(ReadCalibrationFile(path, CalibrationFormat::kOpenCV),
+                        Catch::Contains("bad.yml") && Catch::Contains(c.expected));
+    }
+  }
 }

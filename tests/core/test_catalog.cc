@@ -74,7 +74,7 @@ TEST_CASE("user-given names are data, never SQL or paths", "[catalog]") {
   CHECK(catalog.TableCounts().size() == 23);
 }
 
-TEST_CASE("2D keypoints keep NaN and their source; re-putting replaces only that source", "[catalog]") {
+TEST_CASE("2D keypoints keep NaN and their source, re-putting replaces only that source", "[catalog]") {
   test::TempDir dir;
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);

@@ -157,8 +157,7 @@ TEST_CASE("export --session writes every motion sequence, and unknown names list
   CHECK_THAT(out, Catch::Contains("c3d") && Catch::Contains("trc or csv"));
 }
 
-TEST_CASE(
-    "export as TRC and as anipose CSV: joints named, metres in TRC, the chosen unit in CSV, blanks where "
+TEST_CASE("export as TRC and as anipose CSV: joints named, metres in TRC, the chosen unit in CSV, blanks where "
     "missing",
     "[catalog][cli][export]") {
   test::TempDir dir;

@@ -213,7 +213,7 @@ TEST_CASE("Every missing image is a problem naming the file, never an exception"
   CHECK(WaitDecoded(store, 2 + 6 + 2));
 }
 
-TEST_CASE("Prefetched views come from the cache; Get waits for a decode in flight instead of repeating it",
+TEST_CASE("Prefetched views come from the cache, Get waits for a decode in flight instead of repeating it",
           "[frame_images]") {
   TestSession session(6, 4, 320, 240);
   FrameImageStore store(session.root(), session.recordings, session.cameras);

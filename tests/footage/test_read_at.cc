@@ -124,7 +124,7 @@ TEST_CASE("ReadAt on MJPEG gives what a sequential read gives", "[read_at]") {
   }
 }
 
-TEST_CASE("ReadAt on raw files goes by byte offset; a partial last frame is past the end", "[read_at]") {
+TEST_CASE("ReadAt on raw files goes by byte offset, a partial last frame is past the end", "[read_at]") {
   test::TempDir dir;
   for (int channels : {1, 3}) {
     const auto o = Options("raw", 40, 30, channels);
@@ -204,7 +204,7 @@ TEST_CASE("A file whose writer was killed (no cues) is indexed from its packets"
   }
 }
 
-TEST_CASE("A frame damaged in the middle of a file fails alone; the frames around it still come", "[read_at]") {
+TEST_CASE("A frame damaged in the middle of a file fails alone, the frames around it still come", "[read_at]") {
   test::TempDir dir;
   // Level 3 with slice CRCs (the default): one slice at 96x64, 2 x 2 slices at 400x300.
   const auto [w, h] = GENERATE(std::pair{96, 64}, std::pair{400, 300});

@@ -94,7 +94,7 @@ TEST_CASE("eval: --train-extractor stores the extractor and its models row", "[g
   CHECK(nlohmann::json::parse(model->metrics_json)["windows"].get<int>() == 12 * 3);
 }
 
-TEST_CASE("eval: Real, model and noise rows as Markdown and JSON; noise FID far above real", "[generation][eval]") {
+TEST_CASE("eval: Real, model and noise rows as Markdown and JSON, noise FID far above real", "[generation][eval]") {
   Fixture f;
   f.TrainExtractor();
   const std::string global = (f.dir / "global.pt").string(), local = (f.dir / "local.pt").string();

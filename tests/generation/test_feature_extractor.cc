@@ -45,7 +45,7 @@ ExtractorTrainOptions Tiny() {
 
 }  // namespace
 
-TEST_CASE("feature extractor: trains, saves, loads to the same features; noise is far from real motion",
+TEST_CASE("feature extractor: trains, saves, loads to the same features, noise is far from real motion",
           "[generation][extractor]") {
   test::TempDir dir;
   Catalog catalog(dir / "corpus.db", OpenMode::kCreate);

@@ -75,7 +75,7 @@ TEST_CASE("Diversity: identical samples 0, spread samples their mean pair distan
   CHECK(Diversity(g * 2.0, 200, 7) == Approx(2 * d1).epsilon(1e-12));
 }
 
-TEST_CASE("penetration: hands far apart 0; a hand inside the other positive; points on a bone inside",
+TEST_CASE("penetration: hands far apart 0, a hand inside the other positive, points on a bone inside",
           "[generation][metrics]") {
   const PenetrationMeter meter = PenetrationMeter::Standin();
   const FramePenetration apart = meter.Frame(Hands({-0.2f, 0.0f, 1.0f}, {0.2f, 0.0f, 1.0f}));

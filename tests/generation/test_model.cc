@@ -188,7 +188,7 @@ TEST_CASE("the denoiser embeds any diffusion step and refuses a positional table
 // Mean over frames and joints of the joints' standard deviation across the first dimension [N, F, 42, 3].
 double Spread(const torch::Tensor& joints) { return joints.std(0).pow(2).sum(-1).sqrt().mean().item<double>(); }
 
-TEST_CASE("a global model with the default loss weights learns past the mean motion; cm-scale weights collapse it",
+TEST_CASE("a global model with the default loss weights learns past the mean motion, cm-scale weights collapse it",
           "[train]") {
   test::TempDir dir;
   Catalog catalog(dir / "catalog.sqlite", OpenMode::kCreate);

@@ -44,22 +44,27 @@ TEST_CASE("fuzz_calibration: OpenCV YAML of odd node kinds or sizes", "[hardenin
   }
 }
 
-TEST_CASE("fuzz_calibration: a YAML directive after the header is refused, not parsed forever", "[hardening][fuzz]") {
-  // The fuzzer's input made OpenCV 4.6's FileStorage spin (it never returned); the minimal form is below.
-  CHECK_THROWS_WITH(ReadCalibrationFile(Finding("open_opencv_yaml_hang.yml"), CalibrationFormat::kOpenCV),
-                    Catch::Contains("open_opencv_yaml_hang.yml: line 2:"));
-  CHECK_THROWS_WITH(ReadCalibrationFile(Finding("open_opencv_yaml_marker_hang.yml"), CalibrationFormat::kOpenCV),
-                    Catch::Contains("line 2: text after the '---' document marker"));
+TEST_CASE("fuzz_calibration: the inputs OpenCV's YAML parser never returned from are refused, naming the line",
+          "[hardening][fuzz]") {
+  // OpenCV 4.6's FileStorage spun forever on these; libyaml reads them (calibration/opencv_yaml.h) and each is
+  // refused with the file and a line, or read as what it says.
+  for (const char* name :
+       {"open_opencv_yaml_hang.yml", "open_opencv_yaml_marker_hang.yml", "open_opencv_yaml_hang_unfixed.yml"}) {
+    INFO(name);
+    CHECK_THROWS_WITH(ReadCalibrationFile(Finding(name), CalibrationFormat::kOpenCV),
+                      Catch::Contains(name) && Catch::Contains("line "));
+  }
   test::TempDir dir;
-  test::WriteFile(dir / "c.yml", "%YAML:1.0\n---%:1\n-\n-");
-  CHECK_THROWS_WITH(ReadCalibrationFile(dir / "c.yml", CalibrationFormat::kOpenCV), Catch::Contains("line 2"));
-  test::WriteFile(dir / "d.yml", "%YAML:1.0\n---\nnote: 1\nother: 2 % 3\n");
-  CHECK_THROWS_WITH(ReadCalibrationFile(dir / "d.yml", CalibrationFormat::kOpenCV),
-                    Catch::Contains("line 4: a '%' directive"));
-  // A '%' inside quotes or a comment is text, not a directive: the file still reads.
+  for (const std::string& text : {std::string("%YAML:1.0\n---%:1\n-\n-"), std::string("%YAML:1.0\n---L:1\n--\n-")}) {
+    test::WriteFile(dir / "c.yml", text);
+    INFO(text);
+    CHECK_THROWS_WITH(ReadCalibrationFile(dir / "c.yml", CalibrationFormat::kOpenCV),
+                      Catch::Contains("c.yml") && Catch::Contains("line "));
+  }
+  // A '%' in a value, a comment after the marker, quotes: plain YAML, and the file reads.
   test::WriteFile(dir / "ok.yml",
-                  "%YAML:1.0\n---  # written by hand\n# 100% of the views\nnote: \"50%\"\ncamera_matrix: "
-                  "!!opencv-matrix\n  rows: 3\n"
+                  "%YAML:1.0\n---  # written by hand\n# 100% of the views\nnote: \"50%\"\nother: 2 % 3\n"
+                  "camera_matrix: !!opencv-matrix\n  rows: 3\n"
                   "  cols: 3\n  dt: d\n  data: [ 500., 0., 320., 0., 500., 240., 0., 0., 1. ]\n"
                   "distortion_coefficients: !!opencv-matrix\n  rows: 1\n  cols: 5\n  dt: d\n"
                   "  data: [ 0., 0., 0., 0., 0. ]\nimage_width: 640\nimage_height: 480\n");

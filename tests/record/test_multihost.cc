@@ -412,7 +412,7 @@ TEST_CASE("a node that stalls (SIGSTOP) is marked lost within 2 s and goes on af
   CHECK(images.at("sb00") >= 60);  // the stall costs the groups it missed, as holes
 }
 
-TEST_CASE("a node whose disk fills stops the take in order; every host's part is registered", "[multihost][fault]") {
+TEST_CASE("a node whose disk fills stops the take in order, every host's part is registered", "[multihost][fault]") {
   test::TempDir dir;
   auto nodes = MakeNodes(dir, {"da", "db"});
   fs::create_directories(nodes[1].root);
@@ -449,7 +449,7 @@ TEST_CASE("a node whose disk fills stops the take in order; every host's part is
     CHECK(static_cast<int64_t>(fs::file_size(dir / "take" / rec.path)) == rec.frame_count * 160 * 120);
 }
 
-TEST_CASE("check and record refuse a camera that is not on its host, naming host and camera; nothing starts",
+TEST_CASE("check and record refuse a camera that is not on its host, naming host and camera, nothing starts",
           "[multihost][fault]") {
   test::TempDir dir;
   auto nodes = MakeNodes(dir, {"wa", "wb"});

@@ -73,7 +73,7 @@ TEST_CASE("handrig-record stops in order on SIGINT and registers the recording",
   CHECK(nlohmann::json::parse(runs[0].options_json)["rig"]["cameras"] == 3);
 }
 
-TEST_CASE("handrig-record: bad config exits 1 naming it; recover and replay register folders", "[record_cli]") {
+TEST_CASE("handrig-record: bad config exits 1 naming it, recover and replay register folders", "[record_cli]") {
   test::TempDir dir;
   const std::string exe = (test::BinDir() / "handrig-record").string();
   test::WriteFile(dir / "bad.toml", std::string(kRig) + "colour = 1\n");

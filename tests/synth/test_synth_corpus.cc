@@ -110,7 +110,7 @@ TEST_CASE("synth corpus: an existing session or a bad option is refused and noth
   CHECK(catalog.TableCounts() == before);
 }
 
-TEST_CASE("handrig-synth --no-footage writes a corpus catalogue; refuses --out and a missing --catalog",
+TEST_CASE("handrig-synth --no-footage writes a corpus catalogue, refuses --out and a missing --catalog",
           "[synth][corpus]") {
   test::TempDir dir;
   const std::string exe = (test::BinDir() / "handrig-synth").string();

@@ -197,8 +197,7 @@ void CheckAniposeCsv(const fs::path& path, const Take& t, int64_t first_index) {
   CHECK(worst < 1.0);
 }
 
-TEST_CASE(
-    "anipose calibration.toml and CSV detections without footage: session, take, joints within 1 mm, "
+TEST_CASE("anipose calibration.toml and CSV detections without footage: session, take, joints within 1 mm, "
     "NPZ/TRC/CSV exports",
     "[detections-only][e2e]") {
   TempDir dir;
