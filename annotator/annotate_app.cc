@@ -14,6 +14,7 @@
 
 #include "annotator/annotation_model.h"
 #include "annotator/main_window.h"
+#include "core/paths.h"
 #include "core/cli.h"
 #include "core/error.h"
 
@@ -40,6 +41,7 @@ bool SaveScreenshot(MainWindow& window, const fs::path& png) {
 
 // Runs a script of edits through the model (tests and automation drive the real tool this way).
 nlohmann::json RunScript(const fs::path& path, AnnotationModel& model, MainWindow& window) {
+  ExpectFile(path, "--script");
   std::ifstream in(path);
   if (!in) ThrowInput("{}: cannot read the script", path.string());
   std::map<std::string, int> view_of;

@@ -13,8 +13,8 @@
 namespace handrig {
 
 const YamlNode* YamlNode::Find(std::string_view key) const {
-  for (const auto& [k, v] : entries)
-    if (k == key) return &v;
+  for (size_t i = 0; i < keys.size(); ++i)
+    if (keys[i] == key) return &values[i];
   return nullptr;
 }
 
@@ -80,7 +80,8 @@ YamlNode ParseOpenCvYaml(const std::string& original, const std::string& path) {
       parent.key = std::move(node.text);
       parent.key_line = node.line;
     } else {
-      parent.node.entries.emplace_back(std::move(*parent.key), std::move(node));
+      parent.node.keys.push_back(std::move(*parent.key));
+      parent.node.values.push_back(std::move(node));
       parent.key.reset();
     }
   };

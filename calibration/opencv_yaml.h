@@ -7,7 +7,6 @@
 
 #include <string>
 #include <string_view>
-#include <utility>
 #include <vector>
 
 namespace handrig {
@@ -20,7 +19,8 @@ struct YamlNode {
   bool plain = true;   // a scalar written without quotes (only those can be numbers)
   int line = 0;        // 1-based line where the node starts
   std::vector<YamlNode> items;                             // a sequence's items
-  std::vector<std::pair<std::string, YamlNode>> entries;  // a map's entries, in file order, keys unique
+  std::vector<std::string> keys;   // a map's keys, in file order, unique
+  std::vector<YamlNode> values;    // and their values (two vectors: std::pair of an incomplete type is not allowed)
 
   bool IsScalar() const { return kind == Kind::kScalar; }
   bool IsSequence() const { return kind == Kind::kSequence; }

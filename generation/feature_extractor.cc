@@ -13,6 +13,7 @@
 #include <random>
 #include <thread>
 
+#include "core/paths.h"
 #include "core/error.h"
 #include "core/progress.h"
 #include "generation/dataset.h"
@@ -297,6 +298,7 @@ void FeatureExtractor::Save(const fs::path& path) const {
   const nlohmann::json meta = {
       {"format", kExtractorFormat}, {"options", OptionsJson(impl_->options)}, {"report", impl_->report}};
   archive.write("meta", c10::IValue(meta.dump()));
+  ExpectOutputFile(path, "feature extractor");
   const fs::path tmp = path.string() + ".partial";
   try {
     archive.save_to(tmp.string());
@@ -309,7 +311,7 @@ void FeatureExtractor::Save(const fs::path& path) const {
 }
 
 FeatureExtractor FeatureExtractor::Load(const fs::path& path) {
-  if (!fs::is_regular_file(path)) ThrowInput("{}: no feature extractor file there", path.string());
+  ExpectFile(path, "feature extractor");
   torch::serialize::InputArchive archive;
   auto impl = std::make_unique<Impl>();
   try {

@@ -8,6 +8,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "capture/video_io.h"
+#include "core/paths.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/npy.h"
@@ -143,6 +144,7 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
   if (so.videos < 0) ThrowInput("--videos: {} must not be negative", so.videos);
   if (so.threads < 0) ThrowInput("--threads: {} must not be negative", so.threads);
   if (so.threads > 0) at::set_num_threads(so.threads);
+  if (!so.out_dir.empty()) ExpectOutputDirectory(so.out_dir, "--out");  // before any sampling
   const std::string model_path = so.model.empty() ? ShippedGeneratorPath(o.task).string() : so.model;
   const Generator g(model_path, so.device);
   std::unique_ptr<Catalog> catalog;
@@ -160,11 +162,6 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
 
   const std::string stem = fmt::format("{}_{}_seed{}", g.info().name, task, o.seed);
   std::vector<std::string> files;
-  if (!so.out_dir.empty()) {
-    std::error_code ec;
-    fs::create_directories(so.out_dir, ec);
-    if (ec) ThrowInput("{}: cannot create folder ({})", so.out_dir, ec.message());
-  }
   std::vector<int64_t> rows;
   std::optional<model_id_t> model_id;
   if (catalog && so.store) {
@@ -236,7 +233,8 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
 int RunGenerate(int argc, char** argv) {
   // `eval` has options of its own (generation/eval_stage.h).
   if (argc > 1 && std::string(argv[1]) == "eval") return RunGenerateEval(argc, argv);
-  CLI::App app{"handrig-generate: the two-hand motion diffusion generator (train, sample, info)"};
+  CLI::App app{"handrig-generate: the two-hand motion diffusion generator (train, sample, info; and eval, whose "
+               "options are its own: handrig-generate eval --help)"};
   CommonOptions common;
   AddCommonOptions(app, &common, /*catalog_required=*/false);
   app.require_subcommand(1);

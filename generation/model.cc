@@ -3,6 +3,7 @@
 #include <cmath>
 #include <fstream>
 
+#include "core/paths.h"
 #include "core/error.h"
 
 namespace handrig {
@@ -389,6 +390,7 @@ void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& met
     optimizer->save(opt);
     archive.write("optimizer", opt);
   }
+  ExpectOutputFile(path, "checkpoint");
   const std::filesystem::path tmp = path.string() + ".partial";
   try {
     archive.save_to(tmp.string());
@@ -401,7 +403,7 @@ void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& met
 }
 
 LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::Device& device) {
-  if (!std::filesystem::is_regular_file(path)) ThrowInput("{}: no such checkpoint file", path.string());
+  ExpectFile(path, "generator checkpoint");
   LoadedCheckpoint out;
   try {
     torch::serialize::InputArchive archive;
@@ -460,6 +462,7 @@ LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::
 }
 
 void LoadOptimizerState(const std::filesystem::path& path, torch::optim::Optimizer* optimizer) {
+  ExpectFile(path, "resume file");
   try {
     torch::serialize::InputArchive archive;
     archive.load_from(path.string());

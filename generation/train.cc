@@ -7,6 +7,7 @@
 #include <csignal>
 #include <thread>
 
+#include "core/paths.h"
 #include "core/error.h"
 #include "generation/model.h"
 
@@ -124,6 +125,9 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
   const Representation rep = ParseRepresentation(options.representation);
   const std::filesystem::path out = options.out, resume_path = options.out + ".resume";
   const nlohmann::json options_json = options.ToJson();
+  // Before the data is loaded and a step is trained: a checkpoint that cannot be written there fails now.
+  ExpectOutputFile(out, "--out");
+  ExpectOutputFile(resume_path, "--out (its .resume file)");
   if (!options.resume && std::filesystem::exists(resume_path)) {
     ThrowInput("{}: a training run is stored here; pass --resume to continue it, or remove it to start over",
                resume_path.string());

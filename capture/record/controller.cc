@@ -133,7 +133,9 @@ nlohmann::json ReadJsonFile(const fs::path& path) {
   std::ifstream in(path);
   if (!in) ThrowInput("{}: cannot read", path.string());
   try {
-    return nlohmann::json::parse(in);
+    nlohmann::json j = nlohmann::json::parse(in);
+    if (!j.is_object()) ThrowInput("{}: a JSON {}, not an object", path.string(), j.type_name());
+    return j;
   } catch (const nlohmann::json::exception& e) {
     ThrowInput("{}: not valid JSON: {}", path.string(), e.what());
   }
@@ -211,7 +213,7 @@ struct HostLink {
   HostStatus status;
   ClockFilter clock;
   Clock::time_point last_answer = Clock::now();
-  nlohmann::json last;  // the last status answer
+  nlohmann::json last = nlohmann::json::object();  // the last status answer (an object: value() throws on null)
   bool lost = false;
   double lost_since = 0;
   std::vector<std::pair<double, double>> lost_intervals;
@@ -524,7 +526,9 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
         {
           std::lock_guard lock(links[i]->mutex);
           const nlohmann::json& b = links[i]->last;
-          reason = b.contains("result") ? b["result"].value("stop_reason", std::string()) : std::string();
+          // A node whose recorder threw has no result (null): its error says why.
+          reason = b.contains("result") && b["result"].is_object() ? b["result"].value("stop_reason", std::string())
+                                                                   : std::string();
           if (s.state == "failed") reason = b.value("error", std::string("failed"));
         }
         // A node that stopped on its own (disk, write error, every camera gone) stops the take.
@@ -575,7 +579,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
     h.state = l->lost ? "lost" : l->last.value("state", std::string("unknown"));
     h.stop_cause = l->last.value("stop_cause", std::string());
     h.error = l->last.value("error", std::string());
-    if (l->last.contains("result")) h.result = l->last["result"];
+    if (l->last.contains("result") && l->last["result"].is_object()) h.result = l->last["result"];
     result.hosts.push_back(h);
   }
   for (auto& l : links) result.final_status.push_back(snapshot(*l));

@@ -422,7 +422,8 @@ class NodeService {
     } else {
       s["disk_free_mb"] = DiskFreeMb(take_->dir);
     }
-    if (take_->done) s["result"] = take_->result;
+    // A recorder that threw has no result; its error (above) says why.
+    if (take_->done && take_->result.is_object()) s["result"] = take_->result;
     return s;
   }
 

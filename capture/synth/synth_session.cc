@@ -12,6 +12,7 @@
 #include "capture/session_layout.h"
 #include "capture/synth/synth_corpus.h"
 #include "capture/video_io.h"
+#include "core/paths.h"
 #include "core/catalog.h"
 #include "core/cli.h"
 #include "core/error.h"
@@ -59,6 +60,8 @@ void WriteNpy(const fs::path& path, const NpyArray& array) { WriteText(path, Enc
 
 void PrepareFolder(const SynthOptions& o) {
   std::error_code ec;
+  // Something at the path must be a folder (a FIFO, a link loop or a file is refused by name).
+  if (fs::symlink_status(o.out_dir, ec).type() != fs::file_type::not_found) ExpectDirectory(o.out_dir, "--out");
   if (fs::exists(o.out_dir) && !fs::is_empty(o.out_dir)) {
     if (!o.overwrite) ThrowInput("{}: folder exists and is not empty (use --overwrite to replace a synthetic session)", o.out_dir.string());
     if (!fs::exists(o.out_dir / "session.toml") || !fs::exists(o.out_dir / GroundTruthDir()))
@@ -66,8 +69,7 @@ void PrepareFolder(const SynthOptions& o) {
     fs::remove_all(o.out_dir, ec);
     if (ec) ThrowInput("{}: cannot remove ({})", o.out_dir.string(), ec.message());
   }
-  fs::create_directories(o.out_dir, ec);
-  if (ec) ThrowInput("{}: cannot create folder ({})", o.out_dir.string(), ec.message());
+  ExpectOutputDirectory(o.out_dir, "--out");
 }
 
 // Board poses moved through the volume: the printed face turned towards one part of the dome after another

@@ -1,5 +1,6 @@
 // handrig-annotate as a process: scripted edits persisted for a new process, kill -9 after an edit, two
 // annotators on one catalogue, --screenshot, bad input.
+#include <sys/stat.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -210,6 +211,10 @@ TEST_CASE("handrig-annotate refuses bad input with exit 1 and a message naming i
   CHECK(test::Run(Annotate(db, "alice") + " --script " + (dir / "bad.txt").string(), &out) == 1);
   CHECK(out.find("bad.txt:2") != std::string::npos);
   CHECK(out.find("camXX") != std::string::npos);
+  // A FIFO given as the script is refused by name, never opened (it would block forever).
+  REQUIRE(::mkfifo((dir / "pipe").c_str(), 0600) == 0);
+  CHECK(test::Run(Annotate(db, "alice") + " --script " + (dir / "pipe").string(), &out) == 1);
+  CHECK(out.find("pipe is a FIFO") != std::string::npos);
 }
 
 }  // namespace

@@ -151,6 +151,13 @@ TEST_CASE("Special files where a file or folder belongs: exit 1, no hang", "[har
       {"handrig-catalog", {"info", "--catalog", (dir / "loop").string()}, "symlink loop"},
       {"handrig-catalog", {"export", "--catalog", c, "--sequence", "take", "--out", fifo.string()}, "FIFO"},
       {"handrig-catalog", {"info", "--catalog", c, "--summary-json", dir.path().string()}, "directory"},
+      {"handrig-generate", {"sample", "--model", fifo.string()}, "FIFO"},
+      {"handrig-generate", {"sample", "--model", (dir / "loop").string()}, "symlink loop"},
+      {"handrig-generate", {"sample", "--out", fifo.string()}, "FIFO"},
+      {"handrig-generate", {"train", "--catalog", c, "--out", dir.path().string()}, "directory"},
+      {"handrig-generate", {"eval", "--catalog", c, "--model", (dir / "dangling").string()}, "dangling symlink"},
+      {"handrig-synth", {"--out", fifo.string()}, "FIFO"},
+      {"handrig-synth", {"--out", (dir / "loop").string()}, "symlink loop"},
   };
   for (const auto& k : cases) {
     std::string out;
