@@ -5,6 +5,8 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <memory>
+#include <algorithm>
 #include <random>
 #include <string>
 #include <vector>
@@ -56,7 +58,8 @@ int main(int argc, char** argv) {
   fs::remove(path.string() + "-wal");
   fs::remove(path.string() + "-shm");
 
-  Catalog catalog(path, OpenMode::kCreate);
+  auto catalog_ptr = std::make_unique<Catalog>(path, OpenMode::kCreate);
+  Catalog& catalog = *catalog_ptr;
   std::vector<camera_id_t> cams;
   sequence_id_t seq;
   {
@@ -132,6 +135,21 @@ int main(int argc, char** argv) {
   mean /= latencies.size();
   const double p50 = latencies[latencies.size() / 2];
   const double p99 = latencies[static_cast<size_t>(latencies.size() * 0.99)];
+  // Opening an existing catalogue: the probe (header, schema, and on files under 64 MiB quick_check and one
+  // row of each content rule) and, read-write, the migration check. Median of 5 opens each.
+  catalog_ptr.reset();
+  auto median_open_ms = [&](OpenMode mode) {
+    std::vector<double> ms;
+    for (int i = 0; i < 5; ++i) {
+      const auto a = Clock::now();
+      Catalog c(path, mode);
+      ms.push_back(Seconds(a, Clock::now()) * 1e3);
+    }
+    std::sort(ms.begin(), ms.end());
+    return ms[ms.size() / 2];
+  };
+  const double open_ro_ms = median_open_ms(OpenMode::kReadOnly);
+  const double open_rw_ms = median_open_ms(OpenMode::kReadWrite);
   const double size_mb = (fs::file_size(path) + (fs::exists(path.string() + "-wal") ? fs::file_size(path.string() + "-wal") : 0)) / 1e6;
 
   std::printf("catalogue benchmark (%s)\n", path.c_str());
@@ -145,12 +163,15 @@ int main(int argc, char** argv) {
   std::printf("| %-34s | %14.3f |\n", "read 50 views: p50 (ms)", p50);
   std::printf("| %-34s | %14.3f |\n", "read 50 views: p99 (ms)", p99);
   std::printf("| %-34s | %14.1f |\n", "file size (MB)", size_mb);
+  std::printf("| %-34s | %14.1f |\n", "open read-only: median (ms)", open_ro_ms);
+  std::printf("| %-34s | %14.1f |\n", "open read-write: median (ms)", open_rw_ms);
   std::printf("| %-34s | %14lld |\n", "wrong reads", static_cast<long long>(bad));
   if (!json_path.empty()) {
     nlohmann::json j = {{"rows", inserted},         {"cameras", cameras},  {"batch", batch},
                         {"insert_s", insert_s},     {"insert_rows_per_s", inserted / insert_s},
                         {"read_mean_ms", mean},     {"read_p50_ms", p50},  {"read_p99_ms", p99},
-                        {"file_size_mb", size_mb},  {"wrong_reads", bad}};
+                        {"file_size_mb", size_mb},  {"wrong_reads", bad},
+                        {"open_read_only_ms", open_ro_ms}, {"open_read_write_ms", open_rw_ms}};
     std::ofstream(json_path) << j.dump(2) << "\n";
   }
   if (!keep) {
