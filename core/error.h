@@ -24,10 +24,14 @@ class Bug : public std::logic_error {
 [[noreturn]] void ThrowBug(const std::string& message,
                            std::source_location where = std::source_location::current());
 
+// Throws InputError(message) with invalid UTF-8 in it escaped (SafeText): a message quoting the user's bytes
+// can be logged, stored and written as JSON by any sink.
+[[noreturn]] void ThrowInputMessage(const std::string& message);
+
 // Builds an InputError message "<source>: <problem>" where source is a file, field or camera.
 template <typename... Args>
 [[noreturn]] void ThrowInput(fmt::format_string<Args...> format, Args&&... args) {
-  throw InputError(fmt::format(format, std::forward<Args>(args)...));
+  ThrowInputMessage(fmt::format(format, std::forward<Args>(args)...));
 }
 
 }  // namespace handrig

@@ -33,6 +33,13 @@ TEST_CASE("SafeText escapes every invalid UTF-8 byte and keeps valid text", "[ha
   CHECK(SafeText(SafeText("x\xfe")) == SafeText("x\xfe"));
   CHECK(IsValidUtf8("ok ✓"));
   CHECK_FALSE(IsValidUtf8("no\x80"));
+  // ThrowInput escapes the message it builds: what() of any refusal is valid UTF-8, and valid text is kept.
+  try {
+    ThrowInput("{}: camera '{}' ✓", "f\xff.csv", std::string("c\xc3"));
+  } catch (const InputError& e) {
+    CHECK(std::string(e.what()) == "f\\xFF.csv: camera 'c\\xC3' ✓");
+    CHECK(IsValidUtf8(e.what()));
+  }
 }
 
 TEST_CASE("Any bytes in a JSON summary dump without throwing", "[hardening]") {
