@@ -14,9 +14,9 @@
 
 #include "annotator/annotation_model.h"
 #include "annotator/main_window.h"
-#include "core/paths.h"
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/paths.h"
 
 namespace handrig {
 

@@ -13,8 +13,8 @@
 #include <random>
 #include <thread>
 
-#include "core/paths.h"
 #include "core/error.h"
+#include "core/paths.h"
 #include "core/progress.h"
 #include "generation/dataset.h"
 

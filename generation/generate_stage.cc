@@ -8,10 +8,10 @@
 #include <opencv2/imgproc.hpp>
 
 #include "capture/video_io.h"
-#include "core/paths.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/npy.h"
+#include "core/paths.h"
 #include "generation/dataset.h"
 #include "generation/eval_stage.h"
 #include "generation/train.h"

@@ -3,8 +3,8 @@
 #include <cmath>
 #include <fstream>
 
-#include "core/paths.h"
 #include "core/error.h"
+#include "core/paths.h"
 
 namespace handrig {
 

@@ -7,8 +7,8 @@
 #include <csignal>
 #include <thread>
 
-#include "core/paths.h"
 #include "core/error.h"
+#include "core/paths.h"
 #include "generation/model.h"
 
 namespace handrig {

@@ -12,12 +12,12 @@
 #include "capture/session_layout.h"
 #include "capture/synth/synth_corpus.h"
 #include "capture/video_io.h"
-#include "core/paths.h"
 #include "core/catalog.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/hand_model_standin.h"
 #include "core/npy.h"
+#include "core/paths.h"
 #include "core/progress.h"
 
 namespace handrig {
