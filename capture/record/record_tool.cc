@@ -81,6 +81,18 @@ nlohmann::json RegisterGathered(Catalog& catalog, const fs::path& dir, const std
   return summary;
 }
 
+// The options of a record run, as its runs row stores them (single-host and multi-host alike).
+nlohmann::json RecordRunOptions(const std::string& config_path, const std::string& out_dir, double duration_s,
+                                int64_t frames, const RigConfig& rig) {
+  nlohmann::json opts = {{"config", fs::absolute(config_path).string()},
+                         {"out", fs::absolute(out_dir).string()},
+                         {"duration_s", duration_s},
+                         {"frames", frames}};
+  opts["rig"] = {{"name", rig.name},   {"sync", rig.sync},           {"fps", rig.fps},
+                 {"codec", rig.codec}, {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()}};
+  return opts;
+}
+
 }  // namespace
 
 int RunRecord(int argc, char** argv) {
@@ -268,14 +280,9 @@ int RunRecord(int argc, char** argv) {
                    gathered.spread.max_us);
       summary["gather"] = gathered.ToJson();
       if (catalog) {
-        nlohmann::json opts = {{"config", fs::absolute(config_path).string()},
-                               {"out", fs::absolute(out_dir).string()},
-                               {"duration_s", duration_s},
-                               {"frames", frames},
-                               {"gather", gather_mode}};
-        opts["rig"] = {{"name", rig.name},         {"sync", rig.sync},           {"fps", rig.fps},
-                       {"codec", rig.codec},       {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()},
-                       {"hosts", rig.hosts.size()}};
+        nlohmann::json opts = RecordRunOptions(config_path, out_dir, duration_s, frames, rig);
+        opts["gather"] = gather_mode;
+        opts["rig"]["hosts"] = rig.hosts.size();
         summary = RegisterGathered(*catalog, out_dir, m.session_name, gathered, "record", opts, summary);
       }
       WriteSummaryJson(common.summary_json, summary);
@@ -300,12 +307,7 @@ int RunRecord(int argc, char** argv) {
       RegisterOptions reg;
       reg.session_name = options.session_name;
       const RegisterResult r = RegisterSessionFolder(*catalog, out_dir, reg);
-      nlohmann::json opts = {{"config", fs::absolute(config_path).string()},
-                             {"out", fs::absolute(out_dir).string()},
-                             {"duration_s", duration_s},
-                             {"frames", frames}};
-      opts["rig"] = {{"name", rig.name},   {"sync", rig.sync},           {"fps", rig.fps},
-                     {"codec", rig.codec}, {"segment_s", rig.segment_s}, {"cameras", rig.cameras.size()}};
+      const nlohmann::json opts = RecordRunOptions(config_path, out_dir, duration_s, frames, rig);
       summary["registered"] = RegisterJson(r);
       catalog->AddRun({run_id_t(), "record", r.session, "", DumpJson(opts), DumpJson(summary)});
       transaction.Commit();
