@@ -24,6 +24,7 @@ int main(int argc, char** argv) {
       {"fuzz_rig_config", RigConfigs},
       {"fuzz_npy", NpyFiles},
       {"fuzz_catalog_blobs", CatalogBlobs},
+      {"fuzz_node_messages", NodeMessages},
   };
   for (const auto& [target, make] : targets) {
     const auto samples = make(root);

@@ -203,4 +203,36 @@ std::vector<Sample> CatalogBlobs(const fs::path& root) {
   return out;
 }
 
+std::vector<Sample> NodeMessages(const fs::path&) {
+  // Conversations of a controller with a node: messages split at 0x1e (fuzz/fuzz_node_messages.cc).
+  const std::string t = R"("protocol": 2, "controller": "00112233445566778899aabbccddeeff", "seq": 1)";
+  const std::string rig =
+      R"({"schema": 2, "name": "f", "sync": "software", "fps": 30.0, "codec": "ffv1", "mjpeg_quality": 90, )"
+      R"("segment_s": 10.0, "queue_frames": 64, "writer_threads": 0, "sync_tolerance_ms": -1.0, )"
+      R"("stall_timeout_s": 2.0, "heartbeat_timeout_s": 3.0, "disk": {"min_free_mb": 0.0, "max_used_percent": )"
+      R"(100.0}, "cameras": [{"name": "c0", "backend": "synthetic", "id": "", "replay_camera": "", "width": 64, )"
+      R"("height": 48, "pixel_format": "Mono8", "fps": 30.0, "trigger": "software", "trigger_source": "Line0", )"
+      R"("buffers": 16, "replay_paced": true, "host": ""}], "hosts": []})";
+  auto m = [&](const std::string& type, const std::string& extra = "") {
+    return "{" + t + R"(, "type": ")" + type + """ + (extra.empty() ? "" : ", " + extra) + "}";
+  };
+  const std::string hello = m("hello", R"("controller_name": "ctl")");
+  std::vector<Sample> out;
+  out.push_back({"hello", hello});
+  out.push_back({"files", hello + "\x1e" + m("status") + "\x1e" + m("list", R"("session": "s1")") + "\x1e" +
+                              m("fetch", R"("session": "s1", "path": "a.txt", "offset": 2, "length": 4)") + "\x1e" +
+                              m("fetch", R"("session": "s1", "path": "link", "offset": 0, "length": 4)") + "\x1e" +
+                              m("bye")});
+  out.push_back({"take", hello + "\x1e" + m("prepare", R"("session": "", "rig": )" + rig) + "\x1e" +
+                             m("arm", R"("session": "t1", "frames": 30, "rig": )" + rig) + "\x1e" +
+                             m("start", R"("start_at_ns": 1000)") + "\x1e" + m("status") + "\x1e" +
+                             "\x01" + hello + "\x1e" + m("stop", R"("reason": "done")") + "\x1e" + m("status") +
+                             "\x1e" + m("bye")});
+  out.push_back({"fetch_negative", hello + "\x1e" +
+                                       m("fetch", R"("session": "s1", "path": "a.txt", "offset": 0, "length": -1)")});
+  out.push_back({"frames", m("status") + "\x1f" + "extra"});
+  out.push_back({"garbage", std::string("\xff\x00{[\"", 5)});
+  return out;
+}
+
 }  // namespace handrig::samples

@@ -21,6 +21,7 @@ std::vector<Sample> CalibrationFiles(const std::filesystem::path& source_dir);  
 std::vector<Sample> RigConfigs(const std::filesystem::path& source_dir);
 std::vector<Sample> NpyFiles(const std::filesystem::path& source_dir);  // .npy under 64 KiB and the small .npz
 std::vector<Sample> CatalogBlobs(const std::filesystem::path& source_dir);
+std::vector<Sample> NodeMessages(const std::filesystem::path& source_dir);  // node conversations (fuzz_node_messages)
 
 // The catalogue blob columns CatalogBlobs fills, in order; an input is, per column, a little-endian u16
 // length and that many bytes (missing columns keep the sample's value).

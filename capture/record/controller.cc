@@ -85,11 +85,13 @@ nlohmann::json MultiHostResult::ToJson() const {
     hs.push_back({{"host", h.host},
                   {"state", h.state},
                   {"stop_cause", h.stop_cause},
+                  {"stopped_by", h.stopped_by},
                   {"error", h.error},
                   {"lost", lost_j},
                   {"result", h.result}});
   }
   return {{"stop_reason", stop_reason},
+          {"damaged", damage},
           {"elapsed_s", elapsed_s},
           {"start_at_ns", start_at_ns},
           {"controller_cpu_s", controller_cpu_s},
@@ -105,20 +107,30 @@ nlohmann::json GatherResult::ToJson() const {
           {"groups", spread.groups},
           {"complete_groups", spread.complete},
           {"holes", spread.holes},
+          {"damaged", damage},
           {"spread_us", {{"median", spread.median_us}, {"p99", spread.p99_us}, {"max", spread.max_us}}}};
 }
 
 namespace {
 
-// One id per controller process: `record` checks the rig and records it as the same controller.
-const std::string& ControllerId() {
-  static const std::string id = [] {
-    char name[256] = {};
-    gethostname(name, sizeof(name) - 1);
-    std::random_device rd;
-    return fmt::format("{}:{}:{:08x}", name, getpid(), rd());
-  }();
-  return id;
+// One token per controller process (`record` checks the rig and records it as the same controller), with the
+// rig's controller key (none: an insecure loopback rig).
+ControllerCredentials Credentials(const RigConfig& rig) {
+  static const ControllerCredentials base = NewControllerCredentials(std::nullopt);
+  ControllerCredentials c = base;
+  if (!rig.controller_key.empty()) {
+    try {
+      c.key = ReadSecretKeyFile(rig.controller_key);
+    } catch (const InputError& e) {
+      ThrowInput("security.controller_key: {}", e.what());
+    }
+  }
+  return c;
+}
+
+std::unique_ptr<NodeClient> Connect(zmq::context_t& context, const ControllerCredentials& credentials,
+                                    const HostSettings& h) {
+  return std::make_unique<NodeClient>(context, TcpEndpoint(h.address), credentials, h.public_key);
 }
 
 std::string Peer(const HostSettings& h) { return fmt::format("host '{}' ({})", h.name, h.address); }
@@ -162,8 +174,10 @@ bool Hello(NodeClient& client, const HostSettings& host, int timeout_ms, std::ve
     return false;
   }
   if (!reply) {
-    problems->push_back(
-        fmt::format("{}: does not answer (no node listening there within {:.1f} s?)", Peer(host), timeout_ms / 1000.0));
+    const std::string why = client.HandshakeProblem();
+    problems->push_back(why.empty() ? fmt::format("{}: does not answer (no node listening there within {:.1f} s?)",
+                                                  Peer(host), timeout_ms / 1000.0)
+                                    : fmt::format("{}: {}", Peer(host), why));
     return false;
   }
   const nlohmann::json& b = reply->body;
@@ -190,7 +204,6 @@ nlohmann::json PartRequest(const std::string& type, const RigConfig& rig, const 
   nlohmann::json r = NodeMessage(type);
   r["rig"] = RigToJson(HostRig(rig, host.name));
   r["session"] = session;
-  r["root"] = host.root;
   r["host"] = host.name;
   return r;
 }
@@ -226,12 +239,12 @@ nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, i
   rig.Check();
   if (!rig.multi_host()) ThrowInput("rig '{}': no [[hosts]]: a single-host rig needs no nodes", rig.name);
   zmq::context_t context;
-  const std::string id = ControllerId();
+  const ControllerCredentials credentials = Credentials(rig);
   std::vector<std::string> problems;
   nlohmann::json hellos = nlohmann::json::object();
   std::vector<std::unique_ptr<NodeClient>> clients;
   for (const auto& h : rig.hosts) {
-    auto client = std::make_unique<NodeClient>(context, TcpEndpoint(h.address), id);
+    auto client = Connect(context, credentials, h);
     nlohmann::json answer;
     if (!Hello(*client, h, answer_timeout_ms, &problems, &answer)) {
       clients.push_back(nullptr);
@@ -252,7 +265,13 @@ nlohmann::json CheckRigNodes(const RigConfig& rig, const std::string& session, i
     threads.emplace_back([&, i] {
       nlohmann::json prepare = PartRequest("prepare", rig, rig.hosts[i], session);
       prepare["open_cameras"] = open_cameras;
-      const auto reply = clients[i]->Call(prepare, std::max(answer_timeout_ms, 30000), Peer(rig.hosts[i]));
+      std::optional<NodeReply> reply;
+      try {
+        reply = clients[i]->Call(prepare, std::max(answer_timeout_ms, 30000), Peer(rig.hosts[i]));
+      } catch (const InputError& e) {
+        errors[i] = e.what();
+        return;
+      }
       if (!reply) {
         errors[i] = fmt::format("{}: no answer while opening its cameras", Peer(rig.hosts[i]));
         return;
@@ -293,14 +312,14 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
   const nlohmann::json hellos = CheckRigNodes(rig, options.session_name, options.answer_timeout_ms, false);
 
   zmq::context_t context;
-  const std::string id = ControllerId();
+  const ControllerCredentials credentials = Credentials(rig);
   std::vector<std::unique_ptr<HostLink>> links;
   for (const auto& h : rig.hosts) {
     auto link = std::make_unique<HostLink>();
     link->settings = h;
     for (const auto& c : rig.cameras) link->cameras += c.host == h.name;
-    link->command = std::make_unique<NodeClient>(context, TcpEndpoint(h.address), id);
-    link->poll = std::make_unique<NodeClient>(context, TcpEndpoint(h.address), id);
+    link->command = Connect(context, credentials, h);
+    link->poll = Connect(context, credentials, h);
     link->status.host = h.name;
     link->status.address = h.address;
     link->status.cameras = link->cameras;
@@ -318,7 +337,8 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
   fs::create_directories(dir);
   nlohmann::json take = {{"protocol", kNodeProtocol},
                          {"handrig", HandrigVersion()},
-                         {"controller", id},
+                         {"controller", credentials.name},
+                         {"controller_key", credentials.key ? credentials.key->public_key : ""},
                          {"session", options.session_name},
                          {"category", options.category},
                          {"rig", RigToJson(rig)},
@@ -509,6 +529,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
   };
   Clock::time_point all_done_since{};
   bool all_done_seen = false;
+  std::set<std::string> damaged_hosts;
   while (true) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
     const double elapsed = std::chrono::duration<double>(Clock::now() - start_steady).count();
@@ -522,18 +543,32 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
       const bool done = s.state == "stopped" || s.state == "failed";
       if (!s.lost) any_alive = true;
       if (done && !s.lost) {
-        std::string reason;
+        std::string reason, by, cause;
         {
           std::lock_guard lock(links[i]->mutex);
           const nlohmann::json& b = links[i]->last;
           // A node whose recorder threw has no result (null): its error says why.
-          reason = b.contains("result") && b["result"].is_object() ? b["result"].value("stop_reason", std::string())
-                                                                   : std::string();
-          if (s.state == "failed") reason = b.value("error", std::string("failed"));
+          reason = b.contains("result") && b["result"].is_object()
+                       ? JsonString(b["result"], "stop_reason", std::string())
+                       : std::string();
+          if (s.state == "failed") reason = JsonString(b, "error", std::string("failed"));
+          by = JsonString(b, "stopped_by", std::string());
+          cause = JsonString(b, "stop_cause", std::string());
         }
-        // A node that stopped on its own (disk, write error, every camera gone) stops the take.
-        if (reason != "frames" && reason != "duration" && reason != "signal")
+        if (by == "signal" || by == "heartbeat") {
+          // Stopped on the node, not by this controller: its part ends early, the take is damaged.
+          if (!damaged_hosts.count(s.host)) {
+            damaged_hosts.insert(s.host);
+            result.damage.push_back(fmt::format("host '{}': its part was stopped on the node ({}) at {:.1f} s, not "
+                                                "by this controller",
+                                                s.host, cause, elapsed));
+            spdlog::error("{}: the take is damaged", result.damage.back());
+          }
+          request_stop(fmt::format("host {}: stopped on the node ({})", s.host, by));
+        } else if (by != "controller" && reason != "frames" && reason != "duration") {
+          // A node that stopped on its own (disk, write error, every camera gone) stops the take.
           request_stop(fmt::format("host {}: {}", s.host, reason));
+        }
       }
       all_done = all_done && (done || s.lost);
     }
@@ -578,6 +613,7 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
     h.lost = l->lost_intervals;
     h.state = l->lost ? "lost" : l->last.value("state", std::string("unknown"));
     h.stop_cause = l->last.value("stop_cause", std::string());
+    h.stopped_by = JsonString(l->last, "stopped_by", std::string());
     h.error = l->last.value("error", std::string());
     if (l->last.contains("result") && l->last["result"].is_object()) h.result = l->last["result"];
     result.hosts.push_back(h);
@@ -641,7 +677,6 @@ void FetchFile(NodeClient& client, const HostSettings& host, const std::string& 
   for (int64_t offset = 0; offset < size;) {
     nlohmann::json req = NodeMessage("fetch");
     req["session"] = session;
-    req["root"] = host.root;
     req["path"] = rel;
     req["offset"] = offset;
     req["length"] = std::min(kChunk, size - offset);
@@ -669,7 +704,7 @@ GatherResult GatherTake(const fs::path& dir, const GatherOptions& options) {
   const RigConfig rig = RigFromJson(take.at("rig"));
   const std::string session = take.at("session").get<std::string>();
   zmq::context_t context;
-  const std::string id = ControllerId();
+  const ControllerCredentials credentials = Credentials(rig);
 
   // Every node first: one that does not answer, or still records, stops the gather before a file is written.
   std::vector<std::string> problems;
@@ -677,11 +712,10 @@ GatherResult GatherTake(const fs::path& dir, const GatherOptions& options) {
   std::vector<nlohmann::json> listings(rig.hosts.size());
   for (size_t i = 0; i < rig.hosts.size(); ++i) {
     const HostSettings& h = rig.hosts[i];
-    clients.push_back(std::make_unique<NodeClient>(context, TcpEndpoint(h.address), id));
+    clients.push_back(Connect(context, credentials, h));
     if (!Hello(*clients[i], h, options.answer_timeout_ms, &problems, nullptr)) continue;
     nlohmann::json list = NodeMessage("list");
     list["session"] = session;
-    list["root"] = h.root;
     try {
       listings[i] = Ask(*clients[i], h, list, options.answer_timeout_ms);
     } catch (const InputError& e) {
@@ -854,6 +888,9 @@ GatherResult GatherTake(const fs::path& dir, const GatherOptions& options) {
     }
   }
   const nlohmann::json take_result = take.value("result", nlohmann::json::object());
+  if (take_result.is_object() && take_result.contains("damaged") && take_result["damaged"].is_array())
+    for (const auto& d : take_result["damaged"])
+      if (d.is_string()) result.damage.push_back(d.get<std::string>());
   nlohmann::json recording = {
       {"multi_host", true},
       {"stop_reason", take.value("state", std::string()) == "stopped" ? take_result.value("stop_reason", std::string())
@@ -865,6 +902,7 @@ GatherResult GatherTake(const fs::path& dir, const GatherOptions& options) {
       {"spread_us",
        {{"median", result.spread.median_us}, {"p99", result.spread.p99_us}, {"max", result.spread.max_us}}},
       {"recovered_hosts", result.recovered_hosts},
+      {"damaged", result.damage},
       {"hosts", host_summaries},
       {"take", take_result},
       {"cameras", camera_entries}};

@@ -57,6 +57,7 @@ struct HostTakeResult {
   std::string host;
   std::string state;  // the node's last word: stopped, failed, or "lost" when it never answered again
   std::string stop_cause;
+  std::string stopped_by;  // who stopped the node's part: controller, heartbeat, signal; empty: its own reason
   std::string error;
   std::vector<std::pair<double, double>> lost;  // [from, to) seconds since the start without answers
   nlohmann::json result;                        // the node's RecordResult (when it answered at the end)
@@ -68,6 +69,9 @@ struct MultiHostResult {
   int64_t start_at_ns = 0;  // the common start on the controller's clock
   std::vector<HostTakeResult> hosts;
   std::vector<HostStatus> final_status;
+  // Why the take is damaged: a node's part stopped by anyone but this controller (a signal on the node, its
+  // heartbeat timeout). Empty: a sound take.
+  std::vector<std::string> damage;
   double controller_cpu_s = 0;  // this process's CPU time during the take (user + system)
   nlohmann::json ToJson() const;
 };
@@ -97,6 +101,7 @@ struct GatherResult {
   int64_t files_linked = 0;         // leave: footage linked where the node's root is visible here
   std::vector<std::string> remote;  // leave: footage only on its node (the folder cannot be registered here)
   GroupSpread spread;               // merged groups, host timestamps on the controller's clock
+  std::vector<std::string> damage;  // the take's damage (MultiHostResult::damage, from take.json)
   nlohmann::json ToJson() const;
 };
 

@@ -3,12 +3,16 @@
 #include <fmt/ranges.h>
 #include <spdlog/spdlog.h>
 
+#include <unistd.h>
+
 #include <csignal>
+#include <cstdlib>
 #include <filesystem>
 
 #include "capture/ground_truth_io.h"
 #include "capture/record/controller.h"
 #include "capture/record/node.h"
+#include "capture/record/node_protocol.h"
 #include "capture/record/recorder.h"
 #include "capture/record/rig_config.h"
 #include "capture/register_session.h"
@@ -93,6 +97,15 @@ nlohmann::json RecordRunOptions(const std::string& config_path, const std::strin
   return opts;
 }
 
+// A multi-host take whose part on some node was stopped by anyone but its controller: exit 1, whatever was
+// gathered and registered (the runs row and recording.json carry "damaged").
+[[noreturn]] void ThrowDamaged(const fs::path& dir, const std::vector<std::string>& damage, bool registered) {
+  ThrowInput("{}: the take is DAMAGED: {}; {} (\"damaged\" in recording.json{}): its groups after that stop are "
+             "holes",
+             dir.string(), fmt::join(damage, "; "), registered ? "registered as damaged" : "gathered",
+             registered ? " and the runs row" : "");
+}
+
 }  // namespace
 
 int RunRecord(int argc, char** argv) {
@@ -134,6 +147,18 @@ int RunRecord(int argc, char** argv) {
   node->add_option("--name", node_options.name, "The node's name in messages (default: the host name)");
   node->add_option("--ready-file", ready_file, "Write the bound endpoint here once listening");
   node->add_option("--min-free-mb", min_free_mb, "This host's disk limit for takes (default: the rig's)");
+  node->add_option("--key", node_options.key_file, "This node's CURVE secret key file (handrig-record keygen)");
+  node->add_option("--authorized-keys", node_options.authorized_keys,
+                   "File of the controllers' public keys this node serves, one a line (a keygen .pub file is one)");
+  node->add_flag("--insecure", node_options.insecure,
+                 "No keys, no encryption: any local process may control the node (a loopback --listen only)");
+
+  std::string keygen_out, keygen_comment;
+  auto* keygen = app.add_subcommand("keygen",
+                                    "Make a CURVE key pair: FILE (secret, mode 0600) and FILE.pub (public, for the "
+                                    "rig file or a node's --authorized-keys)");
+  keygen->add_option("file", keygen_out, "The secret key file to create (never overwritten)")->required();
+  keygen->add_option("--comment", keygen_comment, "Text after the public key (default: user@host)");
 
   std::string gather_dir;
   auto* gather = app.add_subcommand("gather",
@@ -164,6 +189,24 @@ int RunRecord(int argc, char** argv) {
       if (common.catalog.empty()) ThrowInput("--catalog: required for this command");
       return std::make_unique<Catalog>(common.catalog, OpenMode::kCreate);
     };
+    if (keygen->parsed()) {
+      if (keygen_comment.empty()) {
+        char host[256] = {};
+        gethostname(host, sizeof(host) - 1);
+        const char* user = std::getenv("USER");
+        keygen_comment = fmt::format("{}@{}", user ? user : "user", host);
+      }
+      for (char c : keygen_comment)
+        if (static_cast<unsigned char>(c) < 0x20) ThrowInput("--comment: control characters are not allowed");
+      const CurveKeyPair keys = MakeCurveKeyPair();
+      WriteKeyPair(keygen_out, keys, SafeText(keygen_comment));
+      spdlog::info("{}: secret key (mode 0600); {}.pub: public key {}", keygen_out, keygen_out, keys.public_key);
+      WriteSummaryJson(common.summary_json,
+                       {{"secret_key_file", fs::absolute(keygen_out).string()},
+                        {"public_key_file", fs::absolute(keygen_out).string() + ".pub"},
+                        {"public_key", keys.public_key}});
+      return 0;
+    }
     if (node->parsed()) {
       node_options.root = node_root;
       node_options.ready_file = ready_file;
@@ -186,6 +229,7 @@ int RunRecord(int argc, char** argv) {
                                    {{"dir", fs::absolute(gather_dir).string()}, {"gather", gather_mode}}, summary);
       }
       WriteSummaryJson(common.summary_json, summary);
+      if (!gathered.damage.empty()) ThrowDamaged(gather_dir, gathered.damage, catalog != nullptr);
       return 0;
     }
     if (check->parsed()) {
@@ -286,6 +330,7 @@ int RunRecord(int argc, char** argv) {
         summary = RegisterGathered(*catalog, out_dir, m.session_name, gathered, "record", opts, summary);
       }
       WriteSummaryJson(common.summary_json, summary);
+      if (!result.damage.empty()) ThrowDamaged(out_dir, result.damage, catalog != nullptr);
       return 0;
     }
     RecordOptions options;

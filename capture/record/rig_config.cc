@@ -3,9 +3,11 @@
 #include <toml++/toml.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <set>
 #include <thread>
 
+#include "capture/record/node_protocol.h"
 #include "capture/video_io.h"
 #include "core/catalog.h"
 #include "core/error.h"
@@ -20,6 +22,28 @@ namespace {
 // Accepted frame rates of a rig (rig.fps).
 constexpr double kMinRigFps = 1.0, kMaxRigFps = 1000.0;
 }  // namespace
+
+bool IsLoopbackHost(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  std::string host = colon == std::string::npos ? address : address.substr(0, colon);
+  if (host.size() > 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+  if (host == "localhost" || host == "::1") return true;
+  // 127.a.b.c, each part a decimal 0..255
+  if (host.rfind("127.", 0) != 0) return false;
+  int parts = 0;
+  size_t pos = 0;
+  while (pos <= host.size()) {
+    size_t end = host.find('.', pos);
+    if (end == std::string::npos) end = host.size();
+    const std::string part = host.substr(pos, end - pos);
+    if (part.empty() || part.size() > 3 || part.find_first_not_of("0123456789") != std::string::npos ||
+        std::stoi(part) > 255)
+      return false;
+    ++parts;
+    pos = end + 1;
+  }
+  return parts == 4;
+}
 
 int64_t RigConfig::frames_per_segment() const {
   return std::max<int64_t>(1, std::llround(segment_s * fps));
@@ -71,6 +95,24 @@ void RigConfig::Check() const {
       ThrowInput("host '{}': address '{}' is not ADDR:PORT (port 1..65535)", h.name, h.address);
     if (!addresses.insert(h.address).second)
       ThrowInput("host '{}': address {} is used by another host", h.name, h.address);
+  }
+  // Keys: every host has one and the controller has its own, or (an insecure rig) none and loopback only.
+  size_t keyed = 0;
+  for (const auto& h : hosts) keyed += !h.public_key.empty();
+  if (!hosts.empty() && (keyed > 0 || !controller_key.empty())) {
+    for (const auto& h : hosts)
+      if (h.public_key.empty())
+        ThrowInput("host '{}': public_key is required when the rig uses keys (the node's keygen .pub file)", h.name);
+    if (controller_key.empty())
+      ThrowInput("security.controller_key: required when hosts have keys (handrig-record keygen makes one)");
+  } else {
+    for (const auto& h : hosts)
+      if (!IsLoopbackHost(h.address))
+        ThrowInput(
+            "host '{}': address {} is not a loopback address and the rig has no keys: a rig over a network "
+            "authenticates ([security] controller_key and each host's public_key; handrig-record keygen makes "
+            "them)",
+            h.name, h.address);
   }
   if (!hosts.empty() && sync == "replay") ThrowInput("rig.sync: replay is for one host; remove [[hosts]]");
   if (!(heartbeat_timeout_s >= 0.5 && heartbeat_timeout_s <= 600))
@@ -176,7 +218,14 @@ RigConfig ReadRigConfig(const fs::path& path) {
     ThrowInput("{}:{}: {}", path.string(), e.source().begin.line, e.description());
   }
   Reader r{path};
-  r.KnownKeys(root, "top level", {"rig", "output", "disk", "defaults", "cameras", "hosts"});
+  r.KnownKeys(root, "top level", {"rig", "output", "disk", "defaults", "cameras", "hosts", "security"});
+  // Key files named relative to the rig file's folder (or ~/ for the home folder).
+  auto key_path = [&](const std::string& value) {
+    fs::path p = value;
+    if (value.rfind("~/", 0) == 0 && std::getenv("HOME")) p = fs::path(std::getenv("HOME")) / value.substr(2);
+    if (p.is_relative()) p = fs::absolute(path).parent_path() / p;
+    return p.lexically_normal();
+  };
   RigConfig config;
   if (const auto* rig = root["rig"].as_table()) {
     r.KnownKeys(*rig, "rig",
@@ -214,15 +263,38 @@ RigConfig ReadRigConfig(const fs::path& path) {
       std::string where = "hosts[" + std::to_string(i) + "]";
       if (!t) r.Fail(where, "not a table");
       if (const auto name = (*t)["name"].value<std::string>()) where = "host '" + *name + "'";
-      r.KnownKeys(*t, where, {"name", "address", "root"});
+      r.KnownKeys(*t, where, {"name", "address", "root", "public_key"});
       HostSettings h;
+      std::string host_root, key_file;
       r.Get(*t, "name", where, &h.name);
       r.Get(*t, "address", where, &h.address);
-      r.Get(*t, "root", where, &h.root);
+      r.Get(*t, "root", where, &host_root);
+      r.Get(*t, "public_key", where, &key_file);
       if (h.name.empty()) r.Fail(where, "name is required");
       if (h.address.empty()) r.Fail(where, "address is required");
+      // A node writes and serves only under its own --root: the controller does not choose a folder there.
+      if (!host_root.empty())
+        r.Fail(where + ".root", "'" + host_root +
+                                    "': a node keeps its parts under its own --root only; remove root (or leave it "
+                                    "empty) and start the node with --root DIR");
+      if (!key_file.empty()) {
+        try {
+          h.public_key = ReadPublicKeyFile(key_path(key_file));
+        } catch (const InputError& e) {
+          r.Fail(where + ".public_key", e.what());
+        }
+      }
       config.hosts.push_back(h);
     }
+  }
+  if (const toml::node* sec = root.get("security")) {
+    const toml::table* t = sec->as_table();
+    if (!t) r.Fail("security", "must be a [security] table");
+    r.KnownKeys(*t, "security", {"controller_key"});
+    std::string key;
+    r.Get(*t, "controller_key", "security", &key);
+    if (key.empty()) r.Fail("security.controller_key", "must name the controller's secret key file");
+    config.controller_key = key_path(key).string();
   }
   CameraSettings defaults;
   defaults.fps = config.fps;

@@ -14,12 +14,12 @@ struct DiskLimits {
   double max_used_percent = 95.0;  // or before the filesystem is this full
 };
 
-// One capture PC of a multi-host rig: its node (`handrig-record node --listen ADDRESS`) records the cameras
-// whose `host` names it into `root` on its own disk.
+// One capture PC of a multi-host rig: its node (`handrig-record node --listen ADDRESS --root DIR`) records the
+// cameras whose `host` names it into DIR/<session> on its own disk (the node's --root only: docs/decisions.md).
 struct HostSettings {
   std::string name;
-  std::string address;  // ADDR:PORT of the node
-  std::string root;     // the node's folder for session parts (empty: the node's --root)
+  std::string address;     // ADDR:PORT of the node
+  std::string public_key;  // the node's CURVE public key (Z85, read from the rig's public_key file); empty: none
 };
 
 struct RigConfig {
@@ -40,6 +40,9 @@ struct RigConfig {
   std::vector<CameraSettings> cameras;
   std::vector<HostSettings> hosts;   // empty: a single-host rig (every camera on this PC)
   double heartbeat_timeout_s = 3.0;  // multi-host: a node whose controller is silent this long stops the take
+  // multi-host: the controller's CURVE secret key file ([security] controller_key, absolute). Empty with no
+  // host keys: an insecure rig, every host on a loopback address (docs/recording.md, "Threat model").
+  std::string controller_key;
 
   bool multi_host() const { return !hosts.empty(); }
 
@@ -49,6 +52,9 @@ struct RigConfig {
   int resolved_writer_threads() const;  // writer_threads, or the automatic count
   void Check() const;                   // InputError naming the key (and the camera)
 };
+
+// True for ADDR:PORT (or ADDR) on 127.0.0.0/8, ::1 or localhost: an address only this machine reaches.
+bool IsLoopbackHost(const std::string& address);
 
 // Parses and checks a rig config. Every error names the file, the camera (when it is one) and the key;
 // unknown keys are errors too (a typo must not silently fall back to a default).

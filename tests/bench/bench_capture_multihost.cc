@@ -82,7 +82,7 @@ std::unique_ptr<NodeProcess> StartNode(const fs::path& exe, const std::string& i
   const std::string listen = ip + ":0", root_s = root.string(), ready_s = ready.string();
   std::vector<const char*> argv = {exe.c_str(),    "node",   "--listen",   listen.c_str(), "--root",
                                    root_s.c_str(), "--name", name.c_str(), "--ready-file", ready_s.c_str(),
-                                   "--log-level",  "warn",   nullptr};
+                                   "--log-level",  "warn",   "--insecure", nullptr};
   posix_spawn_file_actions_t actions;
   posix_spawn_file_actions_init(&actions);
   posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);

@@ -20,147 +20,15 @@
 #include "capture/session_layout.h"
 #include "capture/video_io.h"
 #include "core/catalog.h"
+#include "tests/record/multihost_util.h"
 #include "tests/test_util.h"
 
-extern char** environ;
-
 using namespace handrig;
+using namespace handrig::mh;
 namespace fs = std::filesystem;
 using namespace std::chrono_literals;
 
 namespace {
-
-// A child process, killed with SIGKILL and reaped in every path out of a test unless it already exited.
-class Process {
- public:
-  Process(const std::vector<std::string>& args, const fs::path& log) {
-    std::vector<char*> argv;
-    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-    posix_spawn_file_actions_adddup2(&actions, 1, 2);
-    const int rc = posix_spawn(&pid_, args[0].c_str(), &actions, nullptr, argv.data(), environ);
-    posix_spawn_file_actions_destroy(&actions);
-    REQUIRE(rc == 0);
-  }
-  ~Process() { Kill(SIGKILL); }
-  Process(const Process&) = delete;
-  Process& operator=(const Process&) = delete;
-  void Signal(int sig) const {
-    if (pid_ > 0) kill(pid_, sig);
-  }
-  void Kill(int sig) {
-    if (pid_ <= 0) return;
-    kill(pid_, sig);
-    int status = 0;
-    waitpid(pid_, &status, 0);
-    pid_ = -1;
-  }
-  // The exit status, or -1 when it ran past the timeout (then it is killed).
-  int Wait(std::chrono::milliseconds timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (pid_ > 0) {
-      int status = 0;
-      const pid_t r = waitpid(pid_, &status, WNOHANG);
-      if (r == pid_) {
-        pid_ = -1;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-      }
-      if (std::chrono::steady_clock::now() > deadline) {
-        Kill(SIGKILL);
-        return -1;
-      }
-      std::this_thread::sleep_for(20ms);
-    }
-    return -1;
-  }
-  pid_t pid() const { return pid_; }
-
- private:
-  pid_t pid_ = -1;
-};
-
-std::string Exe() { return (test::BinDir() / "handrig-record").string(); }
-
-template <typename F>
-bool WaitFor(F condition, std::chrono::milliseconds timeout) {
-  const auto deadline = std::chrono::steady_clock::now() + timeout;
-  while (!condition()) {
-    if (std::chrono::steady_clock::now() > deadline) return false;
-    std::this_thread::sleep_for(20ms);
-  }
-  return true;
-}
-
-// A node process: `handrig-record node --listen IP:PORT --root ROOT` (port 0: any free one, read back).
-struct Node {
-  std::string name, ip;
-  fs::path root, log;
-  std::string address;  // IP:PORT it listens on
-  std::unique_ptr<Process> process;
-
-  void Start(const fs::path& dir, int port = 0, const std::vector<std::string>& extra = {}) {
-    fs::create_directories(root);
-    const fs::path ready = dir / (name + ".ready");
-    fs::remove(ready);
-    std::vector<std::string> args = {Exe(),          "node",        "--listen", ip + ":" + std::to_string(port),
-                                     "--root",       root.string(), "--name",   name,
-                                     "--ready-file", ready.string()};
-    args.insert(args.end(), extra.begin(), extra.end());
-    process = std::make_unique<Process>(args, log);
-    REQUIRE(WaitFor([&] { return fs::exists(ready); }, 15s));
-    std::string endpoint = test::ReadFile(ready);
-    endpoint.erase(endpoint.find_last_not_of("\n") + 1);
-    address = endpoint.substr(6);  // tcp://
-  }
-  int port() const { return std::stoi(address.substr(address.rfind(':') + 1)); }
-};
-
-std::vector<Node> MakeNodes(const test::TempDir& dir, const std::vector<std::string>& names) {
-  std::vector<Node> nodes;
-  int ip = 2;
-  for (const auto& n : names) {
-    Node node;
-    node.name = n;
-    node.ip = "127.0.0." + std::to_string(ip++);
-    node.root = dir / ("root_" + n);
-    node.log = dir / (n + ".log");
-    nodes.push_back(std::move(node));
-  }
-  return nodes;
-}
-
-// A rig config over `nodes`: `cameras` synthetic cameras per host named <host>00.., software sync.
-std::string RigText(const std::vector<Node>& nodes, int cameras, const std::string& codec, double segment_s,
-                    const std::string& extra_rig = "", int width = 160, int height = 120) {
-  std::string t = "[rig]\nname = \"mh\"\nsync = \"software\"\nfps = 30\n" + extra_rig + "[output]\ncodec = \"" + codec +
-                  "\"\nsegment_s = " + std::to_string(segment_s) +
-                  "\n[disk]\nmin_free_mb = 1\nmax_used_percent = 100\n[defaults]\nbackend = \"synthetic\"\nwidth = " +
-                  std::to_string(width) + "\nheight = " + std::to_string(height) + "\n";
-  for (const auto& n : nodes) t += "[[hosts]]\nname = \"" + n.name + "\"\naddress = \"" + n.address + "\"\n";
-  for (const auto& n : nodes)
-    t += "[[cameras]]\nname = \"" + n.name + "\"\ncount = " + std::to_string(cameras) + "\nhost = \"" + n.name + "\"\n";
-  return t;
-}
-
-std::vector<std::string> RecordArgs(const test::TempDir& dir, const std::string& session, double duration) {
-  return {Exe(),
-          "record",
-          "--config",
-          (dir / "rig.toml").string(),
-          "--out",
-          (dir / "take").string(),
-          "--catalog",
-          (dir / "c.db").string(),
-          "--session",
-          session,
-          "--duration",
-          std::to_string(duration),
-          "--summary-json",
-          (dir / "summary.json").string()};
-}
 
 int RunGather(const test::TempDir& dir, std::string* out) {
   return test::Run(Exe() + " gather " + (dir / "take").string() + " --catalog " + (dir / "c.db").string() +
@@ -190,9 +58,10 @@ std::map<std::string, int64_t> ImagesPerCamera(Catalog& catalog, session_id_t se
 
 TEST_CASE("three nodes x six cameras, 3 s at 30 fps: one session, every group complete", "[multihost][e2e]") {
   test::TempDir dir;
-  auto nodes = MakeNodes(dir, {"pa", "pb", "pc"});
+  const RigKeys keys{MakeKey(dir.path(), "controller")};
+  auto nodes = MakeNodes(dir, {"pa", "pb", "pc"}, &keys);
   for (auto& n : nodes) n.Start(dir.path());
-  test::WriteFile(dir / "rig.toml", RigText(nodes, 6, "ffv1", 10));
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 6, "ffv1", 10, "", 160, 120, &keys));
   std::string out;
   REQUIRE(test::Run(Exe() + " check --config " + (dir / "rig.toml").string(), &out) == 0);
   CHECK(out.find("host 'pb'") != std::string::npos);
@@ -271,9 +140,10 @@ TEST_CASE("three nodes x six cameras, 3 s at 30 fps: one session, every group co
 TEST_CASE("a node killed mid-take: its cameras are lost, the others go on, gather recovers its files",
           "[multihost][fault]") {
   test::TempDir dir;
-  auto nodes = MakeNodes(dir, {"ka", "kb", "kc"});
+  const RigKeys keys{MakeKey(dir.path(), "controller")};
+  auto nodes = MakeNodes(dir, {"ka", "kb", "kc"}, &keys);
   for (auto& n : nodes) n.Start(dir.path());
-  test::WriteFile(dir / "rig.toml", RigText(nodes, 2, "ffv1", 1));
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 2, "ffv1", 1, "", 160, 120, &keys));
   Process controller(RecordArgs(dir, "killed", 5), dir / "controller.log");
   Node& kb = nodes[1];
   // Killed while it writes its third one-second segment (waited for on disk).
@@ -549,9 +419,10 @@ TEST_CASE("fake Aravis cameras on one node and a GigE Vision fake camera on anot
 TEST_CASE("record with gather leave: footage stays on the nodes, footage.csv says where, visible files are linked",
           "[multihost][gather]") {
   test::TempDir dir;
-  auto nodes = MakeNodes(dir, {"la", "lb"});
+  const RigKeys keys{MakeKey(dir.path(), "controller")};
+  auto nodes = MakeNodes(dir, {"la", "lb"}, &keys);
   for (auto& n : nodes) n.Start(dir.path());
-  test::WriteFile(dir / "rig.toml", RigText(nodes, 1, "ffv1", 10));
+  test::WriteFile(dir / "rig.toml", RigText(nodes, 1, "ffv1", 10, "", 160, 120, &keys));
   std::vector<std::string> args = RecordArgs(dir, "left", 1);
   args.push_back("--gather");
   args.push_back("leave");

@@ -33,7 +33,6 @@ address = "127.0.0.2:7001"
 [[hosts]]
 name = "right"
 address = "127.0.0.3:7001"
-root = "/data/right"
 [[cameras]]
 name = "l"
 count = 2
@@ -52,6 +51,7 @@ class InProcessNode {
     o.root = root;
     o.name = "inproc";
     o.ready_file = root / "ready";
+    o.insecure = true;
     o.stop = &stop_;
     fs::create_directories(root);
     thread_ = std::thread([o] { RunNodeService(o); });
@@ -133,7 +133,6 @@ TEST_CASE("rig config: [[hosts]] and host per camera or count group, checked", "
   test::WriteFile(dir / "rig.toml", kTwoHosts);
   const RigConfig rig = ReadRigConfig(dir / "rig.toml");
   REQUIRE(rig.hosts.size() == 2);
-  CHECK(rig.hosts[1].root == "/data/right");
   REQUIRE(rig.cameras.size() == 3);
   CHECK(rig.cameras[0].host == "left");
   CHECK(rig.cameras[1].host == "left");
@@ -170,7 +169,40 @@ TEST_CASE("rig config: [[hosts]] and host per camera or count group, checked", "
   refused(std::string(t).replace(t.find("host = \"right\"\n"), 15, ""), "camera 'r': host is required");
   refused(std::string(t) + "[[hosts]]\nname = \"left\"\naddress = \"127.0.0.9:1\"\n",
           "host 'left': name appears twice");
-  refused(std::string(t).replace(t.find("root = \"/data/right\""), 20, "disk = 1"), "host 'right': unknown key 'disk'");
+  refused(std::string(t) + "[[hosts]]\nname = \"third\"\naddress = \"127.0.0.9:1\"\ndisk = 1\n",
+          "host 'third': unknown key 'disk'");
+  // A node keeps its parts under its own --root: the rig does not choose a folder there.
+  refused(std::string(t).replace(t.find("address = \"127.0.0.3:7001\""), 26,
+                                 "address = \"127.0.0.3:7001\"\nroot = \"/\""),
+          "host 'right'.root: '/': a node keeps its parts under its own --root only");
+  // Over a network, keys are required; with keys, every host has one and the controller its own.
+  refused(std::string(t).replace(t.find("address = \"127.0.0.3:7001\""), 26, "address = \"10.0.0.3:7001\""),
+          "host 'right': address 10.0.0.3:7001 is not a loopback address and the rig has no keys");
+  {
+    const CurveKeyPair k = MakeCurveKeyPair();
+    WriteKeyPair(dir / "node.key", k, "node");
+    WriteKeyPair(dir / "ctl.key", MakeCurveKeyPair(), "ctl");
+    const std::string keyed = std::string(t).replace(t.find("address = \"127.0.0.2:7001\""), 26,
+                                                     "address = \"10.0.0.2:7001\"\npublic_key = \"node.key.pub\"");
+    refused(keyed, "host 'right': public_key is required when the rig uses keys");
+    std::string both = keyed;
+    both.replace(both.find("address = \"127.0.0.3:7001\""), 26,
+                 "address = \"10.0.0.3:7001\"\npublic_key = \"node.key.pub\"");
+    refused(both, "security.controller_key: required when hosts have keys");
+    test::WriteFile(dir / "keyed.toml", "[security]\ncontroller_key = \"ctl.key\"\n" + both);
+    const RigConfig secured = ReadRigConfig(dir / "keyed.toml");
+    CHECK(secured.hosts[0].public_key == k.public_key);
+    CHECK(secured.controller_key == (dir / "ctl.key").string());
+    // The message round trip keeps the keys (take.json: a later gather connects the same way); a node's part
+    // has neither.
+    const RigConfig again = RigFromJson(RigToJson(secured));
+    CHECK(again.hosts[1].public_key == k.public_key);
+    CHECK(again.controller_key == secured.controller_key);
+    CHECK(RigToJson(HostRig(secured, "left")).dump().find("ctl.key") == std::string::npos);
+    refused("[security]\ncontroller_key = \"ctl.key\"\n" +
+                std::string(both).replace(both.find("node.key.pub"), 12, "missing.pub"),
+            "public_key");
+  }
   // host without [[hosts]]
   const std::string single = "[rig]\nname = \"s\"\n[[cameras]]\nname = \"c\"\nbackend = \"synthetic\"\nhost = \"x\"\n";
   refused(single, "camera 'c': host 'x' but the config has no [[hosts]]");
@@ -180,24 +212,39 @@ TEST_CASE("a node serves one controller at a time and refuses a second clearly",
   test::TempDir dir;
   InProcessNode node(dir / "node");
   zmq::context_t context;
-  NodeClient first(context, node.endpoint(), "ctl-one");
-  NodeClient second(context, node.endpoint(), "ctl-two");
+  ControllerCredentials one = NewControllerCredentials(std::nullopt), two = NewControllerCredentials(std::nullopt);
+  one.name = "ctl-one";
+  two.name = "ctl-two";
+  CHECK(one.token.size() == 32);
+  CHECK(one.token != two.token);
+  NodeClient first(context, node.endpoint(), one, "");
+  NodeClient second(context, node.endpoint(), two, "");
   const auto hello = first.Call(NodeMessage("hello"), 2000, "node");
   REQUIRE(hello);
   CHECK(hello->body["ok"] == true);
   CHECK(hello->body["version"] == HandrigVersion());
   CHECK(hello->body["schema"] == kRigConfigSchema);
   CHECK(hello->body["clock"].contains("source"));
+  CHECK(hello->body["secure"] == false);
   const auto refused = second.Call(NodeMessage("hello"), 2000, "node");
   REQUIRE(refused);
   CHECK(refused->body["ok"] == false);
   const std::string why = refused->body["error"];
   CHECK(why.find("busy") != std::string::npos);
   CHECK(why.find("ctl-one") != std::string::npos);
-  // The second controller's other requests are refused too; the first's are served.
+  // The busy reply names the other controller but carries nothing that grants control.
+  CHECK(refused->body.dump().find(one.token) == std::string::npos);
+  // The second controller's other requests are refused too, also with the first's name; the first's are served.
   const auto status2 = second.Call(NodeMessage("status"), 2000, "node");
   REQUIRE(status2);
   CHECK(status2->body["ok"] == false);
+  ControllerCredentials impostor = two;
+  impostor.token = one.name;
+  NodeClient third(context, node.endpoint(), impostor, "");
+  nlohmann::json stop = NodeMessage("stop");
+  const auto stopped = third.Call(stop, 2000, "node");
+  REQUIRE(stopped);
+  CHECK(stopped->body["ok"] == false);
   const auto status1 = first.Call(NodeMessage("status"), 2000, "node");
   REQUIRE(status1);
   CHECK(status1->body["state"] == "idle");
@@ -235,6 +282,7 @@ TEST_CASE("check: a node address that does not answer and a node of another vers
       zmq::message_t id, body;
       if (!fake.recv(id) || !fake.recv(body)) continue;
       const auto req = nlohmann::json::parse(body.to_string());
+      // Answers only requests that parse: the test sends good ones.
       const nlohmann::json reply = {{"protocol", 99}, {"version", "7.0.0"}, {"seq", req["seq"]}, {"ok", true}};
       fake.send(id, zmq::send_flags::sndmore);
       fake.send(zmq::buffer(reply.dump()), zmq::send_flags::none);
@@ -283,4 +331,122 @@ TEST_CASE("check: a node address that does not answer and a node of another vers
   only_good.cameras.resize(1);
   const nlohmann::json nodes = CheckRigNodes(only_good, "", 1000);
   CHECK(nodes["good"]["prepare"]["cameras"] == 1);
+}
+
+namespace {
+
+// The node's handler without a socket or cameras: a recorder that arms at once and runs until stopped.
+NodeBackend FakeBackend() {
+  NodeBackend b;
+  b.record = [](const RigConfig&, const RecordOptions& o) {
+    if (o.on_armed) o.on_armed();
+    while (!o.stop->load()) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    RecordResult r;
+    r.stop_reason = "signal";
+    return r;
+  };
+  b.open_camera = [](const CameraSettings& c) {
+    if (c.backend != "synthetic") ThrowInput("camera '{}': not here", c.name);
+  };
+  b.clock_info = [] { return nlohmann::json{{"source", "none"}}; };
+  return b;
+}
+
+nlohmann::json Answer(NodeHandler& h, const std::string& key, const std::string& text) {
+  const NodeWireReply r = h.Handle(key, {text}, 1);
+  const nlohmann::json j = nlohmann::json::parse(r.head);  // always JSON, always an object
+  REQUIRE(j.is_object());
+  CHECK(j["protocol"] == kNodeProtocol);
+  return j;
+}
+
+nlohmann::json Req(const std::string& type, const std::string& token, nlohmann::json extra = nlohmann::json::object()) {
+  nlohmann::json m = {{"protocol", kNodeProtocol}, {"type", type}, {"controller", token}, {"seq", 1}};
+  for (const auto& [k, v] : extra.items()) m[k] = v;
+  return m;
+}
+
+}  // namespace
+
+TEST_CASE("node handler: every malformed or mistyped request is answered with an error, never an exception",
+          "[node_protocol][hostile]") {
+  test::TempDir dir;
+  fs::create_directories(dir / "root");
+  NodeOptions o;
+  o.listen = "127.0.0.2:0";
+  o.root = dir / "root";
+  o.name = "h";
+  o.insecure = true;
+  NodeHandler h(o, FakeBackend());
+  const std::string token = "00112233445566778899aabbccddeeff";
+  for (const std::string text :
+       {std::string("\xff"), std::string(), std::string("null"), std::string("{\"type\": 5}"),
+        std::string("{\"protocol\": 2, \"type\": 5}"), std::string("{\"protocol\": 2, \"type\": \"hello\", \"controller\": 5}"),
+        std::string("{\"protocol\": 2, \"type\": \"hello\", \"controller\": \"x\"}"),
+        std::string("{\"protocol\": 2, \"type\": \"status\", \"controller\": {}}"),
+        std::string("{\"protocol\": 1, \"type\": \"hello\", \"version\": 7}"),
+        std::string("{\"protocol\": 2, \"type\": \"nope\"}"), std::string(100, '{')}) {
+    INFO(text);
+    const nlohmann::json r = Answer(h, "", text);
+    CHECK(r["ok"] == false);
+    CHECK(r["error"].get<std::string>().rfind("node 'h':", 0) == 0);
+  }
+  // Two frames, or none.
+  CHECK(nlohmann::json::parse(h.Handle("", {"{}", "{}"}, 1).head)["ok"] == false);
+  CHECK(nlohmann::json::parse(h.Handle("", {}, 1).head)["ok"] == false);
+  // A controller: hello, then a take whose every field is checked.
+  REQUIRE(Answer(h, "", Req("hello", token).dump())["ok"] == true);
+  RigConfig rig;
+  rig.name = "h";
+  rig.disk.min_free_mb = 0;
+  CameraSettings c;
+  c.name = "c0";
+  c.backend = "synthetic";
+  c.width = 64;
+  c.height = 48;
+  rig.cameras = {c};
+  const nlohmann::json rig_j = RigToJson(rig);
+  for (const auto& [field, value] : std::vector<std::pair<std::string, nlohmann::json>>{
+           {"session", 5}, {"session", "../x"}, {"duration_s", -1}, {"duration_s", "1"}, {"frames", 1.5},
+           {"frames", -3}, {"category", 7}, {"root", "/"}}) {
+    INFO(field << " = " << value.dump());
+    nlohmann::json arm = Req("arm", token, {{"rig", rig_j}, {"session", "t1"}});
+    arm[field] = value;
+    CHECK(Answer(h, "", arm.dump())["ok"] == false);
+  }
+  nlohmann::json bad_rig = rig_j;
+  bad_rig["cameras"][0]["width"] = 1e300;
+  CHECK(Answer(h, "", Req("prepare", token, {{"rig", bad_rig}, {"session", ""}}).dump())["ok"] == false);
+  bad_rig = rig_j;
+  bad_rig["cameras"][0]["replay_paced"] = "yes";
+  CHECK(Answer(h, "", Req("prepare", token, {{"rig", bad_rig}, {"session", ""}}).dump())["ok"] == false);
+  const nlohmann::json prepared = Answer(h, "", Req("prepare", token, {{"rig", rig_j}, {"session", ""}}).dump());
+  CHECK(prepared["ok"] == true);
+  // A take, stopped by its controller: the node says who stopped it.
+  REQUIRE(Answer(h, "", Req("arm", token, {{"rig", rig_j}, {"session", "t1"}}).dump())["ok"] == true);
+  CHECK(Answer(h, "", Req("start", token, {{"start_at_ns", -1}}).dump())["ok"] == false);
+  CHECK(Answer(h, "", Req("start", token, {{"start_at_ns", 5}}).dump())["ok"] == true);
+  CHECK(Answer(h, "", Req("start", token, {{"start_at_ns", 6}}).dump())["ok"] == false);  // started already
+  // Someone else, with the same key (insecure: none) but not the token, cannot stop it.
+  CHECK(Answer(h, "", Req("stop", "ffeeddccbbaa99887766554433221100").dump())["ok"] == false);
+  CHECK(Answer(h, "other-key", Req("stop", token).dump())["ok"] == false);
+  CHECK(Answer(h, "", Req("status", token).dump())["state"] == "recording");
+  REQUIRE(Answer(h, "", Req("stop", token, {{"reason", "done"}}).dump())["ok"] == true);
+  nlohmann::json status;
+  for (int i = 0; i < 200; ++i) {
+    status = Answer(h, "", Req("status", token).dump());
+    if (status["state"] == "stopped") break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  CHECK(status["state"] == "stopped");
+  CHECK(status["stopped_by"] == "controller");
+  // A take stopped by a signal on the node says so.
+  REQUIRE(Answer(h, "", Req("arm", token, {{"rig", rig_j}, {"session", "t2"}}).dump())["ok"] == true);
+  h.StopForSignal();
+  for (int i = 0; i < 200; ++i) {
+    status = Answer(h, "", Req("status", token).dump());
+    if (status["state"] == "stopped") break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  CHECK(status["stopped_by"] == "signal");
 }
