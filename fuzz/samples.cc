@@ -214,7 +214,7 @@ std::vector<Sample> NodeMessages(const fs::path&) {
       R"("height": 48, "pixel_format": "Mono8", "fps": 30.0, "trigger": "software", "trigger_source": "Line0", )"
       R"("buffers": 16, "replay_paced": true, "host": ""}], "hosts": []})";
   auto m = [&](const std::string& type, const std::string& extra = "") {
-    return "{" + t + R"(, "type": ")" + type + """ + (extra.empty() ? "" : ", " + extra) + "}";
+    return "{" + t + R"(, "type": ")" + type + "\"" + (extra.empty() ? "" : ", " + extra) + "}";
   };
   const std::string hello = m("hello", R"("controller_name": "ctl")");
   std::vector<Sample> out;
@@ -225,11 +225,10 @@ std::vector<Sample> NodeMessages(const fs::path&) {
                               m("bye")});
   out.push_back({"take", hello + "\x1e" + m("prepare", R"("session": "", "rig": )" + rig) + "\x1e" +
                              m("arm", R"("session": "t1", "frames": 30, "rig": )" + rig) + "\x1e" +
-                             m("start", R"("start_at_ns": 1000)") + "\x1e" + m("status") + "\x1e" +
-                             "\x01" + hello + "\x1e" + m("stop", R"("reason": "done")") + "\x1e" + m("status") +
-                             "\x1e" + m("bye")});
-  out.push_back({"fetch_negative", hello + "\x1e" +
-                                       m("fetch", R"("session": "s1", "path": "a.txt", "offset": 0, "length": -1)")});
+                             m("start", R"("start_at_ns": 1000)") + "\x1e" + m("status") + "\x1e" + "\x01" + hello +
+                             "\x1e" + m("stop", R"("reason": "done")") + "\x1e" + m("status") + "\x1e" + m("bye")});
+  out.push_back({"fetch_negative",
+                 hello + "\x1e" + m("fetch", R"("session": "s1", "path": "a.txt", "offset": 0, "length": -1)")});
   out.push_back({"frames", m("status") + "\x1f" + "extra"});
   out.push_back({"garbage", std::string("\xff\x00{[\"", 5)});
   return out;

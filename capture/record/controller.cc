@@ -559,9 +559,10 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
           // Stopped on the node, not by this controller: its part ends early, the take is damaged.
           if (!damaged_hosts.count(s.host)) {
             damaged_hosts.insert(s.host);
-            result.damage.push_back(fmt::format("host '{}': its part was stopped on the node ({}) at {:.1f} s, not "
-                                                "by this controller",
-                                                s.host, cause, elapsed));
+            result.damage.push_back(
+                fmt::format("host '{}': its part was stopped on the node ({}) at {:.1f} s, not "
+                            "by this controller",
+                            s.host, cause, elapsed));
             spdlog::error("{}: the take is damaged", result.damage.back());
           }
           request_stop(fmt::format("host {}: stopped on the node ({})", s.host, by));

@@ -101,8 +101,8 @@ bool ConstantTimeEqual(const std::string& a, const std::string& b) {
 }
 
 const std::set<std::string>& RequestTypes() {
-  static const std::set<std::string> types = {"hello", "bye",  "prepare", "arm",  "start",
-                                              "stop",  "status", "list",  "fetch"};
+  static const std::set<std::string> types = {"hello", "bye",    "prepare", "arm",  "start",
+                                              "stop",  "status", "list",    "fetch"};
   return types;
 }
 
@@ -191,8 +191,7 @@ NodeWireReply NodeHandler::Handle(const std::string& peer_key, const std::vector
   std::string data;
   bool with_data = false;
   try {
-    if (frames.size() != 1)
-      ThrowInput("a request is one frame, this one has {}", frames.size());
+    if (frames.size() != 1) ThrowInput("a request is one frame, this one has {}", frames.size());
     const std::string& text = frames[0];
     if (static_cast<int64_t>(text.size()) > kMaxRequestBytes)
       ThrowInput("a request of {} bytes (at most {})", text.size(), kMaxRequestBytes);
@@ -303,7 +302,8 @@ fs::path NodeHandler::PartDir(const std::string& session) const {
   CheckName(session, "session");  // letters, digits, _ - .; never starts with '.': no "..", no '/'
   const fs::path dir = root_ / session;
   std::error_code ec;
-  if (fs::is_symlink(dir, ec)) ThrowInput("{}: a symbolic link: a session part is a folder under the root", dir.string());
+  if (fs::is_symlink(dir, ec))
+    ThrowInput("{}: a symbolic link: a session part is a folder under the root", dir.string());
   return dir;
 }
 
@@ -459,7 +459,7 @@ nlohmann::json NodeHandler::Status() {
   const bool done = take_->done;  // read once: the answer describes one moment
   std::lock_guard lock(take_->mutex);
   s["session"] = take_->session;
-  s["state"] = done                                ? (take_->error.empty() ? "stopped" : "failed")
+  s["state"] = done                                  ? (take_->error.empty() ? "stopped" : "failed")
                : take_->start_at > 0 && take_->armed ? "recording"
                : take_->armed                        ? "armed"
                                                      : "arming";
@@ -540,7 +540,9 @@ nlohmann::json NodeHandler::Fetch(const nlohmann::json& request, std::string* da
   while (got < data->size()) {
     const ssize_t n = ::pread(fd, data->data() + got, data->size() - got, offset + static_cast<int64_t>(got));
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) ThrowInput("{}: read failed at {}: {}", path.string(), offset + got, n < 0 ? std::strerror(errno) : "end of file");
+    if (n <= 0)
+      ThrowInput("{}: read failed at {}: {}", path.string(), offset + got,
+                 n < 0 ? std::strerror(errno) : "end of file");
     got += static_cast<size_t>(n);
   }
   return {{"ok", true}, {"size", size}, {"offset", offset}, {"length", data->size()}};
@@ -643,7 +645,7 @@ class NodeService {
       }
       if (frames.size() < kMaxRequestFrames) frames.emplace_back(static_cast<const char*>(part.data()), part.size());
     }
-    if (count == 0) return true;  // a routing id alone: nothing to answer
+    if (count == 0) return true;                              // a routing id alone: nothing to answer
     if (!options_.insecure && peer_key.empty()) return true;  // cannot happen with ZAP; dropped if it does
     const NodeWireReply reply = handler_.Handle(peer_key, frames, t1);
     zmq::message_t id(identity.data(), identity.size());

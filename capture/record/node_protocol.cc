@@ -8,9 +8,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
-#include <cstring>
 #include <set>
 
 #include "core/error.h"
@@ -132,8 +132,7 @@ CurveKeyPair ReadSecretKeyFile(const fs::path& path) {
 std::string ReadPublicKeyFile(const fs::path& path) {
   const auto words = KeyWords(path, "public key");
   if (words.size() != 1 || !IsZ85Key(words[0]))
-    ThrowInput("{}: not a public key file (one 40-character Z85 key and a comment, as keygen's .pub)",
-               path.string());
+    ThrowInput("{}: not a public key file (one 40-character Z85 key and a comment, as keygen's .pub)", path.string());
   return words[0];
 }
 
@@ -222,8 +221,8 @@ int PollOrSignal(zmq::pollitem_t* items, size_t count, std::chrono::milliseconds
   }
 }
 
-NodeClient::NodeClient(zmq::context_t& context, const std::string& endpoint,
-                       const ControllerCredentials& credentials, const std::string& node_public_key)
+NodeClient::NodeClient(zmq::context_t& context, const std::string& endpoint, const ControllerCredentials& credentials,
+                       const std::string& node_public_key)
     : socket_(context, zmq::socket_type::dealer),
       monitor_(context, zmq::socket_type::pair),
       endpoint_(endpoint),
@@ -273,8 +272,8 @@ std::string NodeClient::HandshakeProblem() {
       handshake_ok_ = true;
       handshake_problem_.clear();
     } else if (id == ZMQ_EVENT_HANDSHAKE_FAILED_AUTH) {
-      handshake_problem_ = fmt::format(
-          "the node refused this controller's key (status {}: not in its --authorized-keys)", value);
+      handshake_problem_ =
+          fmt::format("the node refused this controller's key (status {}: not in its --authorized-keys)", value);
     } else if (id == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL || id == ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) {
       handshake_problem_ = fmt::format(
           "the security handshake failed (ZeroMQ protocol error 0x{:x}): the node runs {} keys, or the rig's "
@@ -286,6 +285,7 @@ std::string NodeClient::HandshakeProblem() {
 }
 
 std::optional<NodeReply> NodeClient::Call(nlohmann::json request, int timeout_ms, const std::string& peer) {
+  HandshakeProblem();  // drains the monitor's events: libzmq's I/O thread must never wait on a full monitor
   const int64_t seq = ++seq_;
   request["protocol"] = kNodeProtocol;
   request["seq"] = seq;
@@ -467,21 +467,22 @@ nlohmann::json RigToJson(const RigConfig& rig) {
   nlohmann::json hosts = nlohmann::json::array();
   for (const auto& h : rig.hosts)
     hosts.push_back({{"name", h.name}, {"address", h.address}, {"public_key", h.public_key}});
-  nlohmann::json j = {{"schema", kRigConfigSchema},
-                      {"name", rig.name},
-                      {"sync", rig.sync},
-                      {"fps", rig.fps},
-                      {"codec", rig.codec},
-                      {"mjpeg_quality", rig.mjpeg_quality},
-                      {"segment_s", rig.segment_s},
-                      {"queue_frames", rig.queue_frames},
-                      {"writer_threads", rig.writer_threads},
-                      {"sync_tolerance_ms", rig.sync_tolerance_ms},
-                      {"stall_timeout_s", rig.stall_timeout_s},
-                      {"heartbeat_timeout_s", rig.heartbeat_timeout_s},
-                      {"disk", {{"min_free_mb", rig.disk.min_free_mb}, {"max_used_percent", rig.disk.max_used_percent}}},
-                      {"cameras", cams},
-                      {"hosts", hosts}};
+  nlohmann::json j = {
+      {"schema", kRigConfigSchema},
+      {"name", rig.name},
+      {"sync", rig.sync},
+      {"fps", rig.fps},
+      {"codec", rig.codec},
+      {"mjpeg_quality", rig.mjpeg_quality},
+      {"segment_s", rig.segment_s},
+      {"queue_frames", rig.queue_frames},
+      {"writer_threads", rig.writer_threads},
+      {"sync_tolerance_ms", rig.sync_tolerance_ms},
+      {"stall_timeout_s", rig.stall_timeout_s},
+      {"heartbeat_timeout_s", rig.heartbeat_timeout_s},
+      {"disk", {{"min_free_mb", rig.disk.min_free_mb}, {"max_used_percent", rig.disk.max_used_percent}}},
+      {"cameras", cams},
+      {"hosts", hosts}};
   // The path of the controller's secret key (never the key): a later `gather` connects as the same controller.
   if (!rig.controller_key.empty()) j["controller_key"] = rig.controller_key;
   return j;
@@ -492,7 +493,9 @@ namespace {
 const nlohmann::json& Member(const nlohmann::json& j, const char* key, nlohmann::json::value_t type) {
   const auto it = j.find(key);
   if (it == j.end()) ThrowInput("'{}': missing", key);
-  if (it->type() != type) ThrowInput("'{}': must be an {}, not {}", key, type == nlohmann::json::value_t::array ? "array" : "object", it->type_name());
+  if (it->type() != type)
+    ThrowInput("'{}': must be an {}, not {}", key, type == nlohmann::json::value_t::array ? "array" : "object",
+               it->type_name());
   return *it;
 }
 
@@ -507,7 +510,8 @@ RigConfig RigFromJson(const nlohmann::json& j) {
   try {
     if (!j.is_object()) ThrowInput("not an object");
     const int64_t schema = JsonInt(j, "schema", std::nullopt, INT32_MIN, INT32_MAX);
-    if (schema != kRigConfigSchema) ThrowInput("config schema {} differs from this handrig's {}", schema, kRigConfigSchema);
+    if (schema != kRigConfigSchema)
+      ThrowInput("config schema {} differs from this handrig's {}", schema, kRigConfigSchema);
     RigConfig rig;
     rig.name = JsonString(j, "name");
     rig.sync = JsonString(j, "sync");

@@ -32,12 +32,12 @@ nlohmann::json NodeMessage(const std::string& type);
 void CheckProtocol(const nlohmann::json& message, const std::string& peer);
 
 // Limits on what crosses the wire (docs/recording.md, "Threat model").
-constexpr int64_t kMaxRequestBytes = 1 << 20;   // a node's inbound message (ZMQ_MAXMSGSIZE); arm is ~20 KB
-constexpr int64_t kMaxFetchBytes = 8 << 20;     // one fetch answers at most this many bytes
-constexpr int64_t kMaxReplyBytes = 64 << 20;    // a controller's inbound message
-constexpr int kHandshakeMs = 3000;              // ZMQ_HANDSHAKE_IVL: a peer that does not finish its greeting
-constexpr int kMaxJsonDepth = 32;               // nesting of a request's JSON
-constexpr size_t kMaxRequestFrames = 4;         // frames of one request (a request is one)
+constexpr int64_t kMaxRequestBytes = 1 << 20;  // a node's inbound message (ZMQ_MAXMSGSIZE); arm is ~20 KB
+constexpr int64_t kMaxFetchBytes = 8 << 20;    // one fetch answers at most this many bytes
+constexpr int64_t kMaxReplyBytes = 64 << 20;   // a controller's inbound message
+constexpr int kHandshakeMs = 3000;             // ZMQ_HANDSHAKE_IVL: a peer that does not finish its greeting
+constexpr int kMaxJsonDepth = 32;              // nesting of a request's JSON
+constexpr size_t kMaxRequestFrames = 4;        // frames of one request (a request is one)
 
 // ZeroMQ's CURVE keys, Z85 text (40 characters). A secret key file holds the secret key; its `.pub` file
 // beside it holds the public key and a comment (OpenSSH's id / id.pub).

@@ -2,7 +2,6 @@
 
 #include <fmt/ranges.h>
 #include <spdlog/spdlog.h>
-
 #include <unistd.h>
 
 #include <csignal>
@@ -100,10 +99,11 @@ nlohmann::json RecordRunOptions(const std::string& config_path, const std::strin
 // A multi-host take whose part on some node was stopped by anyone but its controller: exit 1, whatever was
 // gathered and registered (the runs row and recording.json carry "damaged").
 [[noreturn]] void ThrowDamaged(const fs::path& dir, const std::vector<std::string>& damage, bool registered) {
-  ThrowInput("{}: the take is DAMAGED: {}; {} (\"damaged\" in recording.json{}): its groups after that stop are "
-             "holes",
-             dir.string(), fmt::join(damage, "; "), registered ? "registered as damaged" : "gathered",
-             registered ? " and the runs row" : "");
+  ThrowInput(
+      "{}: the take is DAMAGED: {}; {} (\"damaged\" in recording.json{}): its groups after that stop are "
+      "holes",
+      dir.string(), fmt::join(damage, "; "), registered ? "registered as damaged" : "gathered",
+      registered ? " and the runs row" : "");
 }
 
 }  // namespace
@@ -201,10 +201,9 @@ int RunRecord(int argc, char** argv) {
       const CurveKeyPair keys = MakeCurveKeyPair();
       WriteKeyPair(keygen_out, keys, SafeText(keygen_comment));
       spdlog::info("{}: secret key (mode 0600); {}.pub: public key {}", keygen_out, keygen_out, keys.public_key);
-      WriteSummaryJson(common.summary_json,
-                       {{"secret_key_file", fs::absolute(keygen_out).string()},
-                        {"public_key_file", fs::absolute(keygen_out).string() + ".pub"},
-                        {"public_key", keys.public_key}});
+      WriteSummaryJson(common.summary_json, {{"secret_key_file", fs::absolute(keygen_out).string()},
+                                             {"public_key_file", fs::absolute(keygen_out).string() + ".pub"},
+                                             {"public_key", keys.public_key}});
       return 0;
     }
     if (node->parsed()) {

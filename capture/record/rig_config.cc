@@ -45,9 +45,7 @@ bool IsLoopbackHost(const std::string& address) {
   return parts == 4;
 }
 
-int64_t RigConfig::frames_per_segment() const {
-  return std::max<int64_t>(1, std::llround(segment_s * fps));
-}
+int64_t RigConfig::frames_per_segment() const { return std::max<int64_t>(1, std::llround(segment_s * fps)); }
 
 int RigConfig::resolved_writer_threads() const {
   const int cameras_n = std::max<int>(1, static_cast<int>(cameras.size()));
@@ -64,10 +62,13 @@ void RigConfig::Check() const {
     ThrowInput("rig.sync: '{}' is not software, hardware, free or replay", sync);
   if (!(fps >= kMinRigFps && fps <= kMaxRigFps))
     ThrowInput("rig.fps: {} must be in [{}, {}]", fps, kMinRigFps, kMaxRigFps);
-  if (codec != "ffv1" && codec != "mjpeg" && codec != "raw") ThrowInput("output.codec: '{}' is not ffv1, mjpeg or raw", codec);
+  if (codec != "ffv1" && codec != "mjpeg" && codec != "raw")
+    ThrowInput("output.codec: '{}' is not ffv1, mjpeg or raw", codec);
   if (mjpeg_quality < 1 || mjpeg_quality > 100) ThrowInput("output.mjpeg_quality: {} must be in 1..100", mjpeg_quality);
-  if (!(segment_s > 0 && segment_s <= 86400)) ThrowInput("output.segment_s: {} must be in (0, 86400] seconds", segment_s);
-  if (queue_frames < 2 || queue_frames > 100000) ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
+  if (!(segment_s > 0 && segment_s <= 86400))
+    ThrowInput("output.segment_s: {} must be in (0, 86400] seconds", segment_s);
+  if (queue_frames < 2 || queue_frames > 100000)
+    ThrowInput("rig.queue_frames: {} must be within 2..100000", queue_frames);
   if (writer_threads < 0 || writer_threads > 1024)
     ThrowInput("output.writer_threads: {} must be within 0..1024 (0: one per CPU core)", writer_threads);
   if (!(stall_timeout_s > 0 && stall_timeout_s <= 3600))
@@ -238,7 +239,8 @@ RigConfig ReadRigConfig(const fs::path& path) {
     r.Get(*rig, "sync_tolerance_ms", "rig", &config.sync_tolerance_ms);
     if (rig->get("sync_tolerance_ms") && !(config.sync_tolerance_ms >= 0))
       r.Fail("rig.sync_tolerance_ms", fmt::format("{} must be in [0, half the frame period] ms (leave it out for 0.45 "
-                                                  "of the period)", config.sync_tolerance_ms));
+                                                  "of the period)",
+                                                  config.sync_tolerance_ms));
     r.Get(*rig, "stall_timeout_s", "rig", &config.stall_timeout_s);
   } else {
     r.Fail("rig", "missing [rig] table");

@@ -375,7 +375,10 @@ TEST_CASE("nodes stopped on their own (the controller frozen past the heartbeat)
   controller.Signal(SIGSTOP);
   // Each node stops its part after 3 s of silence.
   const bool stopped = WaitFor(
-      [&] { return fs::exists(nodes[0].root / "frozen" / "recording.json") && fs::exists(nodes[1].root / "frozen" / "recording.json"); },
+      [&] {
+        return fs::exists(nodes[0].root / "frozen" / "recording.json") &&
+               fs::exists(nodes[1].root / "frozen" / "recording.json");
+      },
       15s);
   controller.Signal(SIGCONT);
   REQUIRE(stopped);
@@ -467,8 +470,8 @@ TEST_CASE("keys: keygen's files and modes, a node without keys or with an open s
   CHECK(test::Run(Exe() + " node --insecure --listen 0.0.0.0:0" + root, &out) == 1);
   CHECK(out.find("not a loopback address") != std::string::npos);
   // A secret key others may read: refused as OpenSSH refuses one.
-  fs::permissions(k.secret, fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read |
-                                fs::perms::others_read);
+  fs::permissions(k.secret,
+                  fs::perms::owner_read | fs::perms::owner_write | fs::perms::group_read | fs::perms::others_read);
   CHECK(test::Run(Exe() + " node --listen 127.0.0.2:0 --key " + k.secret.string() + " --authorized-keys " +
                       k.pub.string() + root,
                   &out) == 1);

@@ -172,9 +172,9 @@ TEST_CASE("rig config: [[hosts]] and host per camera or count group, checked", "
   refused(std::string(t) + "[[hosts]]\nname = \"third\"\naddress = \"127.0.0.9:1\"\ndisk = 1\n",
           "host 'third': unknown key 'disk'");
   // A node keeps its parts under its own --root: the rig does not choose a folder there.
-  refused(std::string(t).replace(t.find("address = \"127.0.0.3:7001\""), 26,
-                                 "address = \"127.0.0.3:7001\"\nroot = \"/\""),
-          "host 'right'.root: '/': a node keeps its parts under its own --root only");
+  refused(
+      std::string(t).replace(t.find("address = \"127.0.0.3:7001\""), 26, "address = \"127.0.0.3:7001\"\nroot = \"/\""),
+      "host 'right'.root: '/': a node keeps its parts under its own --root only");
   // Over a network, keys are required; with keys, every host has one and the controller its own.
   refused(std::string(t).replace(t.find("address = \"127.0.0.3:7001\""), 26, "address = \"10.0.0.3:7001\""),
           "host 'right': address 10.0.0.3:7001 is not a loopback address and the rig has no keys");
@@ -379,13 +379,13 @@ TEST_CASE("node handler: every malformed or mistyped request is answered with an
   o.insecure = true;
   NodeHandler h(o, FakeBackend());
   const std::string token = "00112233445566778899aabbccddeeff";
-  for (const std::string text :
-       {std::string("\xff"), std::string(), std::string("null"), std::string("{\"type\": 5}"),
-        std::string("{\"protocol\": 2, \"type\": 5}"), std::string("{\"protocol\": 2, \"type\": \"hello\", \"controller\": 5}"),
-        std::string("{\"protocol\": 2, \"type\": \"hello\", \"controller\": \"x\"}"),
-        std::string("{\"protocol\": 2, \"type\": \"status\", \"controller\": {}}"),
-        std::string("{\"protocol\": 1, \"type\": \"hello\", \"version\": 7}"),
-        std::string("{\"protocol\": 2, \"type\": \"nope\"}"), std::string(100, '{')}) {
+  for (const std::string text : {std::string("\xff"), std::string(), std::string("null"), std::string("{\"type\": 5}"),
+                                 std::string("{\"protocol\": 2, \"type\": 5}"),
+                                 std::string("{\"protocol\": 2, \"type\": \"hello\", \"controller\": 5}"),
+                                 std::string("{\"protocol\": 2, \"type\": \"hello\", \"controller\": \"x\"}"),
+                                 std::string("{\"protocol\": 2, \"type\": \"status\", \"controller\": {}}"),
+                                 std::string("{\"protocol\": 1, \"type\": \"hello\", \"version\": 7}"),
+                                 std::string("{\"protocol\": 2, \"type\": \"nope\"}"), std::string(100, '{')}) {
     INFO(text);
     const nlohmann::json r = Answer(h, "", text);
     CHECK(r["ok"] == false);
@@ -406,9 +406,14 @@ TEST_CASE("node handler: every malformed or mistyped request is answered with an
   c.height = 48;
   rig.cameras = {c};
   const nlohmann::json rig_j = RigToJson(rig);
-  for (const auto& [field, value] : std::vector<std::pair<std::string, nlohmann::json>>{
-           {"session", 5}, {"session", "../x"}, {"duration_s", -1}, {"duration_s", "1"}, {"frames", 1.5},
-           {"frames", -3}, {"category", 7}, {"root", "/"}}) {
+  for (const auto& [field, value] : std::vector<std::pair<std::string, nlohmann::json>>{{"session", 5},
+                                                                                        {"session", "../x"},
+                                                                                        {"duration_s", -1},
+                                                                                        {"duration_s", "1"},
+                                                                                        {"frames", 1.5},
+                                                                                        {"frames", -3},
+                                                                                        {"category", 7},
+                                                                                        {"root", "/"}}) {
     INFO(field << " = " << value.dump());
     nlohmann::json arm = Req("arm", token, {{"rig", rig_j}, {"session", "t1"}});
     arm[field] = value;
