@@ -454,8 +454,11 @@ MultiHostResult RecordMultiHost(const RigConfig& rig, const MultiHostOptions& op
         const HostStatus s = snapshot(*l);
         if (s.state == "failed") {
           std::lock_guard lock(l->mutex);
-          problems.push_back(fmt::format("{}: {} (is the camera on this host?)", Peer(l->settings),
-                                         l->last.value("error", std::string())));
+          // The camera is blamed only when the node's error names one (a root or a disk is not a camera).
+          const std::string error = JsonString(l->last, "error", std::string());
+          problems.push_back(
+              fmt::format("{}: {}{}", Peer(l->settings), error,
+                          error.find("camera '") != std::string::npos ? " (is the camera on this host?)" : ""));
         }
         all = all && s.state == "armed" && s.clock_known;
       }

@@ -50,8 +50,9 @@ void NodeOptions::Check() const {
 
 void CheckNodeRoot(const fs::path& root) {
   if (root.empty()) ThrowInput("--root: no path given");
-  const std::string what = DescribePath(root);
-  if (what == "nothing") ThrowInput("--root {}: does not exist (create the folder first)", root.string());
+  std::error_code ec;
+  if (!fs::exists(fs::symlink_status(root, ec)))
+    ThrowInput("--root {}: does not exist (create the folder first)", root.string());
   ExpectDirectory(root, "--root");
   const fs::path probe = root / fmt::format(".handrig-probe-{}", getpid());
   const int fd = ::open(probe.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC | O_NOFOLLOW, 0600);

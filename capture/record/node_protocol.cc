@@ -234,6 +234,7 @@ NodeClient::NodeClient(zmq::context_t& context, const std::string& endpoint, con
   socket_.set(zmq::sockopt::reconnect_ivl_max, 1000);
   // Requests to a node that is not there are not queued up for later delivery.
   socket_.set(zmq::sockopt::immediate, 1);
+  secure_ = credentials.key.has_value();
   if (credentials.key) {
     if (node_public_key.empty()) ThrowInput("{}: the rig names no public_key for this node", endpoint);
     SetCurveKey(socket_, ZMQ_CURVE_SERVERKEY, node_public_key);
@@ -275,10 +276,15 @@ std::string NodeClient::HandshakeProblem() {
       handshake_problem_ =
           fmt::format("the node refused this controller's key (status {}: not in its --authorized-keys)", value);
     } else if (id == ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL || id == ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL) {
-      handshake_problem_ = fmt::format(
-          "the security handshake failed (ZeroMQ protocol error 0x{:x}): the node runs {} keys, or the rig's "
-          "public_key for it is not its key",
-          value, token_.empty() ? "with" : "with other or no");
+      handshake_problem_ =
+          secure_ ? fmt::format(
+                        "the security handshake failed (ZeroMQ protocol error 0x{:x}): the node's key is not "
+                        "the rig's public_key for it, or the node runs without keys",
+                        value)
+                  : fmt::format(
+                        "the handshake failed (ZeroMQ protocol error 0x{:x}): the node uses keys; name them "
+                        "in the rig ([security] controller_key, each host's public_key)",
+                        value);
     }
   }
   return handshake_problem_;

@@ -106,6 +106,7 @@ class NodeClient {
   int64_t seq_ = 0;
   std::string handshake_problem_;
   bool handshake_ok_ = false;
+  bool secure_ = false;
 };
 
 // Sets the socket limits a node's ROUTER (server) or a controller's DEALER (client) gets.
