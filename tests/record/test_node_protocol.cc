@@ -435,9 +435,14 @@ TEST_CASE("node handler: every malformed or mistyped request is answered with an
   // Someone else, with the same key (insecure: none) but not the token, cannot stop it.
   CHECK(Answer(h, "", Req("stop", "ffeeddccbbaa99887766554433221100").dump())["ok"] == false);
   CHECK(Answer(h, "other-key", Req("stop", token).dump())["ok"] == false);
-  CHECK(Answer(h, "", Req("status", token).dump())["state"] == "recording");
-  REQUIRE(Answer(h, "", Req("stop", token, {{"reason", "done"}}).dump())["ok"] == true);
   nlohmann::json status;
+  for (int i = 0; i < 200; ++i) {
+    status = Answer(h, "", Req("status", token).dump());
+    if (status["state"] != "arming") break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  CHECK(status["state"] == "recording");
+  REQUIRE(Answer(h, "", Req("stop", token, {{"reason", "done"}}).dump())["ok"] == true);
   for (int i = 0; i < 200; ++i) {
     status = Answer(h, "", Req("status", token).dump());
     if (status["state"] == "stopped") break;
