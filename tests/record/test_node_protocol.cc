@@ -98,6 +98,16 @@ TEST_CASE("node protocol: a message of another version is refused naming both ve
   CHECK_THROWS_AS(TcpEndpoint("10.0.0.1:0"), InputError);
   CHECK_THROWS_AS(TcpEndpoint("10.0.0.1"), InputError);
   CHECK_THROWS_AS(TcpEndpoint("10.0.0.1:99999"), InputError);
+  // Where a rig or a node may go without keys: loopback only.
+  CHECK(IsLoopbackHost("127.0.0.2:7001"));
+  CHECK(IsLoopbackHost("localhost:7001"));
+  CHECK(IsLoopbackHost("[::1]:7001"));
+  CHECK_FALSE(IsLoopbackHost("127.0.0.256:7001"));
+  CHECK_FALSE(IsLoopbackHost("127.1:7001"));
+  CHECK_FALSE(IsLoopbackHost("127.0.0.1.example.com:7001"));
+  CHECK_FALSE(IsLoopbackHost("0.0.0.0:7001"));
+  CHECK_FALSE(IsLoopbackHost("10.0.0.1:7001"));
+  CHECK_FALSE(IsLoopbackHost("*:7001"));
 }
 
 TEST_CASE("clock filter: the shortest round trip of the window gives the offset", "[node_protocol]") {
