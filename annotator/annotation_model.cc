@@ -11,6 +11,7 @@
 #include <tuple>
 
 #include "capture/frame_images.h"
+#include "core/catalog_runs.h"
 #include "core/catalog_tool.h"
 #include "core/error.h"
 #include "triangulation/triangulate_stage.h"
@@ -167,6 +168,9 @@ AnnotationModel::AnnotationModel(Catalog* catalog, const AnnotationModelOptions&
                  options_.sequence);
   }
   sequence_ = *seq;
+  // The sequence's rows of an import or triangulation that did not complete: shown, with a warning naming them
+  // (core/catalog_runs.h); a complete run over the sequence ends the warning.
+  unfinished_runs_ = WarnUnfinishedRuns(*catalog_, std::span(&sequence_, 1), "handrig-annotate", {"import", "triangulate"});
   cameras_ = catalog_->Cameras(session_.id);
   if (cameras_.empty()) ThrowInput("{}: session '{}' has no cameras", catalog_->path().string(), session_.name);
   rig_ = LoadPartialRig(*catalog_, session_.id);

@@ -94,6 +94,8 @@ class AnnotationModel : public QObject {
   const AnnotationModelOptions& options() const { return options_; }
   const SessionInfo& session() const { return session_; }
   const SequenceInfo& sequence() const { return sequence_; }
+  // Runs of import or triangulate over this sequence that did not complete (Describe lines; warned on load).
+  const std::vector<std::string>& unfinished_runs() const { return unfinished_runs_; }
   const std::vector<CameraInfo>& cameras() const { return cameras_; }
   const Rig& rig() const { return rig_.rig; }
   bool calibrated(int view) const { return rig_.calibrated[view]; }
@@ -183,6 +185,7 @@ class AnnotationModel : public QObject {
   AnnotationModelOptions options_;
   SessionInfo session_;
   SequenceInfo sequence_;
+  std::vector<std::string> unfinished_runs_;
   std::vector<CameraInfo> cameras_;
   PartialRig rig_;
   std::vector<TriangulationCamera> tri_cameras_;

@@ -13,6 +13,7 @@
 
 #include "core/catalog_check.h"
 #include "core/catalog_internal.h"
+#include "core/catalog_runs.h"
 #include "core/catalog_schema.h"
 #include "core/error.h"
 #include "core/paths.h"
@@ -272,6 +273,7 @@ void Catalog::Migrate() {
     Exec(fmt::format("PRAGMA application_id={}", kCatalogApplicationId).c_str());
   }
   if (version < 2) Exec(schema::kV2);
+  if (version < 3) Exec(schema::kV3);
   Exec(fmt::format("PRAGMA user_version={}", kCatalogSchemaVersion).c_str());
   tx.Commit();
 }
@@ -1212,6 +1214,17 @@ std::vector<std::string> SchemaProblems(sqlite3* db, int64_t version) {
       out.push_back(fmt::format("table {} of schema v2 exists in a v{} catalogue (a half-made migration)",
                                 schema::kTables[i], version));
   }
+  // Columns later versions add (v3: the runs' state), where their table is there.
+  for (const auto& added : schema::kAddedColumns) {
+    if (!present.count(added.table)) continue;
+    const bool has = !QueryRows(db, fmt::format("SELECT name FROM pragma_table_info('{}') WHERE name = '{}'",
+                                                added.table, added.column), 1, "").empty();
+    if (version >= added.version && !has)
+      out.push_back(fmt::format("column {}.{} is missing (schema v{})", added.table, added.column, version));
+    if (version < added.version && has)
+      out.push_back(fmt::format("column {}.{} of schema v{} exists in a v{} catalogue (a half-made migration)",
+                                added.table, added.column, added.version, version));
+  }
   return out;
 }
 
@@ -1278,6 +1291,8 @@ CheckReport CheckDatabase(sqlite3* db, int64_t version) {
     if (p != "integrity: ok") report.problems.push_back(std::move(p));
   for (auto& p : SchemaProblems(db, version)) report.problems.push_back("schema: " + p);
   for (auto& p : ContentProblems(db, 0, &report.blobs_checked)) report.problems.push_back(std::move(p));
+  // A stage stopped part-way (killed, failed, interrupted) or still running: which frames are of which run.
+  for (auto& p : UnfinishedRunProblems(db, version)) report.problems.push_back(std::move(p));
   return report;
 }
 }  // namespace

@@ -21,7 +21,7 @@ struct sqlite3_stmt;
 
 namespace handrig {
 
-inline constexpr int kCatalogSchemaVersion = 2;
+inline constexpr int kCatalogSchemaVersion = 3;
 inline constexpr int kCatalogApplicationId = 0x48524947;  // "HRIG"
 
 // Session and sequence names are data that may become folder names: 1-64 characters of

@@ -22,7 +22,8 @@ class ForeignKeysOff {
 }  // namespace
 
 int64_t BulkPutKeypoints2d(Catalog& catalog, std::span<const Keypoints2dRow> rows,
-                           std::optional<sequence_id_t> replace_sequence, KeypointSource replace_source) {
+                           std::optional<sequence_id_t> replace_sequence, KeypointSource replace_source,
+                           const std::function<void(int64_t deleted)>& in_transaction) {
   ForeignKeysOff off(catalog);
   int64_t deleted = 0;
   auto tx = catalog.Begin();
@@ -31,6 +32,7 @@ int64_t BulkPutKeypoints2d(Catalog& catalog, std::span<const Keypoints2dRow> row
                "INSERT OR REPLACE INTO keypoints2d(frame_id, camera_id, source, points) VALUES(?1, ?2, ?3, ?4)");
   for (const auto& r : rows)
     st.Bind(1, r.frame).Bind(2, r.camera).Bind(3, static_cast<int>(r.source)).BindArray(4, r.points).Run();
+  if (in_transaction) in_transaction(deleted);
   tx.Commit();
   return deleted;
 }

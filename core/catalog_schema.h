@@ -1,4 +1,4 @@
-// Schema of the catalogue: v1 and the v2 migration (docs/catalogue.md is its reference).
+// Schema of the catalogue: v1 and the v2 and v3 migrations (docs/catalogue.md is its reference).
 #pragma once
 
 namespace handrig::schema {
@@ -195,6 +195,26 @@ CREATE TABLE view_choices(
   chosen_at TEXT NOT NULL,
   PRIMARY KEY(frame_id, slot)) WITHOUT ROWID;
 )SQL";
+
+// v3: a run's state, so that a stage that writes in batches (handrig-import, handrig-triangulate) marks what it
+// has committed until it is complete (core/catalog_runs.h). Rows of earlier versions are runs that completed (a
+// stage recorded its run at its end). Applied in the same transaction that sets user_version, to v1 and v2 files
+// and to new ones alike (after kV1 and kV2).
+inline constexpr const char* kV3 = R"SQL(
+ALTER TABLE runs ADD COLUMN state TEXT NOT NULL DEFAULT 'complete'
+  CHECK(state IN ('in_progress', 'complete', 'failed', 'interrupted'));
+ALTER TABLE runs ADD COLUMN progress_json TEXT NOT NULL DEFAULT '{}';
+ALTER TABLE runs ADD COLUMN finished_at TEXT;
+)SQL";
+
+// Columns a version adds to existing tables: (first version, table, column), checked by open and `check`.
+struct AddedColumn {
+  int version;
+  const char* table;
+  const char* column;
+};
+inline constexpr AddedColumn kAddedColumns[] = {
+    {3, "runs", "state"}, {3, "runs", "progress_json"}, {3, "runs", "finished_at"}};
 
 // Tables in schema order (for info and check).
 inline constexpr const char* kTables[] = {

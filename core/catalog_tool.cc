@@ -7,6 +7,7 @@
 #include <limits>
 
 #include "core/catalog_keypoints.h"
+#include "core/catalog_runs.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/evaluate.h"
@@ -181,6 +182,9 @@ nlohmann::json ExportSequence(const Catalog& catalog, const ExportOptions& optio
     ThrowInput("{}: no sequence named '{}'; the catalogue has {}", catalog.path().string(), options.sequence,
                NameList(names));
   }
+  // Rows of an import or triangulation that did not complete are a mix of two runs: not exported
+  // (core/catalog_runs.h).
+  RefuseUnfinishedRuns(catalog, std::span(&*seq, 1), "handrig-catalog export", {"import", "triangulate"});
   const auto frames = catalog.Frames(seq->id);
   ExpectOutputDirectory(options.out_dir, "--out");
   if (options.format == "trc" || options.format == "csv") {
@@ -300,6 +304,8 @@ nlohmann::json ExportSession(const Catalog& catalog, const ExportOptions& option
     ThrowInput("{}: no session named '{}'; the catalogue has {}", catalog.path().string(), options.session,
                NameList(names));
   }
+  // Every sequence is checked before the first is written: a refusal leaves no part of the session exported.
+  RefuseUnfinishedRuns(catalog, catalog.Sequences(session->id), "handrig-catalog export", {"import", "triangulate"});
   nlohmann::json sequences = nlohmann::json::array();
   for (const auto& s : catalog.Sequences(session->id)) {
     if (s.category == "calibration") continue;

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <map>
 
+#include "core/catalog_runs.h"
 #include "core/error.h"
 
 namespace handrig {
@@ -176,6 +177,8 @@ nlohmann::json EvaluateSession(const Catalog& catalog, const EvaluateOptions& op
   if (!options.sequence.empty() && sequences.empty())
     ThrowInput("{}: session '{}' has no sequence named '{}'", catalog.path().string(), options.session,
                options.sequence);
+  // 3D joints of a triangulation that did not complete are a mix of two runs: not scored (core/catalog_runs.h).
+  RefuseUnfinishedRuns(catalog, sequences, "handrig-catalog evaluate", {"triangulate"});
 
   // 3D results live in the world frame of the calibration they were made with (the newest): compare them in the
   // true world after the similarity that aligns that calibration's cameras to the true ones.

@@ -14,6 +14,7 @@
 #include <sstream>
 
 #include "core/catalog_fits.h"
+#include "core/catalog_runs.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/hand_model_standin.h"
@@ -182,6 +183,8 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
     ThrowInput("{}: session '{}' has no sequence{}", catalog.path().string(), options.session,
                options.sequence.empty() ? "" : " named '" + options.sequence + "'");
   }
+  // 3D joints of a triangulation that did not complete are a mix of two runs: not fitted (core/catalog_runs.h).
+  RefuseUnfinishedRuns(catalog, sequences, "handrig-fit", {"triangulate"});
   const FitModels models = LoadFitModels(options);
 
   // Observations of every sequence and hand.

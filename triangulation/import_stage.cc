@@ -27,12 +27,14 @@
 #include "core/catalog_import.h"
 #include "core/catalog_keypoints.h"
 #include "core/catalog_rig.h"
+#include "core/catalog_runs.h"
 #include "core/catalog_sessions.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/paths.h"
 #include "core/progress.h"
 #include "core/safe_text.h"
+#include "core/stop_signals.h"
 #include "triangulation/dlc_h5.h"
 #include "triangulation/frame_triangulation.h"
 #include "triangulation/json_scan.h"
@@ -181,13 +183,24 @@ class CreatedRows {
   ~CreatedRows() {
     if (done_) return;
     try {
-      if (session)
-        DeleteSession(catalog_, *session);
-      else if (sequence)
-        DeleteSequence(catalog_, *sequence);
+      Remove();
     } catch (const std::exception& e) {
       spdlog::error("could not remove what the failed import created: {}", e.what());
     }
+  }
+  // Removes what was created now (once); returns what it removed ("" when nothing).
+  std::string Remove() {
+    if (done_) return "";
+    done_ = true;
+    if (session) {
+      DeleteSession(catalog_, *session);
+      return "the session this import created was removed again, with everything stored under it";
+    }
+    if (sequence) {
+      DeleteSequence(catalog_, *sequence);
+      return "the take this import created was removed again, with the rows stored in it";
+    }
+    return "";
   }
   CreatedRows(const CreatedRows&) = delete;
   CreatedRows& operator=(const CreatedRows&) = delete;
@@ -394,6 +407,7 @@ void ParseUnits(const Context& ctx, const std::vector<CameraSource>& sources, co
 nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   options.Check();
   const auto start = std::chrono::steady_clock::now();
+  const std::string started_at = NowUtc();
   fs::path root;
   std::string session_name = options.session;
   std::optional<SessionFolder> folder;
@@ -596,6 +610,14 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     }
   };
 
+  // The storing pass's run (core/catalog_runs.h): its row commits with the first batch and says, batch by batch,
+  // what is stored, until the import completes.
+  std::optional<StageRun> stage_run;
+  int64_t old_rows_deleted = 0;
+  auto mark = [&](int64_t rows_stored) {
+    stage_run->Mark({{"rows_stored", rows_stored}, {"old_rows_deleted", old_rows_deleted}});
+  };
+
   // The whole import, as a function of whether it stores: strict mode runs it once without storing first, and a
   // new take's frames are collected (`collecting`) before either.
   auto run = [&](bool store, Stats* stats) {
@@ -614,6 +636,10 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
 
     // Checks a parsed batch (frames, duplicates), tests the handedness across views, stores it: in batch order.
     auto store_batch = [&](Batch& batch) {
+      // SIGINT/SIGTERM: this batch is not stored (WriteRun marks the run and says what is).
+      if (const int signal = PendingStopSignal())
+        throw Interrupted(signal, fmt::format("stopped by {} before anything was stored: the catalogue holds what it "
+                                              "held before", SignalName(signal)));
       rows.clear();
       row_frame.clear();
       row_camera.clear();
@@ -726,10 +752,16 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         for (size_t i = 0; i < order.size(); ++i) sorted[i] = rows[order[i]];
         // Re-importing replaces the detector's rows of the sequence (in the first batch's transaction); manual
         // rows are never touched. The ids are the catalogue's own (ctx.frames, ctx.cameras): bulk path.
+        const int64_t stored = stats->rows + static_cast<int64_t>(rows.size());
         const int64_t removed = BulkPutKeypoints2d(
-            catalog, sorted, deleted ? std::nullopt : std::optional(sequence->id), KeypointSource::kDetector);
+            catalog, sorted, deleted ? std::nullopt : std::optional(sequence->id), KeypointSource::kDetector,
+            [&](int64_t deleted_now) {
+              if (!deleted) old_rows_deleted = deleted_now;
+              mark(stored);
+            });
         if (!deleted) stats->deleted = removed;
         deleted = true;
+        TestSignalAfterBatch(stage_run->batches());
       }
       stats->rows += static_cast<int64_t>(rows.size());
       if (progress) progress->Add(static_cast<int64_t>(batch.units.size()));
@@ -874,7 +906,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
            }));
     if (store && !deleted) {
       auto tx = catalog.Begin();
-      stats->deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
+      stats->deleted = old_rows_deleted = catalog.DeleteKeypoints2d(sequence->id, KeypointSource::kDetector);
+      mark(0);
       tx.Commit();
     }
     if (!deferred.empty()) {
@@ -960,7 +993,13 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
     }
   }
   if (strict_pending) strict_pending->Commit();
-  run(true, &stats);
+  RunInfo run_info;
+  run_info.stage = "import";
+  run_info.session = session->id;
+  run_info.started_at = started_at;
+  run_info.options_json = DumpJson(options.ToJson());
+  stage_run.emplace(catalog, run_info, std::vector<SequenceInfo>{*sequence});
+  WriteRun(*stage_run, [&] { run(true, &stats); }, [&] { return created.Remove(); });
   created.Keep();
   for (size_t i = 0; i < std::min<size_t>(stats.errors.size(), 20); ++i) spdlog::warn("skipped {}", stats.errors[i]);
   if (stats.errors.size() > 20) spdlog::warn("... and more skipped inputs (see the summary)");
@@ -1039,6 +1078,8 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
                             {"handedness_check", handedness_check},
                             {"seconds", seconds},
                             {"frame_views_per_second", seconds > 0 ? stats.rows / seconds : 0.0}};
+  // The run is complete: its row (in progress since the first batch) says so, with the summary.
+  summary["run_id"] = stage_run->Complete(summary).value;
   spdlog::info(
       "import {}: {} rows from {} detections of {} cameras ({} malformed, {} out of range skipped), "
       "{:.0f} frame-views/s",
@@ -1096,15 +1137,15 @@ int RunImport(int argc, char** argv) {
     if (!image_size.empty()) ParseImageSize(image_size, &o.image_width, &o.image_height);
     o.Check();
     Catalog catalog(common.catalog, o.create_session ? OpenMode::kCreate : OpenMode::kReadWrite);
-    const std::string started = NowUtc();
-    const nlohmann::json summary = ImportKeypoints(catalog, o);
-    RunInfo run;
-    run.stage = "import";
-    run.session = catalog.FindSession(summary["session"].get<std::string>())->id;
-    run.started_at = started;
-    run.options_json = DumpJson(o.ToJson());
-    run.summary_json = DumpJson(summary);
-    catalog.AddRun(run);
+    // SIGINT/SIGTERM: the batch in hand is not stored, the run is marked interrupted, exit 130/143.
+    StopSignals signals;
+    nlohmann::json summary;
+    try {
+      summary = ImportKeypoints(catalog, o);  // records its run (core/catalog_runs.h)
+    } catch (const Interrupted& e) {
+      spdlog::error("handrig-import {}", e.what());
+      return e.exit_code();
+    }
     WriteSummaryJson(common.summary_json, summary);
     return 0;
   });

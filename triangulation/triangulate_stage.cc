@@ -18,11 +18,13 @@
 #include <unordered_map>
 
 #include "core/catalog_rig.h"
+#include "core/catalog_runs.h"
 #include "core/catalog_triangulation.h"
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/progress.h"
 #include "core/safe_text.h"
+#include "core/stop_signals.h"
 
 namespace handrig {
 
@@ -172,13 +174,14 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
                                    const std::vector<TriangulationCamera>& cameras,
                                    const std::vector<camera_id_t>& camera_ids,
                                    const std::unordered_map<int64_t, int>& camera_index,
-                                   const TriangulateOptions& options, Totals* totals) {
+                                   const TriangulateOptions& options, StageRun* run,
+                                   nlohmann::json* sequences_done, Totals* totals) {
   options.temporal.Check(sequence.fps);
   const std::vector<FrameInfo> frames = catalog.Frames(sequence.id);
   const auto start = std::chrono::steady_clock::now();
-  std::unique_ptr<Progress> progress;
+  std::unique_ptr<Progress> progress_bar;
   if (options.progress && !frames.empty())
-    progress = std::make_unique<Progress>("triangulate " + sequence.name, frames.size(), "frames");
+    progress_bar = std::make_unique<Progress>("triangulate " + sequence.name, frames.size(), "frames");
 
   const bool temporal = options.temporal.enabled();
   std::vector<Keypoints3dRow> kept_rows;  // the temporal stage needs the whole sequence
@@ -196,6 +199,27 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   seq.detections_per_camera.assign(rig.size(), 0);
   seq.low_confidence_per_camera.assign(rig.size(), 0);
   const size_t batch_frames = BatchFrames(options, frames.size());
+  // What the run has committed of this sequence, in its row (core/catalog_runs.h): batches commit in frame order,
+  // so frames[0 .. frames_written) are this run's and the rest the run before's.
+  size_t frames_written = 0;
+  auto progress = [&](bool sequence_done) {
+    nlohmann::json current = nullptr;
+    if (sequence_done)
+      sequences_done->push_back(sequence.id.value);
+    else
+      current = {{"sequence", sequence.id.value},
+                 {"frames_done", frames_written},
+                 {"frames_total", frames.size()},
+                 {"first_index", frames.front().index},
+                 {"last_index", frames[frames_written - 1].index},
+                 {"joints_at_end", temporal}};
+    return nlohmann::json{{"sequences_done", *sequences_done}, {"current", current}};
+  };
+  auto check_stop = [] {
+    if (const int signal = PendingStopSignal())
+      throw Interrupted(signal, fmt::format("stopped by {} before anything was stored: the catalogue holds what it "
+                                            "held before", SignalName(signal)));
+  };
 
   tbb::parallel_pipeline(
       3,
@@ -206,6 +230,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
               fc.stop();
               return nullptr;
             }
+            check_stop();
             CpuTimer timer(&read_cpu);
             auto batch = std::make_shared<Batch>();
             const size_t end = std::min(frames.size(), next + batch_frames);
@@ -296,6 +321,8 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
                     seq.manual_rows += v.manual != nullptr;
                   }
                 {
+                  // SIGINT/SIGTERM: this batch is not written (WriteRun marks the run and says what is).
+                  check_stop();
                   std::lock_guard lock(catalog_mutex);
                   auto tx = catalog.Begin();
                   if (!temporal) catalog.PutKeypoints3d(rows);
@@ -304,12 +331,16 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
                     if (batch->frames[i].needs_review != batch->results[i].needs_review)
                       catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
                   }
+                  frames_written += batch->frames.size();
+                  // The sequence's last batch completes it, unless its joints come at the end (temporal).
+                  run->Mark(progress(!temporal && frames_written == frames.size()));
                   tx.Commit();
                 }
+                TestSignalAfterBatch(run->batches());
                 if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
-                if (progress) progress->Add(batch->frames.size());
+                if (progress_bar) progress_bar->Add(batch->frames.size());
               }));
-  if (progress) progress->Finish();
+  if (progress_bar) progress_bar->Finish();
 
   nlohmann::json temporal_json = nullptr;
   if (temporal) {
@@ -317,10 +348,17 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
     for (const FrameInfo& f : frames) index.push_back(f.index);
     const TemporalSummary t = ApplyTemporal(index, sequence.fps, options.temporal, &kept_rows);
     CpuTimer timer(&write_cpu);
+    check_stop();
+    // The smoothed joints of the whole sequence in one transaction, with the mark that the sequence is done: its
+    // frames never hold a mix of this run's joints and the run before's.
+    auto tx = catalog.Begin();
     for (size_t b = 0; b < kept_rows.size(); b += batch_frames) {
       const size_t n = std::min<size_t>(batch_frames, kept_rows.size() - b);
       catalog.PutKeypoints3d(std::span(kept_rows).subspan(b, n));
     }
+    if (!frames.empty()) run->Mark(progress(true));
+    tx.Commit();
+    if (!frames.empty()) TestSignalAfterBatch(run->batches());
     temporal_json = {{"joints_filled", t.joints_filled},
                      {"joints_smoothed", t.joints_smoothed},
                      {"segments_too_short", t.segments_too_short}};
@@ -376,6 +414,7 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
 
 nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& options_in) {
   options_in.Check();
+  const std::string started_at = NowUtc();
   TriangulateOptions options = options_in;
   const auto session = catalog.FindSession(options.session);
   if (!session) {
@@ -432,8 +471,20 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   const auto start = std::chrono::steady_clock::now();
   Totals totals;
   nlohmann::json per_sequence = nlohmann::json::array();
-  for (const SequenceInfo& s : sequences)
-    per_sequence.push_back(TriangulateSequence(catalog, s, rig, cameras, camera_ids, camera_index, options, &totals));
+  // Rows of an import that did not complete are not triangulated (core/catalog_runs.h).
+  RefuseUnfinishedRuns(catalog, sequences, "handrig-triangulate", {"import"});
+  RunInfo run_info;
+  run_info.stage = "triangulate";
+  run_info.session = session->id;
+  run_info.started_at = started_at;
+  run_info.options_json = DumpJson(options.ToJson());
+  StageRun run(catalog, run_info, sequences);
+  nlohmann::json sequences_done = nlohmann::json::array();
+  WriteRun(run, [&] {
+    for (const SequenceInfo& s : sequences)
+      per_sequence.push_back(TriangulateSequence(catalog, s, rig, cameras, camera_ids, camera_index, options, &run,
+                                                 &sequences_done, &totals));
+  });
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   const int64_t joints = totals.frames * kFrameJoints;
   totals.detections_per_camera.resize(rig.size(), 0);
@@ -442,7 +493,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
       ConfidenceFilterReport(rig, options.frame.min_confidence, totals.detections_per_camera,
                              totals.low_confidence_per_camera, "session '" + session->name + "'", true);
   if (options.print_table) PrintConfidenceTable(filter);
-  return {{"session", session->name},
+  nlohmann::json summary = {{"session", session->name},
           {"cameras", rig.size()},
           {"uncalibrated_cameras", partial.uncalibrated},
           {"threshold_px", options.frame.robust.threshold_px},
@@ -457,6 +508,9 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
           {"seconds", seconds},
           {"joints_per_second", seconds > 0 ? joints / seconds : 0.0},
           {"sequences", per_sequence}};
+  // The run is complete: its row (in progress since the first batch) says so, with the summary.
+  summary["run_id"] = run.Complete(summary).value;
+  return summary;
 }
 
 int RunTriangulate(int argc, char** argv) {
@@ -514,18 +568,15 @@ int RunTriangulate(int argc, char** argv) {
     o.progress = !quiet;
     o.Check();
     Catalog catalog(common.catalog, OpenMode::kReadWrite);
-    const std::string started = NowUtc();
-    const nlohmann::json summary = TriangulateSession(catalog, o);
-    RunInfo run;
-    run.stage = "triangulate";
-    run.session = catalog.FindSession(o.session)->id;
-    run.started_at = started;
-    nlohmann::json resolved = o.ToJson();
-    resolved["threshold_px"] = summary["threshold_px"];
-    run.options_json = DumpJson(resolved);
-    nlohmann::json stored = summary;
-    run.summary_json = DumpJson(stored);
-    catalog.AddRun(run);
+    // SIGINT/SIGTERM: the batch in hand is not written, the run is marked interrupted, exit 130/143.
+    StopSignals signals;
+    nlohmann::json summary;
+    try {
+      summary = TriangulateSession(catalog, o);  // records its run (core/catalog_runs.h)
+    } catch (const Interrupted& e) {
+      spdlog::error("handrig-triangulate {}", e.what());
+      return e.exit_code();
+    }
     WriteSummaryJson(common.summary_json, summary);
     return 0;
   });

@@ -67,7 +67,7 @@ TEST_CASE("a v1 catalogue opened read-write migrates to v2 and keeps its rows", 
   }
   {
     Catalog rw(path, OpenMode::kReadWrite);
-    CHECK(rw.schema_version() == 2);
+    CHECK(rw.schema_version() == kCatalogSchemaVersion);
     CHECK(HasTable(rw, "frame_claims"));
     CHECK(HasTable(rw, "frame_status"));
     CHECK(HasTable(rw, "view_choices"));
@@ -82,7 +82,7 @@ TEST_CASE("a v1 catalogue opened read-write migrates to v2 and keeps its rows", 
   }
   // Reopening a v2 file does not run the migration again (its CREATE TABLEs would fail).
   Catalog again(path, OpenMode::kReadWrite);
-  CHECK(again.schema_version() == 2);
+  CHECK(again.schema_version() == kCatalogSchemaVersion);
   const auto seq = again.FindSequence("old_seq");
   CHECK(FrameStatusesOfSequence(again, seq->id).size() == 1);
 }
@@ -98,7 +98,7 @@ TEST_CASE("two processes' opens of one v1 catalogue migrate it once", "[catalog]
       threads[t] = std::thread([&, t] {
         try {
           Catalog c(path, OpenMode::kReadWrite);
-          if (c.schema_version() != 2) errors[t] = "not migrated";
+          if (c.schema_version() != kCatalogSchemaVersion) errors[t] = "not migrated";
         } catch (const std::exception& e) {
           errors[t] = e.what();
         }
