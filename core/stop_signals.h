@@ -41,7 +41,8 @@ std::string SignalName(int signal);
 
 // Test hook, for tests of what a stopped stage leaves (docs/catalogue.md "Unfinished runs"): with
 // HANDRIG_TEST_SIGNAL_AFTER_BATCHES=N:SIG in the environment (SIG one of INT, TERM, KILL), the stage sends itself
-// that signal right after committing its N-th batch. Without the variable: nothing.
+// that signal right after committing its N-th batch (N = 0: just before its first batch). Without the variable:
+// nothing.
 void TestSignalAfterBatch(int64_t batches_committed);
 
 }  // namespace handrig

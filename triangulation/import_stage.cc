@@ -999,7 +999,13 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
   run_info.started_at = started_at;
   run_info.options_json = DumpJson(options.ToJson());
   stage_run.emplace(catalog, run_info, std::vector<SequenceInfo>{*sequence});
-  WriteRun(*stage_run, [&] { run(true, &stats); }, [&] { return created.Remove(); });
+  WriteRun(
+      *stage_run,
+      [&] {
+        TestSignalAfterBatch(0);  // the test hook's "before the first batch"
+        run(true, &stats);
+      },
+      [&] { return created.Remove(); });
   created.Keep();
   for (size_t i = 0; i < std::min<size_t>(stats.errors.size(), 20); ++i) spdlog::warn("skipped {}", stats.errors[i]);
   if (stats.errors.size() > 20) spdlog::warn("... and more skipped inputs (see the summary)");

@@ -481,6 +481,7 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   StageRun run(catalog, run_info, sequences);
   nlohmann::json sequences_done = nlohmann::json::array();
   WriteRun(run, [&] {
+    TestSignalAfterBatch(0);  // the test hook's "before the first batch"
     for (const SequenceInfo& s : sequences)
       per_sequence.push_back(TriangulateSequence(catalog, s, rig, cameras, camera_ids, camera_index, options, &run,
                                                  &sequences_done, &totals));

@@ -163,17 +163,13 @@ TEST_CASE("a signal before the first batch leaves no run and the catalogue as it
   const fs::path db = dir / "c.db";
   const auto s = MakeTriangulated(db);
   std::string out;
-  // The first batch commits and then the signal: to see nothing stored, stop the re-run before any batch instead.
-  CHECK(test::Run("timeout -s INT 0.001 " + Retriangulate(db, "") + " --threads 1", &out) != 0);
+  CHECK(test::Run(Retriangulate(db, "HANDRIG_TEST_SIGNAL_AFTER_BATCHES=0:INT"), &out) == 130);
+  CHECK_THAT(out, Catch::Contains("stopped by SIGINT: nothing of this triangulate run was stored: the catalogue holds "
+                                  "what it held before"));
+  for (const auto& m : Methods(db, s)) CHECK(m == "robust+swap");
   Catalog catalog(db, OpenMode::kReadOnly);
-  // Either it was stopped before its first batch (no row: the old result whole) or the row says what it stored.
-  const auto runs = catalog.Runs();
-  if (runs.size() == 1) {
-    for (const auto& m : Methods(db, s)) CHECK(m == "robust+swap");
-    CHECK(catalog.Check().problems.empty());
-  } else {
-    CHECK(StateOfRun(catalog, runs.back().id) != RunState::kInProgress);
-  }
+  CHECK(catalog.Runs().size() == 1);
+  CHECK(catalog.Check().problems.empty());
 }
 
 TEST_CASE("a full disk during triangulation says what was committed and marks the run failed",
@@ -258,6 +254,11 @@ TEST_CASE("a re-import killed part-way is reported, and triangulate refuses the 
   CHECK_THAT(Problems(db), Catch::Contains("unfinished run") && Catch::Contains("import"));
   CHECK(test::Run(Bin("handrig-triangulate") + " --quiet --catalog " + db.string() + " --session imp", &out) == 1);
   CHECK_THAT(out, Catch::Contains("did not complete") && Catch::Contains("import the detections"));
+
+  // SIGINT before the first batch: exit 130, nothing stored, the killed run's rows as they were.
+  CHECK(test::Run("HANDRIG_TEST_SIGNAL_AFTER_BATCHES=0:INT " + import, &out) == 130);
+  CHECK_THAT(out, Catch::Contains("stopped by SIGINT: nothing of this import run was stored"));
+  CHECK(count() == stored);
 
   // SIGTERM: exit 143, the run marked interrupted, the message says what is stored.
   CHECK(test::Run("HANDRIG_TEST_SIGNAL_AFTER_BATCHES=3:TERM " + import, &out) == 143);
