@@ -12,7 +12,9 @@ handrig_add_library(handrig_generation
     ${CMAKE_CURRENT_SOURCE_DIR}/metrics.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/feature_extractor.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/eval_stage.cc
-  DEPS handrig_core handrig_capture ${TORCH_LIBRARIES})
+    ${CMAKE_CURRENT_SOURCE_DIR}/limits.cc
+  DEPS handrig_core handrig_capture ${TORCH_LIBRARIES}
+  PRIVATE_DEPS PkgConfig::LIBZIP)
 # Torch's headers are system headers for our warning flags.
 target_include_directories(handrig_generation SYSTEM PUBLIC ${TORCH_INCLUDE_DIRS})
 target_compile_definitions(handrig_generation PRIVATE HANDRIG_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

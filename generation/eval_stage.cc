@@ -17,6 +17,7 @@
 #include "core/error.h"
 #include "generation/dataset.h"
 #include "generation/generator.h"
+#include "generation/limits.h"
 #include "generation/metrics.h"
 
 namespace handrig {
@@ -41,7 +42,7 @@ void GenerateEvalOptions::Check() const {
   if (steps < 1) ThrowInput("--steps: {} must be >= 1", steps);
   if (batch < 1) ThrowInput("--batch: {} must be >= 1", batch);
   if (device != "cpu" && device != "cuda") ThrowInput("--device: '{}' is not cpu or cuda", device);
-  if (threads < 0) ThrowInput("--threads: {} must be >= 0", threads);
+  CheckThreads(threads, "--threads");
 }
 
 namespace {
@@ -123,13 +124,11 @@ std::string Cell(const nlohmann::json& row, std::initializer_list<const char*> p
   return fmt::format("{:.{}f}", j->get<double>(), decimals);
 }
 
-int Threads(int threads) { return threads > 0 ? threads : std::max(1u, std::thread::hardware_concurrency()); }
-
 }  // namespace
 
 nlohmann::json EvaluateGenerators(const Catalog& catalog, const GenerateEvalOptions& o) {
   o.Check();
-  at::set_num_threads(Threads(o.threads));
+  at::set_num_threads(CheckThreads(o.threads, "--threads"));
   const auto t_start = std::chrono::steady_clock::now();
   const FeatureExtractor extractor = FeatureExtractor::Load(o.extractor);
   const HandModels models = StandinHandModels();
@@ -138,6 +137,15 @@ nlohmann::json EvaluateGenerators(const Catalog& catalog, const GenerateEvalOpti
   std::vector<Generator> generators;
   for (const auto& m : o.models) generators.emplace_back(m, o.device);
   const int F = o.frames > 0 ? o.frames : generators.empty() ? 120 : generators[0].info().window;
+  // Before any window is read: what each model's sampling will hold (the samples kept, one batch denoised).
+  for (size_t m = 0; m < generators.size(); ++m) {
+    const SampleMemory mem = generators[m].SampleBytes(F);
+    const int batch = std::min(o.batch, o.samples);
+    CheckMemory("--batch", batch, fmt::format("samples of {} frames denoised together", F), mem.per_batch_sample, 0,
+                fmt::format("one denoising step of {}, estimated from its size", o.models[m].string()));
+    CheckMemory("--samples", o.samples, fmt::format("samples of {} frames", F), mem.per_result,
+                batch * mem.per_batch_sample, "the motion kept for the metrics, and one batch being denoised");
+  }
 
   MotionWindowOptions wo;
   wo.source = o.source;

@@ -17,6 +17,8 @@
 #include "core/paths.h"
 #include "core/progress.h"
 #include "generation/dataset.h"
+#include "generation/limits.h"
+#include "generation/model.h"
 
 namespace handrig {
 
@@ -26,7 +28,8 @@ void FeatureExtractorOptions::Check() const {
   if (d_model < 8 || d_model > 1024) ThrowInput("--extractor-dim: {} is outside 8..1024", d_model);
   if (heads < 1 || d_model % heads != 0) ThrowInput("--extractor-heads: {} must divide the width {}", heads, d_model);
   if (layers < 1 || layers > 12) ThrowInput("--extractor-layers: {} is outside 1..12", layers);
-  if (feedforward < 8) ThrowInput("--extractor-feedforward: {} must be >= 8", feedforward);
+  if (feedforward < 8 || feedforward > 65536)
+    ThrowInput("--extractor-feedforward: {} is outside 8..65536", feedforward);
   if (!(dropout >= 0 && dropout < 1)) ThrowInput("--extractor-dropout: {} must be in [0, 1)", dropout);
   if (max_frames < 2 || max_frames > 4096) ThrowInput("--extractor-max-frames: {} is outside 2..4096", max_frames);
   if (min_crop < 2 || min_crop > max_frames)
@@ -61,22 +64,50 @@ nlohmann::json OptionsJson(const FeatureExtractorOptions& o) {
           {"threads", o.threads}};
 }
 
-FeatureExtractorOptions OptionsFromJson(const nlohmann::json& j) {
+// The stored options, each of its type (integers within int, finite numbers): InputError naming the field.
+FeatureExtractorOptions OptionsFromJson(const nlohmann::json& j, const fs::path& path) {
+  if (!j.is_object()) ThrowInput("{}: metadata field 'options' is not an object", path.string());
+  auto field = [&](const char* key) -> const nlohmann::json& {
+    if (!j.contains(key)) ThrowInput("{}: metadata field 'options.{}' is missing", path.string(), key);
+    return j[key];
+  };
+  auto integer = [&](const char* key) {
+    const nlohmann::json& v = field(key);
+    if (!v.is_number_integer() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t{INT32_MAX}) ||
+        v.get<int64_t>() < INT32_MIN || v.get<int64_t>() > INT32_MAX) {
+      ThrowInput("{}: metadata field 'options.{}' is {}, not an integer of int's range", path.string(), key, v.dump());
+    }
+    return static_cast<int>(v.get<int64_t>());
+  };
+  auto number = [&](const char* key) {
+    const nlohmann::json& v = field(key);
+    if (!v.is_number() || !std::isfinite(v.get<double>())) {
+      ThrowInput("{}: metadata field 'options.{}' is {}, not a finite number", path.string(), key, v.dump());
+    }
+    return v.get<double>();
+  };
   FeatureExtractorOptions o;
-  o.d_model = j.at("d_model");
-  o.heads = j.at("heads");
-  o.layers = j.at("layers");
-  o.feedforward = j.at("feedforward");
-  o.dropout = j.at("dropout");
-  o.max_frames = j.at("max_frames");
-  o.min_crop = j.at("min_crop");
-  o.steps = j.at("steps");
-  o.batch = j.at("batch");
-  o.learning_rate = j.at("learning_rate");
-  o.weight_decay = j.at("weight_decay");
-  o.validation_share = j.at("validation_share");
-  o.seed = j.at("seed");
-  o.threads = j.at("threads");
+  o.d_model = integer("d_model");
+  o.heads = integer("heads");
+  o.layers = integer("layers");
+  o.feedforward = integer("feedforward");
+  o.dropout = number("dropout");
+  o.max_frames = integer("max_frames");
+  o.min_crop = integer("min_crop");
+  o.steps = integer("steps");
+  o.batch = integer("batch");
+  o.learning_rate = number("learning_rate");
+  o.weight_decay = number("weight_decay");
+  o.validation_share = number("validation_share");
+  if (!field("seed").is_number_unsigned()) {
+    ThrowInput("{}: metadata field 'options.seed' is {}, not a non-negative integer", path.string(),
+               field("seed").dump());
+  }
+  o.seed = field("seed").get<uint64_t>();
+  o.threads = integer("threads");
+  // The training run's thread count says nothing about this machine: never checked against its cores.
+  if (o.threads < 0)
+    ThrowInput("{}: metadata field 'options.threads' is {}; it must be >= 0", path.string(), o.threads);
   return o;
 }
 
@@ -140,7 +171,19 @@ struct AutoencoderImpl : torch::nn::Module {
 };
 TORCH_MODULE(Autoencoder);
 
-int ThreadsOf(int threads) { return threads > 0 ? threads : std::max(1u, std::thread::hardware_concurrency()); }
+// Bytes one training window of F frames keeps for the backward pass: per encoder and decoder layer the
+// attention's projections, scores and softmax (the decoder's cross-attention too), the feed-forward, the norms;
+// x2 for the gradients the backward pass holds while it runs.
+double ExtractorWindowBytes(const FeatureExtractorOptions& o, int F) {
+  const double L = F + 1.0;
+  return 2 * 4.0 * F *
+         (2.0 * o.layers * (20.0 * o.d_model + 3.0 * o.feedforward + 4.0 * o.heads * L) + 12.0 * kGlobalFeatures);
+}
+
+void CheckExtractorMemory(const FeatureExtractorOptions& o, int F) {
+  CheckMemory("--batch", o.batch, fmt::format("windows of {} frames", F), ExtractorWindowBytes(o, F), 0,
+              "the activations one feature-extractor training step keeps, estimated from its size");
+}
 
 }  // namespace
 
@@ -211,7 +254,7 @@ FeatureExtractor FeatureExtractor::Train(const std::vector<TwoHandMotionClip>& c
                                          const HandModels& models, nlohmann::json* report) {
   o.Check();
   if (clips.size() < 4) ThrowInput("feature extractor: {} training windows; at least 4 are needed", clips.size());
-  torch::set_num_threads(ThreadsOf(o.threads));
+  torch::set_num_threads(CheckThreads(o.threads, "--threads"));
   torch::manual_seed(o.seed);
   const auto t_start = std::chrono::steady_clock::now();
   const torch::Tensor encoded = EncodeGlobal(clips, models);  // [W, F, C]
@@ -220,6 +263,7 @@ FeatureExtractor FeatureExtractor::Train(const std::vector<TwoHandMotionClip>& c
     ThrowInput(
         "feature extractor: windows of {} frames; training needs {}..{} (--extractor-min-crop, --extractor-max-frames)",
         F, o.min_crop, o.max_frames);
+  CheckExtractorMemory(o, static_cast<int>(F));
   // Seeded split: the last share of a shuffled order is held out.
   std::mt19937_64 rng(o.seed);
   std::vector<int64_t> order(W);
@@ -254,11 +298,17 @@ FeatureExtractor FeatureExtractor::Train(const std::vector<TwoHandMotionClip>& c
     const auto batch = x_train.index_select(0, torch::tensor(ids, torch::kLong)).slice(1, 0, L);
     const auto reconstruction = impl->net->Decode(impl->net->Encode(batch), L);
     const auto loss = torch::mse_loss(reconstruction, batch);
+    const double value = loss.item<double>();
+    if (!std::isfinite(value)) {
+      ThrowInput(
+          "feature extractor: training stopped at step {}: the loss is {}; the run diverged (lower --lr?); "
+          "nothing was written",
+          step + 1, value);
+    }
     optimizer.zero_grad();
     loss.backward();
     torch::nn::utils::clip_grad_norm_(impl->net->parameters(), 1.0);
     optimizer.step();
-    const double value = loss.item<double>();
     if (step == 0) first_loss = loss_ema = value;
     loss_ema = 0.98 * loss_ema + 0.02 * value;
     progress.Add();
@@ -291,6 +341,9 @@ FeatureExtractor FeatureExtractor::Train(const std::vector<TwoHandMotionClip>& c
 }
 
 void FeatureExtractor::Save(const fs::path& path) const {
+  if (const auto bad = FirstNonFiniteParameter(*impl_->net)) {
+    ThrowInput("{}: not written: weight '{}' holds {} NaN or infinite values", path.string(), bad->name, bad->count);
+  }
   torch::serialize::OutputArchive archive;
   impl_->net->save(archive);
   archive.write("channel_mean", impl_->mean);
@@ -311,7 +364,7 @@ void FeatureExtractor::Save(const fs::path& path) const {
 }
 
 FeatureExtractor FeatureExtractor::Load(const fs::path& path) {
-  ExpectFile(path, "feature extractor");
+  VerifyZipArchive(path, "feature extractor");
   torch::serialize::InputArchive archive;
   auto impl = std::make_unique<Impl>();
   try {
@@ -322,7 +375,7 @@ FeatureExtractor FeatureExtractor::Load(const fs::path& path) {
     const auto meta = nlohmann::json::parse(meta_value.toStringRef());
     if (meta.value("format", "") != kExtractorFormat)
       ThrowInput("{}: format '{}' is not {}", path.string(), meta.value("format", ""), kExtractorFormat);
-    impl->options = OptionsFromJson(meta.at("options"));
+    impl->options = OptionsFromJson(meta.at("options"), path);
     impl->options.Check();
     impl->report = meta.value("report", nlohmann::json::object());
     impl->net = Autoencoder(impl->options, kGlobalFeatures);
@@ -337,6 +390,20 @@ FeatureExtractor FeatureExtractor::Load(const fs::path& path) {
   if (impl->mean.numel() != kGlobalFeatures || impl->std.numel() != kGlobalFeatures)
     ThrowInput("{}: normalisation statistics of {} channels, expected {}", path.string(), impl->mean.numel(),
                kGlobalFeatures);
+  for (const auto& [what, t] :
+       {std::pair<const char*, torch::Tensor>{"channel_mean", impl->mean}, {"channel_std", impl->std}}) {
+    if (const int64_t n = NonFiniteCount(t); n > 0) {
+      ThrowInput("{}: record '{}' holds {} NaN or infinite values: the feature extractor is unusable", path.string(),
+                 what, n);
+    }
+  }
+  if (const int64_t n = (impl->std <= 0).sum().item<int64_t>(); n > 0) {
+    ThrowInput("{}: record 'channel_std' holds {} values that are not positive", path.string(), n);
+  }
+  if (const auto bad = FirstNonFiniteParameter(*impl->net)) {
+    ThrowInput("{}: weight '{}' holds {} NaN or infinite values: the feature extractor is unusable", path.string(),
+               bad->name, bad->count);
+  }
   impl->net->eval();
   return FeatureExtractor(std::move(impl));
 }
@@ -348,6 +415,8 @@ void ExtractorTrainOptions::Check() const {
                extractor.max_frames);
   if (stride < 1) ThrowInput("--stride: {} must be >= 1", stride);
   extractor.Check();
+  CheckThreads(extractor.threads, "--threads");
+  CheckExtractorMemory(extractor, frames);
 }
 
 FeatureExtractor TrainExtractorFromCatalog(const Catalog& catalog, const ExtractorTrainOptions& o,

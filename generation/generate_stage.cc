@@ -14,6 +14,7 @@
 #include "core/paths.h"
 #include "generation/dataset.h"
 #include "generation/eval_stage.h"
+#include "generation/limits.h"
 #include "generation/train.h"
 
 namespace handrig {
@@ -142,8 +143,8 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
   o.task = ParseTask(task);
   o.Check();
   if (so.videos < 0) ThrowInput("--videos: {} must not be negative", so.videos);
-  if (so.threads < 0) ThrowInput("--threads: {} must not be negative", so.threads);
-  if (so.threads > 0) at::set_num_threads(so.threads);
+  const int threads = CheckThreads(so.threads, "--threads");
+  if (so.threads > 0) at::set_num_threads(threads);
   if (!so.out_dir.empty()) ExpectOutputDirectory(so.out_dir, "--out");  // before any sampling
   const std::string model_path = so.model.empty() ? ShippedGeneratorPath(o.task).string() : so.model;
   const Generator g(model_path, so.device);
@@ -233,8 +234,9 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
 int RunGenerate(int argc, char** argv) {
   // `eval` has options of its own (generation/eval_stage.h).
   if (argc > 1 && std::string(argv[1]) == "eval") return RunGenerateEval(argc, argv);
-  CLI::App app{"handrig-generate: the two-hand motion diffusion generator (train, sample, info; and eval, whose "
-               "options are its own: handrig-generate eval --help)"};
+  CLI::App app{
+      "handrig-generate: the two-hand motion diffusion generator (train, sample, info; and eval, whose "
+      "options are its own: handrig-generate eval --help)"};
   CommonOptions common;
   AddCommonOptions(app, &common, /*catalog_required=*/false);
   app.require_subcommand(1);

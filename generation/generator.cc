@@ -1,8 +1,10 @@
 #include "generation/generator.h"
 
 #include <chrono>
+#include <cmath>
 
 #include "core/error.h"
+#include "generation/limits.h"
 #include "generation/model.h"
 
 namespace handrig {
@@ -35,6 +37,7 @@ void SampleOptions::Check() const {
 }
 
 struct Generator::Impl {
+  std::filesystem::path path;
   LoadedCheckpoint ckpt;
   torch::Device device{torch::kCPU};
   GeneratorInfo info;
@@ -45,6 +48,7 @@ struct Generator::Impl {
 Generator::Generator(const std::filesystem::path& checkpoint, const std::string& device)
     : impl_(std::make_unique<Impl>()) {
   impl_->device = ParseDevice(device);
+  impl_->path = checkpoint;
   impl_->ckpt = LoadCheckpoint(checkpoint, impl_->device);
   impl_->ckpt.model->eval();
   const CheckpointMeta& m = impl_->ckpt.meta;
@@ -68,6 +72,19 @@ Generator& Generator::operator=(Generator&&) noexcept = default;
 
 const GeneratorInfo& Generator::info() const { return impl_->info; }
 const HandModels& Generator::models() const { return impl_->models; }
+
+SampleMemory Generator::SampleBytes(int frames) const {
+  const DenoiserOptions& d = impl_->ckpt.meta.denoiser;
+  const double F = frames, L = F + 1;
+  SampleMemory m;
+  // Kept per sample: the de-normalised features, the joints (twice: the decoded clip and the result) and
+  // both hands' parameters of every frame (51 floats, 10 betas, the vector's own bytes).
+  m.per_result = F * (4.0 * d.features + 2 * 4.0 * kFrameJoints * 3 + 2 * (4.0 * 61 + 64));
+  // One denoising step (no gradients): x_t, x̂0, noise and the imputation, and the largest layer's temporaries
+  // (the attention's scores and softmax, the feed-forward, the projections).
+  m.per_batch_sample = 4.0 * F * (6.0 * d.features + 3.0 * d.heads * L + 2.0 * d.ff + 12.0 * d.d_model);
+  return m;
+}
 
 SampleResult Generator::Sample(const SampleOptions& options, const TwoHandMotionClip* condition) const {
   options.Check();
@@ -118,6 +135,15 @@ SampleResult Generator::Sample(const SampleOptions& options, const TwoHandMotion
     ThrowInput("--frames: {} exceeds the model's longest sequence ({})", F, impl_->ckpt.meta.denoiser.max_frames);
   }
 
+  {
+    const SampleMemory m = SampleBytes(F);
+    const int batch = std::min(options.batch, options.count);
+    CheckMemory("--batch", batch, fmt::format("samples of {} frames denoised together", F), m.per_batch_sample, 0,
+                "one denoising step's activations, estimated from the model's size");
+    CheckMemory("--count", options.count, fmt::format("samples of {} frames", F), m.per_result,
+                batch * m.per_batch_sample, "the motion kept until it is written, and one batch being denoised");
+  }
+
   SampleResult result;
   at::Generator gen = at::detail::createCPUGenerator(options.seed);
   std::vector<torch::Tensor> parts;
@@ -132,6 +158,12 @@ SampleResult Generator::Sample(const SampleOptions& options, const TwoHandMotion
   }
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   const torch::Tensor features = torch::cat(parts, 0);
+  if (const int64_t bad = NonFiniteCount(features); bad > 0) {
+    ThrowInput(
+        "{}: sampling gave {} NaN or infinite values of {}: the model does not give numbers (its weights are "
+        "finite, but a diverged training run leaves such a model); nothing was stored",
+        impl_->path.string(), bad, features.numel());
+  }
   result.joints = torch::empty({options.count, F, kFrameJoints, 3}, torch::kFloat32);
   for (int s = 0; s < options.count; ++s) {
     TwoHandMotionClip out = DecodeMotion(rep, features[s].data_ptr<float>(), F, impl_->models);
@@ -146,6 +178,24 @@ SampleResult Generator::Sample(const SampleOptions& options, const TwoHandMotion
     }
     std::copy(out.joints.begin(), out.joints.end(), result.joints[s].data_ptr<float>());
     result.hands.push_back(std::move(out.hands));
+  }
+  // Decoding finite features can still overflow (a pose from huge quaternions, betas from a singular fit).
+  int64_t bad = NonFiniteCount(result.joints);
+  for (const auto& sample : result.hands) {
+    for (const auto& frame : sample) {
+      for (const HandParams& p : frame) {
+        auto count = [&](const auto& values) {
+          for (const float v : values) bad += std::isfinite(v) ? 0 : 1;
+        };
+        count(p.global_orient), count(p.hand_pose), count(p.translation), count(p.betas);
+      }
+    }
+  }
+  if (bad > 0) {
+    ThrowInput(
+        "{}: sampling gave {} NaN or infinite joint or hand-parameter values: the model does not give "
+        "usable motion; nothing was stored",
+        impl_->path.string(), bad);
   }
   return result;
 }

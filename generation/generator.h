@@ -55,6 +55,12 @@ struct GeneratorInfo {
   std::string metrics_json;  // training figures (losses, steps/s, time)
 };
 
+// Estimated bytes of sampling (SampleBytes): per sample kept (features, joints, parameters) and per sample
+// denoised together (one step's activations).
+struct SampleMemory {
+  double per_result = 0, per_batch_sample = 0, fixed = 0;
+};
+
 class Generator {
  public:
   // Loads a checkpoint written by `handrig-generate train`. InputError naming the file when it is
@@ -65,12 +71,15 @@ class Generator {
   Generator& operator=(Generator&&) noexcept;
 
   const GeneratorInfo& info() const;
+  // What sampling `frames` frames holds in memory (estimated from the model's size).
+  SampleMemory SampleBytes(int frames) const;
   const HandModels& models() const;
 
   // Samples. `condition` (world frame) is required for in-betweening (its first and last 5 frames are
   // kept exactly) and trajectory control (its wrists' root angular and linear velocities are followed);
   // its length fixes the frame count when options.frames is 0 or larger. InputError when missing or too
-  // short, or for trajectory control with a global-representation model.
+  // short, or for trajectory control with a global-representation model, when --count or --batch would need
+  // more memory than is available, and when the model gives NaN or infinite values (nothing is returned).
   SampleResult Sample(const SampleOptions& options, const TwoHandMotionClip* condition = nullptr) const;
 
  private:

@@ -2,9 +2,12 @@
 
 #include <cmath>
 #include <fstream>
+#include <limits>
 
+#include "core/catalog.h"
 #include "core/error.h"
 #include "core/paths.h"
+#include "generation/limits.h"
 
 namespace handrig {
 
@@ -14,7 +17,7 @@ void DenoiserOptions::Check() const {
   if (heads < 1 || d_model % heads != 0) ThrowInput("--heads: {} must divide --d-model {}", heads, d_model);
   if (layers < 1) ThrowInput("--layers: {} must be at least 1", layers);
   if (ff < 1) ThrowInput("--ff: {} must be positive", ff);
-  if (dropout < 0 || dropout >= 1) ThrowInput("--dropout: {} is outside [0, 1)", dropout);
+  if (!(dropout >= 0 && dropout < 1)) ThrowInput("--dropout: {} is outside [0, 1)", dropout);
   if (max_frames < 2 || max_frames > kMaxDenoiserFrames) {
     ThrowInput("max_frames: {} is outside 2..{} (the positional table's rows)", max_frames, kMaxDenoiserFrames);
   }
@@ -35,6 +38,13 @@ DenoiserOptions DenoiserOptions::FromJson(const nlohmann::json& j) {
   o.dropout = j.at("dropout");
   o.max_frames = j.at("max_frames");
   return o;
+}
+
+int64_t DenoiserOptions::ParameterCount() const {
+  const int64_t d = d_model, D = features, f = ff;
+  const int64_t io = 2 * D * d + d + D + 2 * (d * d + d);               // input, output, time1, time2
+  const int64_t layer = 4 * d * d + 4 * d + 2 * d * f + f + d + 4 * d;  // attention, feed-forward, two norms
+  return io + layers * layer;
 }
 
 torch::Tensor SinusoidTable(int64_t n, int64_t d) {
@@ -288,11 +298,13 @@ torch::Tensor ShapeLoss(const torch::Tensor& pred_joints, const torch::Tensor& g
 }
 
 void LossOptions::Check() const {
-  for (double w : {w_x0, w_velocity, w_interaction, w_shape}) {
-    if (!(w >= 0)) ThrowInput("loss weights must be non-negative (got {})", w);
+  const std::pair<const char*, double> weights[] = {
+      {"--w-x0", w_x0}, {"--w-velocity", w_velocity}, {"--w-interaction", w_interaction}, {"--w-shape", w_shape}};
+  for (const auto& [option, w] : weights) {
+    if (!(w >= 0) || !std::isfinite(w)) ThrowInput("{}: {} must be a finite number >= 0", option, w);
   }
-  if (!(K > 0)) ThrowInput("--contact-k: {} must be positive", K);
-  if (!(tau > 0)) ThrowInput("--contact-tau: {} m must be positive", tau);
+  if (!(K > 0) || !std::isfinite(K)) ThrowInput("--contact-k: {} must be a finite positive number", K);
+  if (!(tau > 0) || !std::isfinite(tau)) ThrowInput("--contact-tau: {} m must be a finite positive number", tau);
   if (!x0 && !velocity && !interaction && !shape) ThrowInput("every loss is switched off: nothing to train");
 }
 
@@ -376,6 +388,9 @@ nlohmann::json MetaJson(const CheckpointMeta& m) {
 void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& meta, Denoiser& model,
                     const torch::Tensor& mean, const torch::Tensor& stdev, bool fp16,
                     torch::optim::Optimizer* optimizer) {
+  if (const auto bad = FirstNonFiniteParameter(*model)) {
+    ThrowInput("{}: not written: weight '{}' holds {} NaN or infinite values", path.string(), bad->name, bad->count);
+  }
   torch::serialize::OutputArchive archive;
   archive.write("meta", c10::IValue(MetaJson(meta).dump()));
   archive.write("fp16", c10::IValue(fp16));
@@ -402,8 +417,133 @@ void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& met
   if (ec) ThrowInput("{}: cannot write the checkpoint ({})", path.string(), ec.message());
 }
 
+namespace {
+
+[[noreturn]] void BadField(const std::filesystem::path& path, const std::string& field, const std::string& problem) {
+  ThrowInput("{}: metadata field '{}' {}", path.string(), field, problem);
+}
+
+const nlohmann::json& Field(const std::filesystem::path& path, const nlohmann::json& j, const std::string& prefix,
+                            const char* key) {
+  const std::string field = prefix + key;
+  if (!j.is_object()) BadField(path, prefix.substr(0, prefix.size() - 1), "is not an object");
+  const auto it = j.find(key);
+  if (it == j.end()) BadField(path, field, "is missing");
+  return *it;
+}
+
+int64_t IntField(const std::filesystem::path& path, const nlohmann::json& j, const std::string& prefix, const char* key,
+                 int64_t lo, int64_t hi) {
+  const nlohmann::json& v = Field(path, j, prefix, key);
+  const std::string field = prefix + key;
+  if (!v.is_number_integer()) BadField(path, field, fmt::format("is {}, not an integer", v.dump()));
+  if (v.is_number_unsigned() && v.get<uint64_t>() > static_cast<uint64_t>(hi)) {
+    BadField(path, field, fmt::format("is {}; it must be in {}..{}", v.dump(), lo, hi));
+  }
+  const int64_t x = v.get<int64_t>();
+  if (x < lo || x > hi) BadField(path, field, fmt::format("is {}; it must be in {}..{}", x, lo, hi));
+  return x;
+}
+
+// A finite number in [lo, hi) (hi_open) or [lo, hi].
+double DoubleField(const std::filesystem::path& path, const nlohmann::json& j, const std::string& prefix,
+                   const char* key, double lo, double hi, bool hi_open) {
+  const nlohmann::json& v = Field(path, j, prefix, key);
+  const std::string field = prefix + key;
+  if (!v.is_number()) BadField(path, field, fmt::format("is {}, not a number", v.dump()));
+  const double x = v.get<double>();
+  if (!std::isfinite(x) || x < lo || (hi_open ? x >= hi : x > hi)) {
+    BadField(path, field, fmt::format("is {}; it must be in [{}, {}{}", v.dump(), lo, hi, hi_open ? ")" : "]"));
+  }
+  return x;
+}
+
+std::string StringField(const std::filesystem::path& path, const nlohmann::json& j, const char* key) {
+  const nlohmann::json& v = Field(path, j, "", key);
+  if (!v.is_string()) BadField(path, key, fmt::format("is {}, not a string", v.dump()));
+  return v.get<std::string>();
+}
+
+// Rejects NaN and ±Inf in a tensor read from `path`, naming what it is.
+void ExpectFinite(const std::filesystem::path& path, const torch::Tensor& t, const std::string& what) {
+  if (const int64_t n = NonFiniteCount(t); n > 0) {
+    ThrowInput("{}: {} holds {} NaN or infinite values of {}: the checkpoint is unusable", path.string(), what, n,
+               t.numel());
+  }
+}
+
+}  // namespace
+
+int64_t NonFiniteCount(const torch::Tensor& t) {
+  if (!t.is_floating_point()) return 0;
+  return (~torch::isfinite(t.detach())).sum().item<int64_t>();
+}
+
+std::optional<NonFinite> FirstNonFiniteParameter(torch::nn::Module& model) {
+  for (const auto& p : model.named_parameters()) {
+    if (const int64_t n = NonFiniteCount(p.value()); n > 0) return NonFinite{p.key(), n};
+  }
+  return std::nullopt;
+}
+
+CheckpointMeta ParseCheckpointMeta(const std::filesystem::path& path, const std::string& meta_json) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(meta_json);
+  } catch (const nlohmann::json::exception& e) {
+    ThrowInput("{}: damaged checkpoint metadata ({})", path.string(), e.what());
+  }
+  if (!j.is_object()) ThrowInput("{}: damaged checkpoint metadata (not a JSON object)", path.string());
+  if (!j.contains("kind") || !j["kind"].is_string() || j["kind"].get<std::string>() != "handrig-generator") {
+    ThrowInput("{}: not a handrig generator checkpoint (kind {})", path.string(),
+               j.contains("kind") ? j["kind"].dump() : "missing");
+  }
+  const nlohmann::json& format = Field(path, j, "", "format");
+  if (format.is_number_integer() && format.get<int64_t>() > kCheckpointFormatVersion) {
+    ThrowInput("{}: checkpoint format {} is newer than this program's {}", path.string(), format.dump(),
+               kCheckpointFormatVersion);
+  }
+  IntField(path, j, "", "format", 1, kCheckpointFormatVersion);
+  CheckpointMeta m;
+  m.name = StringField(path, j, "name");
+  try {
+    CheckName(m.name, "name");
+  } catch (const InputError& e) {
+    BadField(path, "name", fmt::format("is not a model name ({})", e.what()));
+  }
+  const std::string rep = StringField(path, j, "representation");
+  if (rep != "global" && rep != "local")
+    BadField(path, "representation", fmt::format("'{}' is not global or local", rep));
+  m.representation = ParseRepresentation(rep);
+  const nlohmann::json& d = Field(path, j, "", "denoiser");
+  const std::string dp = "denoiser.";
+  DenoiserOptions& o = m.denoiser;
+  const int D = FeatureCount(m.representation);
+  o.features = static_cast<int>(IntField(path, d, dp, "features", D, D));
+  o.d_model = static_cast<int>(IntField(path, d, dp, "d_model", 8, 4096));
+  if (o.d_model % 2 != 0) BadField(path, dp + "d_model", fmt::format("is {}; it must be even", o.d_model));
+  o.heads = static_cast<int>(IntField(path, d, dp, "heads", 1, o.d_model));
+  if (o.d_model % o.heads != 0) {
+    BadField(path, dp + "heads", fmt::format("is {}; it must divide d_model {}", o.heads, o.d_model));
+  }
+  o.layers = static_cast<int>(IntField(path, d, dp, "layers", 1, 64));
+  o.ff = static_cast<int>(IntField(path, d, dp, "ff", 1, 65536));
+  o.dropout = DoubleField(path, d, dp, "dropout", 0.0, 1.0, /*hi_open=*/true);
+  o.max_frames = static_cast<int>(IntField(path, d, dp, "max_frames", 2, kMaxDenoiserFrames));
+  m.window = static_cast<int>(IntField(path, j, "", "window", 2, o.max_frames));
+  m.diffusion_steps =
+      static_cast<int>(IntField(path, j, "", "diffusion_steps", kMinDiffusionSteps, kMaxDiffusionSteps));
+  m.step = IntField(path, j, "", "step", 0, std::numeric_limits<int64_t>::max());
+  m.train_options = Field(path, j, "", "train_options");
+  if (!m.train_options.is_object()) BadField(path, "train_options", "is not an object");
+  m.metrics = Field(path, j, "", "metrics");
+  if (!m.metrics.is_object()) BadField(path, "metrics", "is not an object");
+  if (m.metrics.contains("train_seconds")) DoubleField(path, m.metrics, "metrics.", "train_seconds", 0, 1e12, false);
+  return m;
+}
+
 LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::Device& device) {
-  ExpectFile(path, "generator checkpoint");
+  VerifyZipArchive(path, "generator checkpoint");
   LoadedCheckpoint out;
   try {
     torch::serialize::InputArchive archive;
@@ -412,35 +552,40 @@ LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::
     if (!archive.try_read("meta", meta_value) || !meta_value.isString()) {
       ThrowInput("{}: not a handrig generator checkpoint (no meta record)", path.string());
     }
-    const auto j = nlohmann::json::parse(meta_value.toStringRef());
-    if (j.value("kind", "") != "handrig-generator") {
-      ThrowInput("{}: not a handrig generator checkpoint (kind '{}')", path.string(), j.value("kind", ""));
-    }
-    if (j.value("format", 0) > kCheckpointFormatVersion) {
-      ThrowInput("{}: checkpoint format {} is newer than this program's {}", path.string(), j.value("format", 0),
-                 kCheckpointFormatVersion);
-    }
     CheckpointMeta& m = out.meta;
-    m.name = j.at("name");
-    m.representation = ParseRepresentation(j.at("representation"));
-    m.window = j.at("window");
-    m.diffusion_steps = j.at("diffusion_steps");
-    m.denoiser = DenoiserOptions::FromJson(j.at("denoiser"));
-    m.train_options = j.at("train_options");
-    m.metrics = j.at("metrics");
-    m.step = j.at("step");
-    if (m.denoiser.features != FeatureCount(m.representation)) {
-      ThrowInput("{}: {} features do not match the {} representation", path.string(), m.denoiser.features,
-                 RepresentationName(m.representation));
+    m = ParseCheckpointMeta(path, meta_value.toStringRef());
+    bool fp16 = false;
+    if (archive.try_read("fp16", fp16_value)) {
+      if (!fp16_value.isBool()) ThrowInput("{}: record 'fp16' is not a boolean", path.string());
+      fp16 = fp16_value.toBool();
+    }
+    // The weights the metadata describes must be in the file: a model is built only when they can be.
+    const int64_t weights = m.denoiser.ParameterCount();
+    const auto file_bytes = static_cast<int64_t>(std::filesystem::file_size(path));
+    if (weights * (fp16 ? 2 : 4) > file_bytes) {
+      ThrowInput("{}: the metadata describes {} weights ({}), more than the file's {} hold", path.string(), weights,
+                 HumanBytes(static_cast<double>(weights) * (fp16 ? 2 : 4)),
+                 HumanBytes(static_cast<double>(file_bytes)));
     }
     c10::IValue mean_value, std_value;
-    archive.read("mean", mean_value);
-    archive.read("stdev", std_value);
-    out.mean = mean_value.toTensor().to(torch::kFloat32).to(device);
-    out.stdev = std_value.toTensor().to(torch::kFloat32).to(device);
+    if (!archive.try_read("mean", mean_value) || !mean_value.isTensor()) {
+      ThrowInput("{}: record 'mean' is missing or not a tensor", path.string());
+    }
+    if (!archive.try_read("stdev", std_value) || !std_value.isTensor()) {
+      ThrowInput("{}: record 'stdev' is missing or not a tensor", path.string());
+    }
+    out.mean = mean_value.toTensor().to(torch::kFloat32);
+    out.stdev = std_value.toTensor().to(torch::kFloat32);
     if (out.mean.numel() != m.denoiser.features || out.stdev.numel() != m.denoiser.features) {
       ThrowInput("{}: normalisation statistics have the wrong size", path.string());
     }
+    ExpectFinite(path, out.mean, "normalisation record 'mean'");
+    ExpectFinite(path, out.stdev, "normalisation record 'stdev'");
+    if (const int64_t n = (out.stdev <= 0).sum().item<int64_t>(); n > 0) {
+      ThrowInput("{}: normalisation record 'stdev' holds {} values that are not positive", path.string(), n);
+    }
+    out.mean = out.mean.to(device);
+    out.stdev = out.stdev.to(device);
     out.model = Denoiser(m.denoiser);
     torch::NoGradGuard no_grad;
     for (auto& p : out.model->named_parameters()) {
@@ -450,7 +595,10 @@ LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::
       }
       const auto t = v.toTensor();
       if (t.sizes() != p.value().sizes()) ThrowInput("{}: weight '{}' has the wrong shape", path.string(), p.key());
-      p.value().copy_(t.to(torch::kFloat32));
+      if (!t.is_floating_point()) ThrowInput("{}: weight '{}' is not floating-point", path.string(), p.key());
+      const auto w = t.to(torch::kFloat32);
+      ExpectFinite(path, w, fmt::format("weight '{}'", p.key()));
+      p.value().copy_(w);
     }
     out.model->to(device);
   } catch (const c10::Error& e) {
@@ -462,7 +610,7 @@ LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::
 }
 
 void LoadOptimizerState(const std::filesystem::path& path, torch::optim::Optimizer* optimizer) {
-  ExpectFile(path, "resume file");
+  VerifyZipArchive(path, "resume file");
   try {
     torch::serialize::InputArchive archive;
     archive.load_from(path.string());
@@ -472,6 +620,18 @@ void LoadOptimizerState(const std::filesystem::path& path, torch::optim::Optimiz
     optimizer->load(opt);
   } catch (const c10::Error& e) {
     ThrowInput("{}: cannot read the optimizer state ({})", path.string(), e.what_without_backtrace());
+  }
+  // AdamW's moments (the optimizer training uses): a NaN there makes every later step NaN.
+  int64_t index = 0;
+  for (const auto& [key, state] : optimizer->state()) {
+    if (const auto* s = dynamic_cast<const torch::optim::AdamWParamState*>(state.get())) {
+      for (const auto& [what, t] : {std::pair<const char*, torch::Tensor>{"exp_avg", s->exp_avg()},
+                                    {"exp_avg_sq", s->exp_avg_sq()},
+                                    {"max_exp_avg_sq", s->max_exp_avg_sq()}}) {
+        if (t.defined()) ExpectFinite(path, t, fmt::format("optimizer state '{}' of parameter {}", what, index));
+      }
+    }
+    ++index;
   }
 }
 

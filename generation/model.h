@@ -16,6 +16,8 @@ namespace handrig {
 
 // The longest sequence a denoiser's positional table may cover (its rows are built when the model is made).
 inline constexpr int kMaxDenoiserFrames = 10000;
+// The most diffusion steps T a model may have (MDM and DDPM use 1000; the schedule holds 2 doubles per step).
+inline constexpr int kMinDiffusionSteps = 10, kMaxDiffusionSteps = 100000;
 
 struct DenoiserOptions {
   int features = kGlobalFeatures;  // D, per frame
@@ -28,6 +30,8 @@ struct DenoiserOptions {
   void Check() const;     // InputError naming the field
   nlohmann::json ToJson() const;
   static DenoiserOptions FromJson(const nlohmann::json& j);
+  // The denoiser's trainable weights, from the options alone (before a model is built).
+  int64_t ParameterCount() const;
 };
 
 // Encoder-only transformer predicting x0: per-frame Linear(D→d) in, the timestep's sinusoid through
@@ -129,8 +133,18 @@ struct CheckpointMeta {
 };
 inline constexpr int kCheckpointFormatVersion = 1;
 
+// The name of the first parameter holding NaN or ±Inf, with the count of such values; nullopt when all are finite.
+struct NonFinite {
+  std::string name;
+  int64_t count = 0;
+};
+std::optional<NonFinite> FirstNonFiniteParameter(torch::nn::Module& model);
+// The number of NaN and ±Inf values in `t`.
+int64_t NonFiniteCount(const torch::Tensor& t);
+
 // Writes atomically (temporary file, then rename). fp16 halves the file; loading converts back to fp32.
-// With `optimizer`, its state is stored too (the resume file of a training run).
+// With `optimizer`, its state is stored too (the resume file of a training run). InputError naming the
+// parameter, writing nothing, when a weight is NaN or ±Inf.
 void SaveCheckpoint(const std::filesystem::path& path, const CheckpointMeta& meta, Denoiser& model,
                     const torch::Tensor& mean, const torch::Tensor& stdev, bool fp16,
                     torch::optim::Optimizer* optimizer = nullptr);
@@ -139,9 +153,15 @@ struct LoadedCheckpoint {
   Denoiser model{nullptr};
   torch::Tensor mean, stdev;
 };
-// InputError naming the file when missing, damaged or not a generator checkpoint.
+// InputError naming the file when missing, damaged or not a generator checkpoint. Verified before use: the
+// zip archive's every entry against its CRC-32 (VerifyZipArchive), every metadata field's type and range
+// (named), the file's size against the weights the metadata implies, every weight's shape and the
+// finiteness of every weight and normalisation statistic (the parameter named).
 LoadedCheckpoint LoadCheckpoint(const std::filesystem::path& path, const torch::Device& device);
-// Restores the optimizer state a resume file holds; InputError when it has none.
+// The metadata record's fields, type- and range-checked; InputError naming the file and the field.
+CheckpointMeta ParseCheckpointMeta(const std::filesystem::path& path, const std::string& meta_json);
+// Restores the optimizer state a resume file holds (the archive verified first); InputError when it has none
+// or when a state value is NaN or ±Inf.
 void LoadOptimizerState(const std::filesystem::path& path, torch::optim::Optimizer* optimizer);
 // Parses `--device`: cpu, or cuda when libtorch was built with it and a GPU is present; InputError otherwise.
 torch::Device ParseDevice(const std::string& name);

@@ -4,11 +4,13 @@
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <csignal>
 #include <thread>
 
 #include "core/error.h"
 #include "core/paths.h"
+#include "generation/limits.h"
 #include "generation/model.h"
 
 namespace handrig {
@@ -46,6 +48,15 @@ std::string Duration(double s) {
   return fmt::format("{}m{:02}s", t / 60, t % 60);
 }
 
+// What a run stopped by a non-finite number leaves behind.
+std::string Kept(const std::filesystem::path& out, int64_t saved_step) {
+  if (saved_step >= 0) {
+    return fmt::format("Nothing was written after step {}: {} and its .resume file hold that step's weights.",
+                       saved_step, out.string());
+  }
+  return fmt::format("Nothing was written: {} is as it was before this run.", out.string());
+}
+
 LossOptions LossesOf(const TrainOptions& o) {
   LossOptions l;
   l.x0 = o.loss_x0;
@@ -73,17 +84,58 @@ void TrainOptions::Check() const {
   d.d_model = d_model, d.layers = layers, d.heads = heads, d.ff = ff, d.dropout = dropout;
   d.max_frames = std::max(1000, data.frames);
   d.Check();
-  if (diffusion_steps < 10) ThrowInput("--diffusion-steps: {} must be at least 10", diffusion_steps);
+  if (diffusion_steps < kMinDiffusionSteps || diffusion_steps > kMaxDiffusionSteps) {
+    ThrowInput("--diffusion-steps: {} is outside {}..{}", diffusion_steps, kMinDiffusionSteps, kMaxDiffusionSteps);
+  }
   LossesOf(*this).Check();
   if (batch < 1) ThrowInput("--batch: {} must be at least 1", batch);
-  if (!(lr > 0)) ThrowInput("--lr: {} must be positive", lr);
-  if (!(weight_decay >= 0)) ThrowInput("--weight-decay: {} must not be negative", weight_decay);
+  // Finite and positive; no upper bound: a run that diverges stops at the step whose loss is not finite.
+  if (!(lr > 0) || !std::isfinite(lr)) ThrowInput("--lr: {} must be a finite positive number", lr);
+  if (!(weight_decay >= 0) || !std::isfinite(weight_decay)) {
+    ThrowInput("--weight-decay: {} must be a finite number >= 0", weight_decay);
+  }
   if (steps < 1) ThrowInput("--steps: {} must be at least 1", steps);
-  if (!(minutes >= 0)) ThrowInput("--minutes: {} must not be negative", minutes);
-  if (threads < 0) ThrowInput("--threads: {} must not be negative", threads);
-  if (!(checkpoint_minutes >= 0)) ThrowInput("--checkpoint-minutes: {} must not be negative", checkpoint_minutes);
+  if (!(minutes >= 0) || !std::isfinite(minutes)) ThrowInput("--minutes: {} must be a finite number >= 0", minutes);
+  if (!(checkpoint_minutes >= 0) || !std::isfinite(checkpoint_minutes)) {
+    ThrowInput("--checkpoint-minutes: {} must be a finite number >= 0", checkpoint_minutes);
+  }
   if (checkpoint_steps < 0) ThrowInput("--checkpoint-steps: {} must not be negative", checkpoint_steps);
+  if (!(progress_seconds >= 0) || !std::isfinite(progress_seconds)) {
+    ThrowInput("--progress-seconds: {} must be a finite number >= 0", progress_seconds);
+  }
   if (device != "cpu" && device != "cuda") ThrowInput("--device: '{}' is not cpu or cuda", device);
+  CheckThreads(threads, "--threads");
+  // What one step holds (weights, their gradients and AdamW's two moments; each window's activations kept for
+  // the backward pass), against the memory available: before any data is read (TrainStepBytes).
+  const TrainMemory m = TrainStepBytes(*this);
+  if (const double available = static_cast<double>(AvailableMemoryBytes()); m.fixed > available) {
+    ThrowInput(
+        "--d-model {} --layers {} --ff {}: a model of {} weights needs about {} to train (weights, gradients, "
+        "optimizer state); {} of memory are available",
+        d_model, layers, ff, m.weights, HumanBytes(m.fixed), HumanBytes(available));
+  }
+  CheckMemory("--batch", batch, fmt::format("windows of {} frames", data.frames), m.per_window, m.fixed,
+              "the activations one training step keeps, estimated from the model's size");
+}
+
+TrainMemory TrainStepBytes(const TrainOptions& o) {
+  DenoiserOptions d;
+  d.features = FeatureCount(ParseRepresentation(o.representation));
+  d.d_model = o.d_model, d.layers = o.layers, d.heads = o.heads, d.ff = o.ff;
+  d.max_frames = std::max(1000, o.data.frames);
+  TrainMemory m;
+  m.weights = d.ParameterCount();
+  const double F = o.data.frames, L = F + 1, dm = o.d_model, D = d.features;
+  // Floats per frame kept for the backward pass: per encoder layer the attention's inputs, projections,
+  // scores and their softmax and dropout (3 x heads x L), the feed-forward's two widths and the norms;
+  // the in/out projections and the x0 loss; the joint-space losses (the 25 x 25 contact matrices, about 15
+  // of them per frame, and the decoded joints).
+  double per_frame = o.layers * (16 * dm + 3 * o.ff + 3.0 * o.heads * L) + 12 * D;
+  if (o.loss_velocity || o.loss_interaction || o.loss_shape) per_frame += 15 * 625 + 20 * 126;
+  // x2: the backward pass holds a gradient of each saved activation while it runs.
+  m.per_window = 2 * 4 * F * per_frame;
+  m.fixed = 4.0 * 4 * static_cast<double>(m.weights) + 4.0 * (d.max_frames + 1) * dm;
+  return m;
 }
 
 nlohmann::json TrainOptions::ToJson() const {
@@ -120,8 +172,7 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
   options.Check();
   const StopSignals signals;
   const torch::Device device = ParseDevice(options.device);
-  torch::set_num_threads(options.threads > 0 ? options.threads
-                                             : static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+  torch::set_num_threads(CheckThreads(options.threads, "--threads"));
   const Representation rep = ParseRepresentation(options.representation);
   const std::filesystem::path out = options.out, resume_path = options.out + ".resume";
   const nlohmann::json options_json = options.ToJson();
@@ -168,6 +219,7 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
   torch::Tensor mean, stdev;
   double trained_seconds = 0;
   int64_t step = 0;
+  int64_t saved_step = -1;  // the step of the checkpoint on disk from this run (or the resumed one); -1: none
   if (options.resume) {
     if (!std::filesystem::exists(resume_path)) ThrowInput("{}: no training run to resume", resume_path.string());
     LoadedCheckpoint ckpt = LoadCheckpoint(resume_path, device);
@@ -181,6 +233,7 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
     mean = ckpt.mean;
     stdev = ckpt.stdev;
     step = ckpt.meta.step;
+    saved_step = step;
     trained_seconds = ckpt.meta.metrics.value("train_seconds", 0.0);
     spdlog::info("resuming {} at step {}", resume_path.string(), step);
   } else {
@@ -225,6 +278,7 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
                     {"losses", last_losses}};
     SaveCheckpoint(resume_path, meta, model, mean, stdev, /*fp16=*/false, &optimizer);
     SaveCheckpoint(out, meta, model, mean, stdev, options.fp16);
+    saved_step = step;
     spdlog::log(final ? spdlog::level::info : spdlog::level::debug, "checkpoint at step {}: {}", step, out.string());
   };
 
@@ -242,12 +296,25 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
     auto xt = schedule.QSample(x0, t, noise);
     auto pred = model->forward(xt, t);
     LossTerms l = ComputeLosses(rep, losses, pred, x0, J.index_select(0, idx), mean, stdev);
+    const double total = l.total.item<double>();
+    if (!std::isfinite(total)) {
+      ThrowInput(
+          "training stopped at step {}: the loss is {} (x0 {}, velocity {}, interaction {}, shape {}); the run "
+          "diverged (lower --lr?). {}",
+          step + 1, total, l.x0, l.velocity, l.interaction, l.shape, Kept(out, saved_step));
+    }
     optimizer.zero_grad();
     l.total.backward();
     optimizer.step();
     ++step;
+    if (const auto bad = FirstNonFiniteParameter(*model)) {
+      ThrowInput(
+          "training stopped at step {}: the loss was {} but the step left weight '{}' with {} NaN or infinite "
+          "values; the run diverged (lower --lr?). {}",
+          step, total, bad->name, bad->count, Kept(out, saved_step));
+    }
     ++progress_steps;
-    acc_total += l.total.item<double>();
+    acc_total += total;
     acc_x0 += l.x0, acc_vel += l.velocity, acc_inter += l.interaction, acc_shape += l.shape;
 
     const auto now = Clock::now();

@@ -40,9 +40,19 @@ struct TrainOptions {
   double progress_seconds = 10.0;  // progress line interval
   bool resume = false;             // continue out + ".resume" (options must match)
   bool fp16 = false;               // store the checkpoint's weights as fp16
-  void Check() const;              // InputError naming the field
-  nlohmann::json ToJson() const;   // every option
+  // InputError naming the field; also threads against the usable cores and the model and --batch against the
+  // available memory (TrainStepBytes).
+  void Check() const;
+  nlohmann::json ToJson() const;  // every option
 };
+
+// Estimated bytes of a training step: `fixed` (weights, gradients, AdamW moments, the positional table) and
+// `per_window` (activations kept for the backward pass, per window of the batch).
+struct TrainMemory {
+  int64_t weights = 0;
+  double fixed = 0, per_window = 0;
+};
+TrainMemory TrainStepBytes(const TrainOptions& options);
 
 struct TrainSummary {
   int64_t start_step = 0, end_step = 0;
@@ -54,7 +64,9 @@ struct TrainSummary {
   int64_t model_id = -1;  // the models row
 };
 
-// Trains on the catalogue's windows; records the model in its `models` table.
+// Trains on the catalogue's windows; records the model in its `models` table. A step whose loss, or whose
+// updated weights, are NaN or infinite stops the run with InputError naming the step and the loss; the
+// checkpoint last written (or the file as it was) is left alone and no models row is added.
 TrainSummary Train(Catalog& catalog, const TrainOptions& options);
 
 }  // namespace handrig

@@ -6,4 +6,5 @@ handrig_add_test(test_generation
     ${CMAKE_CURRENT_SOURCE_DIR}/test_metrics.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/test_feature_extractor.cc
     ${CMAKE_CURRENT_SOURCE_DIR}/test_eval.cc
+    ${CMAKE_CURRENT_SOURCE_DIR}/test_checks.cc
   DEPS handrig_generation handrig_synth)
