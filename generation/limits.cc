@@ -88,7 +88,8 @@ std::string HumanBytes(double bytes) {
   const char* units[] = {"B", "kB", "MB", "GB", "TB", "PB", "EB"};
   int u = 0;
   while (bytes >= 1000 && u < 6) bytes /= 1000, ++u;
-  return fmt::format(u == 0 ? "{:.0f} {}" : "{:.1f} {}", bytes, units[u]);
+  if (u == 0) return fmt::format("{:.0f} {}", bytes, units[u]);
+  return fmt::format("{:.1f} {}", bytes, units[u]);
 }
 
 int CheckThreads(int threads, std::string_view option) {
