@@ -131,6 +131,9 @@ nlohmann::json EvaluateGenerators(const Catalog& catalog, const GenerateEvalOpti
   at::set_num_threads(CheckThreads(o.threads, "--threads"));
   const auto t_start = std::chrono::steady_clock::now();
   const FeatureExtractor extractor = FeatureExtractor::Load(o.extractor);
+  // Each Diversity pair holds two indices and three rows of features (the two drawn and their difference).
+  CheckMemory("--pairs", o.pairs, "pairs", 2 * 8.0 + 3 * 8.0 * extractor.feature_dims(), 0,
+              "the feature rows each Diversity draw holds");
   const HandModels models = StandinHandModels();
   const PenetrationMeter meter = PenetrationMeter::Standin();
 

@@ -37,7 +37,9 @@ void FeatureExtractorOptions::Check() const {
   if (steps < 1) ThrowInput("--steps: {} must be >= 1", steps);
   if (batch < 1) ThrowInput("--batch: {} must be >= 1", batch);
   if (!(learning_rate > 0 && learning_rate < 1)) ThrowInput("--lr: {} must be in (0, 1)", learning_rate);
-  if (!(weight_decay >= 0)) ThrowInput("--weight-decay: {} must be >= 0", weight_decay);
+  if (!(weight_decay >= 0) || !std::isfinite(weight_decay)) {
+    ThrowInput("--weight-decay: {} must be a finite number >= 0", weight_decay);
+  }
   if (!(validation_share >= 0 && validation_share < 0.9))
     ThrowInput("--validation-share: {} must be in [0, 0.9)", validation_share);
   if (threads < 0) ThrowInput("--threads: {} must be >= 0", threads);

@@ -51,8 +51,8 @@ struct PenetrationStats {
 // The signed distance of points to a hand mesh (MANO layout, e.g. the full-mesh stand-in), posed per frame.
 // The mesh's faces split into connected surface pieces (the stand-in: palm and finger tubes, the wrist
 // disc); a point is inside a piece when its generalised winding number (the solid angle the piece's faces
-// subtend, over 4π) exceeds 1/2 in magnitude, which holds for open tubes as well as for closed surfaces, and its depth is
-// its distance to that piece's surface. The hand is the union of its pieces: depth = the largest.
+// subtend, over 4π) exceeds 1/2 in magnitude, which holds for open tubes as well as for closed surfaces, and its depth
+// is its distance to that piece's surface. The hand is the union of its pieces: depth = the largest.
 class PenetrationMeter {
  public:
   PenetrationMeter(HandMesh left, HandMesh right);

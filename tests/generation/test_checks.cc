@@ -480,6 +480,10 @@ TEST_CASE("count-like options beyond the machine are refused at once naming the 
                               catalog.string(), model.string()),
                   &out) == 1);
   CHECK(Contains(out, "--samples: 2000000000"));
+  CHECK(test::Run(fmt::format("timeout 300 {} eval --catalog {} --model {} --pairs 2000000000 --threads 1", Exe(),
+                              catalog.string(), model.string()),
+                  &out) == 1);
+  CHECK(Contains(out, "--pairs: 2000000000"));
   // What the machine has, as the bounds use it.
   CHECK(UsableCores() >= 1);
   CHECK(AvailableMemoryBytes() > 0);
