@@ -17,6 +17,7 @@
 #include "core/cli.h"
 #include "core/error.h"
 #include "core/paths.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -198,12 +199,17 @@ int RunAnnotate(int argc, char** argv) {
   app.add_option("--session", options.session, "Session to annotate")->required();
   app.add_option("--sequence", options.sequence, "Sequence (default: the session's first)");
   app.add_option("--frame", frame, "Frame index to open (default: the first needing review)");
-  app.add_option("--annotator", options.annotator, "Your name in the catalogue (default: $USER)");
+  auto* annotator = app.add_option("--annotator", options.annotator,
+                                   "Your name in the catalogue (default: $USER): UTF-8, no control characters, at "
+                                   "most 64 bytes");
   app.add_option("--screenshot", screenshot, "Render the main window for --frame into this PNG and exit");
   app.add_option("--script", script, "Apply the edits of this file through the tool, then exit (docs/annotator.md)");
   app.add_option("--claim-ttl", options.claim_ttl_s, "Seconds before an unrenewed frame claim expires")
       ->capture_default_str();
   return RunStage(app, argc, argv, common, [&]() -> int {
+    // A name from the environment is checked as one typed: it is stored with every edit and read by everyone.
+    if (annotator->count() == 0 && !options.annotator.empty())
+      CheckTextName(options.annotator, "$USER (the default of --annotator; give --annotator NAME)");
     options.Check();
     const bool headless = !screenshot.empty() || !script.empty();
     if (!std::getenv("QT_QPA_PLATFORM") && !std::getenv("DISPLAY") && !std::getenv("WAYLAND_DISPLAY")) {
@@ -244,7 +250,7 @@ int RunAnnotate(int argc, char** argv) {
       model.RetryPending();
       summary["pending_writes"] = model.pending_writes();
       WriteSummaryJson(common.summary_json, summary);
-      spdlog::info("handrig-annotate: {}", summary.dump());
+      spdlog::info("handrig-annotate: {}", DumpJson(summary));
       return 0;
     }
     const int rc = qapp.exec();

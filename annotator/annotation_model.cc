@@ -13,6 +13,9 @@
 #include "capture/frame_images.h"
 #include "core/catalog_tool.h"
 #include "core/error.h"
+#include "core/machine.h"
+#include "core/paths.h"
+#include "core/safe_text.h"
 #include "triangulation/triangulate_stage.h"
 
 namespace handrig {
@@ -118,7 +121,7 @@ void AnnotationModelOptions::Check() const {
   CheckName(session, "--session");
   if (!sequence.empty()) CheckName(sequence, "--sequence");
   if (annotator.empty()) ThrowInput("--annotator: required (defaults to $USER, which is not set)");
-  if (annotator.size() > 64) ThrowInput("--annotator '{}': at most 64 characters", annotator);
+  CheckTextName(annotator, "--annotator");
   if (!(claim_ttl_s > 0)) ThrowInput("claim_ttl_s {}: must be > 0", claim_ttl_s);
   if (!(heartbeat_s > 0 && heartbeat_s < claim_ttl_s))
     ThrowInput("heartbeat_s {}: must be > 0 and below claim_ttl_s ({})", heartbeat_s, claim_ttl_s);
@@ -128,7 +131,7 @@ void AnnotationModelOptions::Check() const {
   if (!(check_bone_mm >= 0)) ThrowInput("check_bone_mm {}: must be >= 0", check_bone_mm);
   if (!(check_error_px >= 0)) ThrowInput("check_error_px {}: must be >= 0", check_error_px);
   if (image_cache_bytes < 0) ThrowInput("image_cache_bytes {}: must be >= 0", image_cache_bytes);
-  if (prefetch_threads < 0) ThrowInput("prefetch_threads {}: must be >= 0", prefetch_threads);
+  CheckThreads(prefetch_threads, "prefetch_threads");
 }
 
 PointState ViewPoints::State(int joint, double min_confidence) const {
@@ -821,13 +824,9 @@ std::vector<fs::path> AnnotationModel::Download(const fs::path& dir, const std::
   doc["frames"] = frames;
   doc["export"] = summary;
   const fs::path path = dir / (sequence_.name + ".annotations.json");
-  const fs::path tmp = path.string() + ".partial";
-  {
-    std::ofstream out(tmp);
-    out << doc.dump(1) << "\n";
-    if (!out) ThrowInput("{}: cannot write (disk full?)", tmp.string());
-  }
-  fs::rename(tmp, path);
+  // Stored text (an annotator's name written by an older version or another program) may be any bytes: DumpJson
+  // escapes what is not UTF-8 where dump() would throw.
+  WriteFileAtomic(path, DumpJson(doc, 1) + "\n", "download");
   files.push_back(path);
   Say(fmt::format("downloaded {} annotated frames into {}", frames.size(), dir.string()));
   return files;

@@ -10,6 +10,7 @@
 #include <thread>
 
 #include "core/error.h"
+#include "core/machine.h"
 
 namespace handrig {
 
@@ -24,7 +25,7 @@ void BundleOptions::Check() const {
   if (solver != "sparse_schur" && solver != "iterative_schur" && solver != "dense_schur")
     ThrowInput("--solver: '{}' is not sparse_schur, iterative_schur or dense_schur", solver);
   if (max_iterations < 1) ThrowInput("--max-iterations: {} must be at least 1", max_iterations);
-  if (threads < 0) ThrowInput("--threads: {} must be >= 0", threads);
+  CheckThreads(threads, "--threads");
 }
 
 nlohmann::json BundleOptions::ToJson() const {

@@ -2,7 +2,9 @@
 #include "core/catalog_rig.h"
 
 #include <sqlite3.h>
+#include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -14,6 +16,7 @@
 #include "core/catalog_check.h"
 #include "core/catalog_internal.h"
 #include "core/catalog_schema.h"
+#include "core/catalog_storage.h"
 #include "core/error.h"
 #include "core/paths.h"
 #include "core/safe_text.h"
@@ -51,17 +54,20 @@ void CheckName(const std::string& name, const std::string& what) {
     case SQLITE_NOTADB:
       ThrowInput("{}: the catalogue is corrupt ({}) while {}", path.string(), msg, context);
     case SQLITE_FULL:
-      ThrowInput("{}: disk full while {}; nothing of this transaction was stored", path.string(), context);
+      ThrowInput("{}: {} while {}; nothing of this transaction was stored", path.string(),
+                 StorageProblem(db, rc, path), context);
     case SQLITE_CONSTRAINT:
       ThrowInput("{}: {} violates the catalogue's constraints: {}", path.string(), context, msg);
     case SQLITE_BUSY:
     case SQLITE_LOCKED:
       ThrowInput("{}: the catalogue is busy (another process holds a write lock) while {}", path.string(), context);
     case SQLITE_READONLY:
-      ThrowInput("{}: the catalogue is read-only while {}", path.string(), context);
     case SQLITE_IOERR:
     case SQLITE_CANTOPEN:
     case SQLITE_PERM:
+      // A full disk or a file that cannot be written shows as an I/O error too: the errno says which.
+      if (const std::string storage = StorageProblem(db, rc, path); !storage.empty())
+        ThrowInput("{}: {} while {}; nothing of this transaction was stored", path.string(), storage, context);
       ThrowInput("{}: I/O error ({}) while {}", path.string(), msg, context);
     default:
       ThrowBug(fmt::format("{}: SQLite error {} ({}) while {}", path.string(), rc, msg, context));
@@ -94,7 +100,9 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
   if (!fs::is_regular_file(path, ec)) ThrowInput("{}: not a regular file", path.string());
   const auto size = fs::file_size(path, ec);
   if (ec) ThrowInput("{}: cannot read ({})", path.string(), ec.message());
-  if (size == 0) ThrowInput("{}: empty file, not a handrig catalogue (left as it is)", path.string());
+  if (size == 0)
+    ThrowInput("{}: empty file, not a handrig catalogue (left as it is; an init of handrig before issue 19 that "
+               "failed leaves one: remove it and run init again)", path.string());
   char header[16] = {};
   {
     std::ifstream in(path, std::ios::binary);
@@ -104,15 +112,8 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
   if (std::memcmp(header, "SQLite format 3\0", 16) != 0)
     ThrowInput("{}: not a handrig catalogue (not an SQLite database; left as it is)", path.string());
 
-  sqlite3* db = nullptr;
-  int rc = sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX, nullptr);
-  if (rc != SQLITE_OK) {
-    const std::string msg = sqlite3_errmsg(db);
-    sqlite3_close(db);
-    ThrowInput("{}: cannot open ({})", path.string(), msg);
-  }
-  // Another process may be opening (recovering the WAL, migrating) at the same moment: wait as writes do.
-  sqlite3_busy_timeout(db, 15000);
+  // Read-only, as a published dataset can be read (a read-only file, folder or mount: core/catalog_storage.h).
+  sqlite3* db = OpenCatalogForReading(path);
   auto pragma_int = [&](const char* sql) -> int64_t {
     sqlite3_stmt* st = nullptr;
     int r = sqlite3_prepare_v2(db, sql, -1, &st, nullptr);
@@ -121,8 +122,11 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
     if (r == SQLITE_ROW) value = sqlite3_column_int64(st, 0);
     else if (r != SQLITE_DONE) {
       const std::string msg = sqlite3_errmsg(db);
+      // A full disk or a file system that refuses a read is not damage in the file.
+      const std::string storage = StorageProblem(db, r, path);
       sqlite3_finalize(st);
       sqlite3_close(db);
+      if (!storage.empty()) ThrowInput("{}: cannot read the catalogue: {}; the file was left as it is", path.string(), storage);
       ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), msg);
     }
     sqlite3_finalize(st);
@@ -141,11 +145,18 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
   const bool small = size < (64u << 20);
   if (small && tables > 0) {
     sqlite3_stmt* st = nullptr;
-    if (sqlite3_prepare_v2(db, "PRAGMA quick_check(1)", -1, &st, nullptr) == SQLITE_OK &&
-        sqlite3_step(st) == SQLITE_ROW) {
+    int r = sqlite3_prepare_v2(db, "PRAGMA quick_check(1)", -1, &st, nullptr);
+    if (r == SQLITE_OK) r = sqlite3_step(st);
+    if (r == SQLITE_ROW) {
       check_result = reinterpret_cast<const char*>(sqlite3_column_text(st, 0));
     } else {
       check_result = sqlite3_errmsg(db);
+      const std::string storage = StorageProblem(db, r, path);
+      if (!storage.empty()) {
+        sqlite3_finalize(st);
+        sqlite3_close(db);
+        ThrowInput("{}: cannot read the catalogue: {}; the file was left as it is", path.string(), storage);
+      }
     }
     sqlite3_finalize(st);
   }
@@ -192,30 +203,103 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
 
 Catalog::Catalog(const fs::path& path, OpenMode mode) : path_(path), mode_(mode), cache_(new StatementCache) {
   std::error_code ec;
+  // ":memory:" and URIs (tests, the fuzzer) are SQLite's own names, not files.
+  const bool plain_file = !path.empty() && path != ":memory:" && path.string().rfind("file:", 0) != 0;
   // Something at the path that is not a regular file (a FIFO would block the probe's read; a directory, a
   // device, a link loop) is refused by name; a dangling link is not "no catalogue here" either.
-  if (fs::symlink_status(path, ec).type() != fs::file_type::not_found) ExpectFile(path, "--catalog");
-  const bool exists = fs::exists(path, ec);
-  if (!exists && mode != OpenMode::kCreate)
+  if (plain_file && fs::symlink_status(path, ec).type() != fs::file_type::not_found) ExpectFile(path, "--catalog");
+  bool exists = plain_file && fs::exists(path, ec);
+  if (plain_file && !exists && mode != OpenMode::kCreate)
     ThrowInput("{}: no catalogue here (create one with 'handrig-catalog init --catalog {}')", path.string(),
                path.string());
-  if (exists) ProbeExisting(path, /*check_contents=*/true);
-  if (!exists && path.has_parent_path() && !fs::exists(path.parent_path()))
+  if (plain_file && !exists && path.has_parent_path() && !fs::exists(path.parent_path()))
     ThrowInput("{}: folder {} does not exist", path.string(), path.parent_path().string());
-
-  const int flags = mode == OpenMode::kReadOnly ? SQLITE_OPEN_READONLY
-                                                 : SQLITE_OPEN_READWRITE | (exists ? 0 : SQLITE_OPEN_CREATE);
-  const int rc = sqlite3_open_v2(path.c_str(), &db_, flags | SQLITE_OPEN_NOMUTEX, nullptr);
-  if (rc != SQLITE_OK) {
-    const std::string msg = sqlite3_errmsg(db_);
-    sqlite3_close(db_);
-    db_ = nullptr;
-    ThrowInput("{}: cannot open catalogue ({})", path.string(), msg);
+  // A writer on a catalogue it cannot write (a published dataset: a read-only file, folder or mount) is told so
+  // before anything is tried; readers open it read-only (core/catalog_storage.h).
+  if (plain_file && mode != OpenMode::kReadOnly) {
+    if (const std::string why = CatalogReadOnlyReason(path); !why.empty()) {
+      if (!exists) ThrowInput("{}: cannot create the catalogue: read-only ({})", path.string(), why);
+      ThrowInput("{}: the catalogue is read-only ({}); this command writes to it. Commands that only read "
+                 "(handrig-catalog info, check, list, export) work on it",
+                 path.string(), why);
+    }
   }
-  sqlite3_busy_timeout(db_, 15000);
-  sqlite3_extended_result_codes(db_, 0);
-  Exec("PRAGMA foreign_keys=ON");
-  Exec("PRAGMA cache_size=-65536");  // 64 MiB page cache
+  if (exists) ProbeExisting(path, /*check_contents=*/true);
+
+  auto configure = [&] {
+    sqlite3_busy_timeout(db_, 15000);
+    sqlite3_extended_result_codes(db_, 0);
+    Exec("PRAGMA foreign_keys=ON");
+    Exec("PRAGMA cache_size=-65536");  // 64 MiB page cache
+  };
+  // A new catalogue is made whole at a temporary name beside it and linked into place: a failed init (a full
+  // disk) leaves nothing behind to block the next one, and two inits at once make one file.
+  if (plain_file && !exists) {
+    std::string tmp;
+    const int fd = CreateTempBeside(path, &tmp);
+    if (fd < 0) ThrowInput("{}: cannot create the catalogue: {}", path.string(), WriteErrorText(path, errno));
+    close(fd);
+    auto remove_tmp = [&] {
+      for (const char* suffix : {"", "-journal", "-wal", "-shm"}) fs::remove(tmp + suffix, ec);
+    };
+    try {
+      const int rc = sqlite3_open_v2(tmp.c_str(), &db_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_NOMUTEX, nullptr);
+      if (rc != SQLITE_OK) ThrowSqlite(db_, rc, path_, "creating the catalogue");
+      configure();
+      // Made with a rollback journal, which is gone once each transaction commits, then switched to WAL: the
+      // file is complete on its own when it is renamed.
+      Exec("PRAGMA journal_mode=DELETE");
+      Migrate();
+      Exec("PRAGMA journal_mode=WAL");
+      cache_.reset(new StatementCache);
+      const int close_rc = sqlite3_close(db_);
+      db_ = nullptr;
+      if (close_rc != SQLITE_OK) ThrowInput("{}: cannot create the catalogue (closing it failed)", path.string());
+      if (fs::exists(tmp + "-wal", ec) && fs::file_size(tmp + "-wal", ec) > 0)
+        ThrowInput("{}: cannot create the catalogue: its write-ahead log could not be merged ({} free on the "
+                   "file system of {})",
+                   path.string(), FreeSpaceText(tmp), fs::path(tmp).parent_path().string());
+      if (link(tmp.c_str(), path.c_str()) != 0) {
+        const int error = errno;
+        if (error != EEXIST && (error == EPERM || error == ENOTSUP || error == EOPNOTSUPP) && !fs::exists(path, ec)) {
+          // File systems without hard links: a plain rename (a concurrent init may win in between; then its
+          // file is replaced by an equal empty catalogue).
+          if (std::rename(tmp.c_str(), path.c_str()) != 0)
+            ThrowInput("{}: cannot create the catalogue: {}", path.string(), WriteErrorText(path, errno));
+        } else if (error != EEXIST) {
+          ThrowInput("{}: cannot create the catalogue: {}", path.string(), WriteErrorText(path, error));
+        }
+        // EEXIST: another process made the catalogue meanwhile; it is opened below as an existing one.
+      }
+      remove_tmp();
+    } catch (...) {
+      cache_.reset(new StatementCache);
+      if (db_) sqlite3_close(db_);
+      db_ = nullptr;
+      remove_tmp();
+      throw;
+    }
+    exists = true;
+    ProbeExisting(path, /*check_contents=*/true);
+  }
+
+  if (mode == OpenMode::kReadOnly && plain_file) {
+    db_ = OpenCatalogForReading(path);
+  } else {
+    const int flags = mode == OpenMode::kReadOnly
+                          ? SQLITE_OPEN_READONLY
+                          : SQLITE_OPEN_READWRITE | (plain_file ? 0 : SQLITE_OPEN_CREATE | SQLITE_OPEN_URI);
+    const int rc = sqlite3_open_v2(path.c_str(), &db_, flags | SQLITE_OPEN_NOMUTEX, nullptr);
+    if (rc != SQLITE_OK) {
+      const std::string msg = sqlite3_errmsg(db_);
+      const std::string storage = StorageProblem(db_, rc, path);
+      sqlite3_close(db_);
+      db_ = nullptr;
+      if (!storage.empty()) ThrowInput("{}: cannot open the catalogue: {}", path.string(), storage);
+      ThrowInput("{}: cannot open catalogue ({})", path.string(), msg);
+    }
+  }
+  configure();
   if (mode != OpenMode::kReadOnly) {
     Exec("PRAGMA journal_mode=WAL");
     Exec("PRAGMA synchronous=NORMAL");
@@ -1266,6 +1350,41 @@ std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_
     sqlite3_finalize(st);
     if (limit > 0 && static_cast<int>(out.size()) >= limit) return out;
   }
+  // Names people type (annotators; a take's category) follow the text rule (core/safe_text.h TextNameProblem):
+  // another program, or a handrig before issue 19, may have stored bytes that are no text. Readers escape them;
+  // check lists them, quoted printable. A table missing here (a v1 catalogue) is the schema check's to report.
+  struct TextColumn {
+    const char* table;
+    const char* key;
+    const char* column;
+    bool may_be_empty;
+  };
+  for (const TextColumn& c : {TextColumn{"annotations", "annotation_id", "annotator", false},
+                              TextColumn{"frame_claims", "frame_id", "annotator", false},
+                              TextColumn{"frame_status", "frame_id", "annotator", false},
+                              TextColumn{"view_choices", "frame_id", "annotator", false},
+                              TextColumn{"sequences", "sequence_id", "category", true}}) {
+    sqlite3_stmt* st = nullptr;
+    // Distinct values: one problem per bad name, with the first row that holds it and how many do.
+    const std::string sql = fmt::format("SELECT CAST({2} AS BLOB), min({1}), count(*) FROM {0} GROUP BY 1 ORDER BY 2",
+                                        c.table, c.key, c.column);
+    if (sqlite3_prepare_v2(db, sql.c_str(), -1, &st, nullptr) != SQLITE_OK) {
+      sqlite3_finalize(st);
+      continue;
+    }
+    while (sqlite3_step(st) == SQLITE_ROW) {
+      const auto* b = static_cast<const char*>(sqlite3_column_blob(st, 0));
+      const std::string text = b ? std::string(b, sqlite3_column_bytes(st, 0)) : "";
+      if (c.may_be_empty && text.empty()) continue;
+      const std::string problem = TextNameProblem(text);
+      if (problem.empty()) continue;
+      const int64_t rows = sqlite3_column_int64(st, 2);
+      out.push_back(fmt::format("rule {0}.{1} ({2} {3}{4}): '{5}' {6}", c.table, c.column, c.key,
+                                sqlite3_column_int64(st, 1), rows > 1 ? fmt::format(" and {} more rows", rows - 1) : "",
+                                PrintableText(text), problem));
+    }
+    sqlite3_finalize(st);
+  }
   return out;
 }
 
@@ -1293,13 +1412,7 @@ CheckReport CheckCatalogFile(const fs::path& path) {
   // What is not a handrig catalogue at all (not SQLite, another application, a newer schema, truncated) is
   // refused as on open; a damaged one is opened and every problem listed.
   ProbeExisting(path, /*check_contents=*/false);
-  sqlite3* db = nullptr;
-  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX, nullptr) != SQLITE_OK) {
-    const std::string msg = sqlite3_errmsg(db);
-    sqlite3_close(db);
-    ThrowInput("{}: cannot open catalogue ({})", path.string(), msg);
-  }
-  sqlite3_busy_timeout(db, 15000);
+  sqlite3* db = OpenCatalogForReading(path);
   const auto version = QueryRows(db, "PRAGMA user_version", 1, "");
   const CheckReport report = CheckDatabase(db, version.empty() ? 0 : std::atoll(version[0].c_str()));
   sqlite3_close(db);

@@ -50,15 +50,7 @@ std::string NameList(const std::vector<std::string>& names) {
 }
 
 // Text written through a temporary file and a rename: a failed export leaves no half-written file.
-void WriteText(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".partial";
-  {
-    std::ofstream out(tmp, std::ios::binary);
-    out << text;
-    if (!out) ThrowInput("{}: cannot write (disk full?)", path.string());
-  }
-  fs::rename(tmp, path);
-}
+void WriteText(const fs::path& path, const std::string& text) { WriteFileAtomic(path, text, "export"); }
 
 // A marker name per frame joint: "left_WRIST" ... "right_PINKY_TIP".
 std::string MarkerName(int frame_joint) {
@@ -263,13 +255,7 @@ nlohmann::json ExportSequence(const Catalog& catalog, const ExportOptions& optio
   } else {
     nlohmann::json doc = nlohmann::json::object();
     for (const auto& [key, array] : ex.arrays) doc[key] = ToJsonValue(array);
-    const fs::path tmp = data_path.string() + ".partial";
-    {
-      std::ofstream out(tmp);
-      out << doc.dump() << "\n";
-      if (!out) ThrowInput("{}: cannot write (disk full?)", data_path.string());
-    }
-    fs::rename(tmp, data_path);
+    WriteText(data_path, DumpJson(doc) + "\n");
   }
   nlohmann::json schema = {{"sequence", seq->name},
                            {"category", seq->category},
@@ -280,11 +266,7 @@ nlohmann::json ExportSequence(const Catalog& catalog, const ExportOptions& optio
                            {"joint_layout", "42 joints per frame: left hand 0-20, right hand 21-41, Mediapipe order"},
                            {"arrays", ex.schema}};
   const fs::path schema_path = options.out_dir / (seq->name + ".schema.json");
-  {
-    std::ofstream out(schema_path);
-    out << schema.dump(2) << "\n";
-    if (!out) ThrowInput("{}: cannot write (disk full?)", schema_path.string());
-  }
+  WriteText(schema_path, DumpJson(schema, 2) + "\n");
   return {{"sequence", seq->name},          {"frames", F},
           {"keypoints3d_rows", k3d.size()}, {"hand_fit_rows", fits.size()},
           {"file", data_path.string()},     {"schema", schema_path.string()},

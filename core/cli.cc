@@ -36,6 +36,8 @@ int RunStage(CLI::App& app, int argc, char** argv, const CommonOptions& common, 
   }
   try {
     SetLogLevel(common.log_level);
+    // The summary's path is checked before any work: a run must not commit and then fail on its last line.
+    if (!common.summary_json.empty()) ExpectWritableOutputFile(common.summary_json, "--summary-json");
     return body();
   } catch (const InputError& e) {
     spdlog::error("{}", SafeText(e.what()));
@@ -51,17 +53,15 @@ int RunStage(CLI::App& app, int argc, char** argv, const CommonOptions& common, 
 
 void WriteSummaryJson(const std::string& path, const nlohmann::json& summary) {
   if (path.empty()) return;
-  ExpectOutputFile(path, "--summary-json");
-  const std::string tmp = path + ".partial";
-  {
-    std::ofstream out(tmp);
-    if (!out) ThrowInput("{}: cannot write summary", path);
-    out << DumpJson(summary, 2) << "\n";
-    if (!out) ThrowInput("{}: cannot write summary (disk full?)", path);
+  // Every stage writes its summary last, after its results are committed: a failure here (the path was checked
+  // before the run; the disk may have filled since) must not read as a failed run.
+  try {
+    ExpectOutputFile(path, "--summary-json");
+    WriteFileAtomic(path, DumpJson(summary, 2) + "\n", "--summary-json");
+  } catch (const InputError& e) {
+    ThrowInput("{}; the run itself finished and what it stored is committed, only the summary is missing",
+               e.what());
   }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) ThrowInput("{}: cannot write summary ({})", path, ec.message());
 }
 
 }  // namespace handrig

@@ -19,11 +19,12 @@ struct CommonOptions {
 // Adds --catalog (required when `catalog_required`), --summary-json and --log-level to `app`.
 void AddCommonOptions(CLI::App& app, CommonOptions* options, bool catalog_required = true);
 
-// Parses argv and runs `body`. Exit codes: 0 done, 1 the user's input is wrong (InputError, bad
+// Parses argv and runs `body`; a --summary-json that cannot be written is refused before `body` runs. Exit codes: 0 done, 1 the user's input is wrong (InputError, bad
 // arguments), 2 a bug (handrig::Bug or any other exception).
 int RunStage(CLI::App& app, int argc, char** argv, const CommonOptions& common, const std::function<int()>& body);
 
-// Writes `summary` to `path` (no-op when path is empty), through a temporary file.
+// Writes `summary` to `path` (no-op when path is empty) atomically (core/paths.h WriteFileAtomic). Called after
+// the run's results are committed: its InputError says so.
 void WriteSummaryJson(const std::string& path, const nlohmann::json& summary);
 
 }  // namespace handrig

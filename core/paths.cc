@@ -1,5 +1,10 @@
 #include "core/paths.h"
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <sys/statvfs.h>
+#include <unistd.h>
+
 #include <cerrno>
 #include <cstring>
 #include <fstream>
@@ -117,6 +122,110 @@ void ExpectOutputFile(const fs::path& path, const std::string& what) {
   const fs::path parent = path.has_parent_path() ? path.parent_path() : fs::path(".");
   if (Inspect(parent, &d) != fs::file_type::directory)
     ThrowInput("{}: cannot write {}: its folder {} is {}", what, path.string(), parent.string(), d);
+}
+
+namespace {
+
+// The nearest existing ancestor of `path` (itself when it exists); "." for a relative path with none.
+fs::path ExistingAncestor(const fs::path& path) {
+  std::error_code ec;
+  fs::path p = path.empty() ? fs::path(".") : path;
+  while (!fs::exists(p, ec)) {
+    if (!p.has_parent_path() || p.parent_path() == p) return fs::path(".");
+    p = p.parent_path();
+  }
+  return p;
+}
+
+std::string Bytes(double n) {
+  const char* units[] = {"bytes", "KiB", "MiB", "GiB", "TiB"};
+  int u = 0;
+  while (n >= 1024 && u < 4) n /= 1024, ++u;
+  return u == 0 ? fmt::format("{:.0f} bytes", n) : fmt::format("{:.1f} {}", n, units[u]);
+}
+
+// A temporary name beside `path`: ".<name>.tmp-XXXXXX" for mkstemp.
+std::string TempTemplate(const fs::path& path) {
+  const fs::path folder = path.has_parent_path() ? path.parent_path() : fs::path(".");
+  return (folder / ("." + path.filename().string() + ".tmp-XXXXXX")).string();
+}
+
+// The process's umask, read without changing it (umask(2) would, for every thread, for a moment).
+mode_t ProcessUmask() {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind("Umask:", 0) == 0) return static_cast<mode_t>(std::strtoul(line.c_str() + 6, nullptr, 8));
+  return 022;
+}
+
+}  // namespace
+
+std::string FreeSpaceText(const fs::path& path) {
+  struct statvfs st {};
+  if (statvfs(ExistingAncestor(path).c_str(), &st) != 0) return "unknown";
+  return Bytes(static_cast<double>(st.f_bavail) * static_cast<double>(st.f_frsize));
+}
+
+bool OnReadOnlyMount(const fs::path& path) {
+  struct statvfs st {};
+  return statvfs(ExistingAncestor(path).c_str(), &st) == 0 && (st.f_flag & ST_RDONLY) != 0;
+}
+
+std::string WriteErrorText(const fs::path& path, int error) {
+  const fs::path where = ExistingAncestor(path.has_parent_path() ? path.parent_path() : fs::path("."));
+  switch (error) {
+    case ENOSPC:
+    case EDQUOT:
+      return fmt::format("disk full ({} free on the file system of {})", FreeSpaceText(where), where.string());
+    case EROFS:
+      return fmt::format("read-only: {} is on a file system mounted read-only", where.string());
+    case EACCES:
+    case EPERM:
+      return fmt::format("read-only: permission denied (the permissions of {} or of its folder {} do not let "
+                         "this user write)", path.string(), where.string());
+    default:
+      return std::strerror(error);
+  }
+}
+
+int CreateTempBeside(const fs::path& path, std::string* temp_path) {
+  *temp_path = TempTemplate(path);
+  const int fd = mkstemp(temp_path->data());
+  // mkstemp makes the file 0600; the file it becomes gets the permissions any new file of this user gets.
+  if (fd >= 0) fchmod(fd, 0666 & ~ProcessUmask());
+  return fd;
+}
+
+void ExpectWritableOutputFile(const fs::path& path, const std::string& what) {
+  ExpectOutputFile(path, what);
+  std::string tmpl = TempTemplate(path);
+  const int fd = mkstemp(tmpl.data());
+  if (fd < 0) ThrowInput("{}: cannot write {}: {}", what, path.string(), WriteErrorText(path, errno));
+  close(fd);
+  unlink(tmpl.c_str());
+  if (access(path.c_str(), F_OK) == 0 && access(path.c_str(), W_OK) != 0)
+    ThrowInput("{}: cannot replace {}: {}", what, path.string(), WriteErrorText(path, errno));
+}
+
+void WriteFileAtomic(const fs::path& path, std::string_view bytes, const std::string& what) {
+  std::string tmp;
+  const int fd = CreateTempBeside(path, &tmp);
+  if (fd < 0) ThrowInput("{}: cannot write {}: {}", what, path.string(), WriteErrorText(path, errno));
+  int error = 0;
+  for (size_t done = 0; done < bytes.size() && error == 0;) {
+    const ssize_t n = write(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) error = n < 0 ? errno : ENOSPC;
+    else done += static_cast<size_t>(n);
+  }
+  if (error == 0 && fsync(fd) != 0) error = errno;
+  if (close(fd) != 0 && error == 0) error = errno;
+  if (error == 0 && std::rename(tmp.c_str(), path.c_str()) != 0) error = errno;
+  if (error != 0) {
+    unlink(tmp.c_str());
+    ThrowInput("{}: cannot write {}: {}; nothing was written there", what, path.string(), WriteErrorText(path, error));
+  }
 }
 
 std::string ReadFileBytes(const fs::path& path, const std::string& what) {

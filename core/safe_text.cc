@@ -4,6 +4,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/error.h"
+
 namespace handrig {
 
 namespace {
@@ -64,6 +66,77 @@ std::string SafeText(std::string_view bytes) {
     }
   }
   return out;
+}
+
+namespace {
+
+// The code point of the valid sequence of `n` bytes at bytes[i].
+char32_t CodePoint(std::string_view bytes, size_t i, size_t n) {
+  const auto b = [&](size_t k) { return static_cast<unsigned char>(bytes[i + k]); };
+  if (n == 1) return b(0);
+  char32_t c = b(0) & (n == 2 ? 0x1F : n == 3 ? 0x0F : 0x07);
+  for (size_t k = 1; k < n; ++k) c = (c << 6) | (b(k) & 0x3F);
+  return c;
+}
+
+bool IsControl(char32_t c) { return c < 0x20 || (c >= 0x7F && c <= 0x9F); }
+
+// Format characters that change how the text around them is shown: the bidirectional embeddings, overrides and
+// isolates (the "Trojan source" characters), the marks, and the line and paragraph separators.
+bool IsLayoutFormat(char32_t c) {
+  return (c >= 0x202A && c <= 0x202E) || (c >= 0x2066 && c <= 0x2069) || c == 0x200E || c == 0x200F ||
+         c == 0x061C || c == 0x2028 || c == 0x2029;
+}
+
+}  // namespace
+
+std::string PrintableText(std::string_view bytes) {
+  std::string out;
+  out.reserve(bytes.size());
+  for (size_t i = 0; i < bytes.size();) {
+    const size_t n = ValidSequence(bytes, i);
+    if (n == 0) {
+      out += fmt::format("\\x{:02X}", static_cast<unsigned char>(bytes[i]));
+      ++i;
+      continue;
+    }
+    const char32_t c = CodePoint(bytes, i, n);
+    if (c < 0x80 && IsControl(c))
+      out += fmt::format("\\x{:02X}", static_cast<unsigned>(c));
+    else if (IsControl(c) || IsLayoutFormat(c))
+      out += fmt::format("\\u{{{:04X}}}", static_cast<unsigned>(c));
+    else
+      out.append(bytes.substr(i, n));
+    i += n;
+  }
+  return out;
+}
+
+std::string TextNameProblem(std::string_view text, size_t max_bytes) {
+  if (text.empty()) return "must not be empty";
+  if (text.size() > max_bytes) return fmt::format("is {} bytes long, at most {} are allowed", text.size(), max_bytes);
+  bool blank = true;
+  for (size_t i = 0; i < text.size();) {
+    if (text[i] == '\0') return fmt::format("contains a control character (U+0000 at offset {})", i);
+    const size_t n = ValidSequence(text, i);
+    if (n == 0)
+      return fmt::format("is not valid UTF-8 (byte {:#04x} at offset {})", static_cast<unsigned char>(text[i]), i);
+    const char32_t c = CodePoint(text, i, n);
+    if (IsControl(c)) return fmt::format("contains a control character (U+{:04X} at offset {})", static_cast<unsigned>(c), i);
+    if (IsLayoutFormat(c))
+      return fmt::format("contains a text-direction or line-separator character (U+{:04X} at offset {})",
+                         static_cast<unsigned>(c), i);
+    if (c != ' ' && c != 0xA0 && c != 0x3000 && !(c >= 0x2000 && c <= 0x200B)) blank = false;
+    i += n;
+  }
+  if (blank) return "is blank (only spaces)";
+  if (text.front() == ' ' || text.back() == ' ') return "must not start or end with a space";
+  return {};
+}
+
+void CheckTextName(std::string_view text, const std::string& what, size_t max_bytes) {
+  const std::string problem = TextNameProblem(text, max_bytes);
+  if (!problem.empty()) ThrowInput("{} '{}': {}", what, PrintableText(text), problem);
 }
 
 nlohmann::json SafeJson(const nlohmann::json& value) {

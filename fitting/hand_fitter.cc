@@ -17,6 +17,7 @@
 
 #include "core/catalog.h"
 #include "core/error.h"
+#include "core/machine.h"
 #include "fitting/pose_solver.h"
 
 namespace handrig {
@@ -482,7 +483,7 @@ void FitOptions::Check() const {
   if (!(error_scale_px > 0)) ThrowInput("--error-scale-px: must be > 0, got {}", error_scale_px);
   if (min_views < 0) ThrowInput("--min-views: must be >= 0, got {}", min_views);
   if (chunk_frames < 1) ThrowInput("--chunk-frames: must be >= 1, got {}", chunk_frames);
-  if (threads < 0) ThrowInput("--threads: must be >= 0, got {}", threads);
+  CheckThreads(threads, "--threads");
 }
 
 nlohmann::json FitOptions::ToJson() const {

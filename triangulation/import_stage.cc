@@ -30,6 +30,7 @@
 #include "core/catalog_sessions.h"
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/machine.h"
 #include "core/paths.h"
 #include "core/progress.h"
 #include "core/safe_text.h"
@@ -48,7 +49,7 @@ void ImportOptions::Check() const {
   if (!session.empty()) CheckName(session, "--session");
   if (!sequence.empty()) CheckName(sequence, "--sequence");
   if (batch_frames < 1) ThrowInput("--batch-frames must be at least 1");
-  if (threads < 0) ThrowInput("--threads must not be negative");
+  CheckThreads(threads, "--threads");
   if (handedness_check_every < 0) ThrowInput("--handedness-check-every must not be negative");
   if (handedness_check_frames < 0) ThrowInput("--handedness-check-frames must not be negative");
   if ((image_width > 0) != (image_height > 0) || image_width < 0 || image_height < 0)

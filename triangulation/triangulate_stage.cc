@@ -21,6 +21,7 @@
 #include "core/catalog_triangulation.h"
 #include "core/cli.h"
 #include "core/error.h"
+#include "core/machine.h"
 #include "core/progress.h"
 #include "core/safe_text.h"
 
@@ -38,7 +39,7 @@ void TriangulateOptions::Check() const {
   frame.Check();
   temporal.Check(1e9);  // the cutoff is checked against each sequence's frame rate later
   if (batch_frames < 0) ThrowInput("--batch-frames must not be negative (0: sized from the take and the threads)");
-  if (threads < 0) ThrowInput("--threads must not be negative");
+  CheckThreads(threads, "--threads");
 }
 
 size_t BatchFrames(const TriangulateOptions& options, size_t frames) {

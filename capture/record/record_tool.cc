@@ -255,6 +255,8 @@ int RunRecord(int argc, char** argv) {
       return 0;
     }
     // record
+    // The category is stored with every sequence of the take and written into session.toml.
+    if (!category.empty()) CheckTextName(category, "--category");
     const RigConfig rig = ReadRigConfig(config_path);
     std::unique_ptr<Catalog> catalog;
     if (!no_register) catalog = need_catalog();  // before the first frame: a bad catalogue stops nothing later

@@ -10,6 +10,7 @@
 #include <memory>
 
 #include "core/error.h"
+#include "core/machine.h"
 #include "core/hand_model_standin.h"
 #include "core/progress.h"
 
@@ -24,7 +25,7 @@ void SynthCorpusOptions::Check() const {
   if (category != "all") ParseCategory(category);
   if (!(fps > 0 && fps <= 1000)) ThrowInput("--fps: {} must be in (0, 1000]", fps);
   if (!(shape_sigma >= 0 && shape_sigma <= 3)) ThrowInput("--shape-sigma: {} must be in [0, 3]", shape_sigma);
-  if (threads < 0) ThrowInput("--threads: {} must be >= 0", threads);
+  CheckThreads(threads, "--threads");
 }
 
 uint64_t CorpusSequenceSeed(uint64_t seed, int k) { return seed * 1000003ull + static_cast<uint64_t>(k); }

@@ -1,0 +1,160 @@
+#include "core/catalog_storage.h"
+
+#include <fcntl.h>
+#include <sqlite3.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <fstream>
+#include <sstream>
+
+#include "core/error.h"
+#include "core/paths.h"
+
+namespace handrig {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+fs::path FolderOf(const fs::path& path) { return path.has_parent_path() ? path.parent_path() : fs::path("."); }
+
+// Whether this process (its effective uid, as the kernel checks it) may do `mode` at `path`; errno on false.
+bool Can(const fs::path& path, int mode) { return faccessat(AT_FDCWD, path.c_str(), mode, AT_EACCESS) == 0; }
+
+// The mount point holding `path` (from /proc/self/mounts: the longest mount path above it), or "" unknown.
+std::string MountPointOf(const fs::path& path) {
+  std::error_code ec;
+  const std::string target = fs::weakly_canonical(fs::absolute(path, ec), ec).string();
+  std::ifstream in("/proc/self/mounts");
+  std::string line, best;
+  while (std::getline(in, line)) {
+    std::istringstream fields(line);
+    std::string device, mount;
+    fields >> device >> mount;
+    const bool above = target == mount || mount == "/" ||
+                       (target.rfind(mount, 0) == 0 && target.size() > mount.size() && target[mount.size()] == '/');
+    if (above && mount.size() >= best.size()) best = mount;
+  }
+  return best;
+}
+
+std::string ReadOnlyMountText(const fs::path& path) {
+  const std::string mount = MountPointOf(path);
+  return mount.empty() ? "it lies on a file system mounted read-only"
+                       : fmt::format("it lies on a file system mounted read-only (at {})", mount);
+}
+
+std::string ModeText(const fs::path& path) {
+  struct stat st {};
+  if (stat(path.c_str(), &st) != 0) return "unknown permissions";
+  return fmt::format("permissions {:04o}, owner uid {}", st.st_mode & 07777, st.st_uid);
+}
+
+bool Exists(const fs::path& path) {
+  std::error_code ec;
+  return fs::exists(path, ec);
+}
+
+bool HasBytes(const fs::path& path) {
+  std::error_code ec;
+  return fs::exists(path, ec) && fs::file_size(path, ec) > 0 && !ec;
+}
+
+}  // namespace
+
+std::string CatalogReadOnlyReason(const fs::path& path) {
+  const fs::path folder = FolderOf(path);
+  const bool exists = Exists(path);
+  if (OnReadOnlyMount(exists ? path : folder)) return ReadOnlyMountText(folder);
+  if (exists && !Can(path, W_OK)) {
+    if (errno == EROFS) return ReadOnlyMountText(folder);
+    return fmt::format("the file's permissions ({}) do not let this user (uid {}) write it", ModeText(path),
+                       geteuid());
+  }
+  if (!Can(folder, W_OK | X_OK)) {
+    if (errno == EROFS) return ReadOnlyMountText(folder);
+    if (!exists)
+      return fmt::format("its folder {} does not let this user (uid {}) create files ({})", folder.string(),
+                         geteuid(), ModeText(folder));
+    // A writer needs the -wal and -shm files beside the catalogue; ones that exist and may be written will do.
+    const fs::path wal = path.string() + "-wal", shm = path.string() + "-shm";
+    if (Exists(wal) && Exists(shm) && Can(wal, W_OK) && Can(shm, W_OK)) return {};
+    return fmt::format("its folder {} does not let this user (uid {}) create files ({}), and SQLite keeps {}-wal and "
+                       "{}-shm beside the catalogue while it writes",
+                       folder.string(), geteuid(), ModeText(folder), path.filename().string(),
+                       path.filename().string());
+  }
+  return {};
+}
+
+std::string SqliteUri(const fs::path& path, const std::string& query) {
+  const std::string p = path.string();
+  std::string out = path.is_absolute() ? "file://" : "file:";
+  for (const unsigned char c : p) {
+    const bool plain = (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '-' ||
+                       c == '.' || c == '_' || c == '~' || c == '/';
+    out += plain ? std::string(1, static_cast<char>(c)) : fmt::format("%{:02X}", c);
+  }
+  return query.empty() ? out : out + "?" + query;
+}
+
+std::string StorageProblem(sqlite3* db, int rc, const fs::path& path) {
+  const int primary = rc & 0xff;
+  if (primary != SQLITE_FULL && primary != SQLITE_READONLY && primary != SQLITE_IOERR && primary != SQLITE_CANTOPEN &&
+      primary != SQLITE_PERM)
+    return {};
+  const int error = db ? sqlite3_system_errno(db) : 0;
+  const fs::path folder = FolderOf(path);
+  if (primary == SQLITE_FULL || error == ENOSPC || error == EDQUOT)
+    return fmt::format("disk full ({} free on the file system of {})", FreeSpaceText(folder), folder.string());
+  if (primary == SQLITE_READONLY || error == EROFS || error == EACCES || error == EPERM) {
+    const std::string reason = CatalogReadOnlyReason(path);
+    return fmt::format("read-only ({})", reason.empty() ? std::string(db ? sqlite3_errmsg(db) : "") : reason);
+  }
+  return {};
+}
+
+sqlite3* OpenCatalogForReading(const fs::path& path) {
+  const fs::path wal = path.string() + "-wal", shm = path.string() + "-shm";
+  const bool wal_data = HasBytes(wal), shm_exists = Exists(shm);
+  // Without a -wal holding data and without a -shm (no connection is open on the file), immutable reads exactly
+  // what the file holds; with them, only SQLite's locking protocol sees the newest committed state.
+  const bool quiet_file = !wal_data && !shm_exists;
+  const std::string cannot_write = CatalogReadOnlyReason(path);
+  auto open = [&](bool immutable, sqlite3** db) {
+    const std::string uri = SqliteUri(path, immutable ? "mode=ro&immutable=1" : "mode=ro");
+    int rc = sqlite3_open_v2(uri.c_str(), db, SQLITE_OPEN_READONLY | SQLITE_OPEN_URI | SQLITE_OPEN_NOMUTEX, nullptr);
+    if (rc != SQLITE_OK) return rc;
+    // Another process may be opening (recovering the WAL, migrating) at the same moment: wait as writes do.
+    sqlite3_busy_timeout(*db, 15000);
+    return sqlite3_exec(*db, "SELECT count(*) FROM sqlite_master", nullptr, nullptr, nullptr);
+  };
+  sqlite3* db = nullptr;
+  bool immutable = quiet_file && !cannot_write.empty();
+  int rc = open(immutable, &db);
+  if (rc != SQLITE_OK && !immutable && quiet_file && !StorageProblem(db, rc, path).empty()) {
+    // A full disk (the -shm cannot be made) or a file system that refuses the -shm: nothing else has the file
+    // open, so it is read as it is.
+    sqlite3_close(db);
+    db = nullptr;
+    immutable = true;
+    rc = open(true, &db);
+  }
+  if (rc == SQLITE_OK) return db;
+  const std::string msg = db ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
+  const std::string storage = StorageProblem(db, rc, path);
+  sqlite3_close(db);
+  if ((rc & 0xff) == SQLITE_CORRUPT || (rc & 0xff) == SQLITE_NOTADB)
+    ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), msg);
+  if (wal_data && !cannot_write.empty())
+    ThrowInput("{}: cannot be read here: {} holds changes not yet merged into it, which SQLite reads only through {} "
+               "and cannot make that file here: {}. Open it once where it can be written (any stage that writes "
+               "merges them) and publish the file without the -wal",
+               path.string(), wal.string(), shm.filename().string(), cannot_write);
+  if (!storage.empty()) ThrowInput("{}: cannot read the catalogue: {}", path.string(), storage);
+  ThrowInput("{}: cannot open the catalogue ({})", path.string(), msg);
+}
+
+}  // namespace handrig
