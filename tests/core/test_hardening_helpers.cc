@@ -11,7 +11,9 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 
+#include "core/catalog.h"
 #include "core/error.h"
+#include "core/machine.h"
 #include "core/number.h"
 #include "core/paths.h"
 #include "core/safe_text.h"
@@ -152,4 +154,93 @@ TEST_CASE("Checked numbers refuse overflow, NaN and ranges before a cast", "[har
   CHECK_THAT(Refusal([] { CheckedNarrow<int>(int64_t{4294967936}, "width"); }), Catch::Contains("4294967936"));
   CHECK_THAT(Refusal([] { CheckRange(1e308, "focal length fx (px)", 1e-3, 1e7); }),
              Catch::Contains("outside the accepted range [0.001, 10000000]"));
+}
+
+TEST_CASE("Names people type: UTF-8, no control or direction characters, not blank, at most 64 bytes",
+          "[hardening][names]") {
+  CHECK(TextNameProblem("alice").empty());
+  CHECK(TextNameProblem("Zoë Łukasz").empty());
+  CHECK(TextNameProblem("山田 太郎").empty());
+  CHECK(TextNameProblem(std::string(64, 'a')).empty());
+  CHECK_THAT(TextNameProblem(""), Catch::Contains("empty"));
+  CHECK_THAT(TextNameProblem(std::string(65, 'a')), Catch::Contains("65 bytes") && Catch::Contains("at most 64"));
+  CHECK_THAT(TextNameProblem("al\xffice"), Catch::Contains("not valid UTF-8") && Catch::Contains("offset 2"));
+  CHECK_THAT(TextNameProblem("\xed\xa0\x80"), Catch::Contains("not valid UTF-8"));
+  CHECK_THAT(TextNameProblem(std::string("a\0b", 3)), Catch::Contains("control character (U+0000"));
+  CHECK_THAT(TextNameProblem("a\nb"), Catch::Contains("control character (U+000A"));
+  CHECK_THAT(TextNameProblem("a\x7f"), Catch::Contains("control character (U+007F"));
+  CHECK_THAT(TextNameProblem("a\xc2\x85"), Catch::Contains("control character (U+0085"));  // C1 NEL
+  CHECK_THAT(TextNameProblem("a\xe2\x80\xae" "b"), Catch::Contains("text-direction"));    // U+202E
+  CHECK_THAT(TextNameProblem("a\xe2\x80\xa8" "b"), Catch::Contains("U+2028"));
+  CHECK_THAT(TextNameProblem("   "), Catch::Contains("blank"));
+  CHECK_THAT(TextNameProblem("\xe3\x80\x80"), Catch::Contains("blank"));  // an ideographic space only
+  CHECK_THAT(TextNameProblem(" bob"), Catch::Contains("start or end with a space"));
+  CHECK_THROWS_WITH(CheckTextName("ev\x1b[2Je", "--annotator"),
+                    Catch::Contains("--annotator 'ev\\x1B[2Je'") && Catch::Contains("control character"));
+  CHECK_NOTHROW(CheckTextName("eve", "--annotator"));
+  // Printable quoting: controls and direction marks escaped, invalid bytes as SafeText writes them, idempotent.
+  CHECK(PrintableText("a\tb\xff\xe2\x80\xae") == "a\\x09b\\xFF\\u{202E}");
+  CHECK(PrintableText(PrintableText("a\tb\xff")) == PrintableText("a\tb\xff"));
+  CHECK(PrintableText("caméra ✓") == "caméra ✓");
+}
+
+TEST_CASE("WriteFileAtomic replaces a file whole and leaves no temporary, a refused output path is named",
+          "[hardening][paths]") {
+  test::TempDir dir;
+  const fs::path p = dir / "s.json";
+  WriteFileAtomic(p, "one\n", "--summary-json");
+  WriteFileAtomic(p, "two\n", "--summary-json");
+  CHECK(test::ReadFile(p) == "two\n");
+  size_t files = 0;
+  for (const auto& e : fs::directory_iterator(dir.path())) files += e.is_regular_file();
+  CHECK(files == 1);
+  // The umask's permissions, not mkstemp's 0600.
+  struct stat st {};
+  REQUIRE(stat(p.c_str(), &st) == 0);
+  const mode_t mask = umask(022);
+  umask(mask);
+  CHECK((st.st_mode & 0777) == (0666 & ~mask));
+  CHECK_THROWS_WITH(WriteFileAtomic(dir / "no" / "s.json", "x", "--summary-json"),
+                    Catch::Contains("--summary-json") && Catch::Contains("s.json"));
+  CHECK_NOTHROW(ExpectWritableOutputFile(dir / "new.json", "--summary-json"));
+  CHECK_FALSE(fs::exists(dir / "new.json"));
+  CHECK_THROWS_WITH(ExpectWritableOutputFile(dir / "no" / "s.json", "--summary-json"),
+                    Catch::Contains("its folder") && Catch::Contains("nothing"));
+  CHECK_THROWS_WITH(ExpectWritableOutputFile(dir.path(), "--summary-json"), Catch::Contains("is a directory"));
+  CHECK_THAT(WriteErrorText(p, ENOSPC), Catch::Contains("disk full") && Catch::Contains("free on the file system of"));
+  CHECK_THAT(WriteErrorText(p, EROFS), Catch::Contains("read-only"));
+}
+
+TEST_CASE("Thread counts are bounded by the machine's cores", "[hardening][threads]") {
+  CHECK(AvailableCores() >= 1);
+  CHECK(MaxThreads() == kThreadsPerCore * AvailableCores());
+  CHECK_NOTHROW(CheckThreads(0, "--threads"));
+  CHECK_NOTHROW(CheckThreads(MaxThreads(), "--threads"));
+  CHECK_THROWS_WITH(CheckThreads(MaxThreads() + 1, "--threads"),
+                    Catch::Contains(fmt::format("--threads {}: at most {}", MaxThreads() + 1, MaxThreads())));
+  CHECK_THROWS_WITH(CheckThreads(-1, "--threads"), Catch::Contains("must not be negative"));
+  CHECK_THROWS_WITH(CheckThreads(100000, "prefetch_threads"), Catch::Contains("prefetch_threads 100000"));
+}
+
+TEST_CASE("A new catalogue is made at a temporary name and linked into place: only the file remains",
+          "[hardening][catalog]") {
+  test::TempDir dir;
+  const fs::path db = dir / "c.db";
+  {
+    Catalog a(db, OpenMode::kCreate);
+    CHECK(a.schema_version() == kCatalogSchemaVersion);
+    Catalog b(db, OpenMode::kCreate);  // opens the one made
+    CHECK(b.schema_version() == kCatalogSchemaVersion);
+  }
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir.path())) names.push_back(e.path().filename().string());
+  CHECK(names == std::vector<std::string>{"c.db"});
+  struct stat st {};
+  REQUIRE(stat(db.c_str(), &st) == 0);
+  const mode_t mask = umask(022);
+  umask(mask);
+  CHECK((st.st_mode & 0777) == (0666 & ~mask));
+  // A read-only open of it reads; the in-memory catalogue of the tests and the fuzzer still opens.
+  CHECK(Catalog(db, OpenMode::kReadOnly).Sessions().empty());
+  CHECK(Catalog(":memory:", OpenMode::kCreate).schema_version() == kCatalogSchemaVersion);
 }
