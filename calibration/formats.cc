@@ -110,16 +110,8 @@ std::string Quote(const std::string& s) {
   return out + "\"";
 }
 
-void WriteAtomically(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".partial";
-  {
-    std::ofstream out(tmp, std::ios::binary);
-    if (!out) ThrowInput("{}: cannot write", path.string());
-    out << text;
-    if (!out) ThrowInput("{}: cannot write (disk full?)", path.string());
-  }
-  fs::rename(tmp, path);
-}
+// Through a temporary file renamed into place, removed when the write fails (core/paths.h).
+void WriteAtomically(const fs::path& path, const std::string& text) { WriteFileAtomic(path, text, "calibration file"); }
 
 void CheckAll(const CalibrationFile& file, const fs::path& path) {
   if (file.cameras.empty()) ThrowInput("{}: no cameras", path.string());
@@ -265,9 +257,10 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
     if (!ValidKey("K_" + c.name))
       ThrowInput("{}: camera name '{}' cannot be an OpenCV YAML key (letters, digits, _ and - only)", path.string(),
                  c.name);
-  const fs::path tmp = path.parent_path() / (path.stem().string() + ".partial.yml");
+  // Written by OpenCV into memory, then to the file atomically (a failed write leaves nothing behind).
+  std::string text;
   {
-    cv::FileStorage fsw(tmp.string(), cv::FileStorage::WRITE | cv::FileStorage::FORMAT_YAML);
+    cv::FileStorage fsw(".yml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY | cv::FileStorage::FORMAT_YAML);
     if (!fsw.isOpened()) ThrowInput("{}: cannot write", path.string());
     fsw << "names"
         << "[";
@@ -292,9 +285,9 @@ void WriteYaml(const fs::path& path, const CalibrationFile& file) {
       if (c.rms_px) fsw << "rms_" + c.name << *c.rms_px;
     }
     if (file.error_px) fsw << "avg_reprojection_error" << *file.error_px;
-    fsw.release();
+    text = fsw.releaseAndGetString();
   }
-  fs::rename(tmp, path);
+  WriteAtomically(path, text);
 }
 
 // An OpenCV matrix: a map of rows, cols, dt and data (what FileStorage writes, tagged !!opencv-matrix), or a
@@ -431,7 +424,7 @@ CalibrationFile ReadYaml(const fs::path& path, const FormatOptions& options) {
 void WriteCalibrationFile(const fs::path& path, CalibrationFormat format, const CalibrationFile& file,
                           const FormatOptions& options) {
   options.Check();
-  ExpectOutputFile(path, "calibration file");
+  ExpectWritableOutputFile(path, "calibration file");
   CheckAll(file, path);
   if (format == CalibrationFormat::kOpenCV) {
     WriteYaml(path, file);
