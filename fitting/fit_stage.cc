@@ -60,6 +60,7 @@ std::string MirroredName(const HandModel& source, const HandModel& mirrored) {
 
 struct Stats {
   int present = 0, converged = 0, failed = 0, too_few = 0;
+  int filled = 0;  // temporal fit: of the converged, the frames placed by their neighbours
   int64_t iterations = 0;
   std::vector<double> residuals_mm;  // per observed joint of converged fits
   double seconds = 0;
@@ -77,6 +78,7 @@ struct Stats {
             {"converged", converged},
             {"failed", failed},
             {"too_few_joints", too_few},
+            {"filled", filled},
             {"mpjpe_mm", r.empty() ? nlohmann::json(nullptr) : nlohmann::json(mean / r.size())},
             {"median_mm", q(0.5)},
             {"p95_mm", q(0.95)},
@@ -88,6 +90,7 @@ struct Stats {
     converged += o.converged;
     failed += o.failed;
     too_few += o.too_few;
+    filled += o.filled;
     iterations += o.iterations;
     residuals_mm.insert(residuals_mm.end(), o.residuals_mm.begin(), o.residuals_mm.end());
     seconds += o.seconds;
@@ -114,11 +117,12 @@ void FitStageOptions::Check() const {
     ThrowInput("--reference mesh: give the full model with --mesh, not --model/--left-model");
   }
   fit.Check();
+  temporal.Check(fit);
 }
 
 nlohmann::json FitStageOptions::ToJson() const {
   return {{"session", session}, {"sequence", sequence}, {"model", model}, {"left_model", left_model},
-          {"reference", reference}, {"mesh", mesh}, {"fit", fit.ToJson()}};
+          {"reference", reference}, {"mesh", mesh}, {"fit", fit.ToJson()}, {"temporal", temporal.ToJson()}};
 }
 
 FitModels LoadFitModels(const FitStageOptions& options) {
@@ -228,12 +232,22 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
     arena.execute([&] {
       tbb::parallel_for(size_t{0}, chains.size(), [&](size_t i) {
         Chain& c = chains[i];
-        c.fit = FitSequence(*models.evaluators[static_cast<int>(c.hand)], c.observations, inner);
+        const HandEvaluator& evaluator = *models.evaluators[static_cast<int>(c.hand)];
+        if (options.temporal.enabled()) {
+          TemporalFitOptions temporal = options.temporal;
+          temporal.threads = 0;
+          TemporalSequenceFit t = FitSequenceTemporal(evaluator, c.observations, inner, temporal);
+          c.fit.shape = std::move(t.shape);
+          c.fit.frames = std::move(t.frames);
+          c.fit.seconds = t.seconds;
+        } else {
+          c.fit = FitSequence(evaluator, c.observations, inner);
+        }
         int64_t present = 0;
         for (size_t f = 0; f < c.observations.size(); ++f) {
           const HandFrameFit& r = c.fit.frames[f];
           const int usable = c.observations[f].usable();
-          if (usable == 0) continue;
+          if (usable == 0 && !r.filled) continue;
           ++present;
           ++c.stats.present;
           if (!r.attempted) {
@@ -243,6 +257,7 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
           c.stats.iterations += r.iterations;
           if (r.converged) {
             ++c.stats.converged;
+            c.stats.filled += r.filled ? 1 : 0;
             for (double m : r.residual_m) {
               if (std::isfinite(m)) c.stats.residuals_mm.push_back(m * 1000.0);
             }
@@ -280,8 +295,10 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
       if (c.sequence != s) continue;
       for (size_t f = 0; f < c.frames.size(); ++f) {
         const HandFrameFit& r = c.fit.frames[f];
-        // Frames without enough joints to fit (or without a start) get no row: there is no fit to store.
-        if (!r.attempted || !std::isfinite(r.residual_mm)) continue;
+        // Frames without enough joints to fit (or without a start) get no row: there is no fit to store. A
+        // frame the temporal fit filled is stored, its summary saying so ("temporal filled: ..."); without an
+        // observed joint its residual_mm (NOT NULL in the schema) is stored as 0.
+        if (!r.attempted || (!std::isfinite(r.residual_mm) && !r.filled)) continue;
         HandFitRow row;
         row.frame = c.frames[f];
         row.hand = c.hand;
@@ -294,7 +311,7 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
         for (int d = 0; d < kHandPoseDims; ++d) row.params.hand_pose[d] = static_cast<float>(r.pose[3 + d]);
         for (int i = 0; i < kJointsPerHand * 3; ++i) row.joints[i] = static_cast<float>(r.joints[i]);
         for (int j = 0; j < kJointsPerHand; ++j) row.joint_residuals[j] = static_cast<float>(r.residual_m[j]);
-        row.residual_mm = r.residual_mm;
+        row.residual_mm = std::isfinite(r.residual_mm) ? r.residual_mm : 0.0;
         row.iterations = r.iterations;
         row.converged = r.converged;
         row.summary = r.summary;
@@ -314,10 +331,14 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
   summary["models"] = {{"left", models.compressed[0].name}, {"right", models.compressed[1].name}};
   Stats total;
   nlohmann::json seq_json = nlohmann::json::array();
-  fmt::print("handrig-fit: session {}, {} fitter, models {} / {}, {:.2f} s\n", options.session, options.reference,
+  const bool temporal = options.temporal.enabled();
+  summary["temporal_window"] = options.temporal.window;
+  fmt::print("handrig-fit: session {}, {} fitter, {}, models {} / {}, {:.2f} s\n", options.session, options.reference,
+             temporal ? fmt::format("temporal fit in windows of {} frames", options.temporal.window) : "per-frame fit",
              models.compressed[0].name, models.compressed[1].name, seconds);
-  fmt::print("{:<24} {:<5} {:>7} {:>9} {:>6} {:>7} {:>9} {:>9} {:>9} {:>6} {:>8} {:>9}\n", "sequence", "hand", "frames",
-             "converged", "failed", "too few", "mpjpe mm", "median", "p95", "iters", "ms/frame", "bones mm");
+  fmt::print("{:<24} {:<5} {:>7} {:>9} {:>6} {:>6} {:>7} {:>9} {:>9} {:>9} {:>6} {:>8} {:>9}\n", "sequence", "hand",
+             "frames", "converged", "filled", "failed", "too few", "mpjpe mm", "median", "p95", "iters", "ms/frame",
+             "bones mm");
   for (size_t s = 0; s < sequences.size(); ++s) {
     nlohmann::json hands;
     for (const Chain& c : chains) {
@@ -329,8 +350,8 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
       j["bone_rms_mm"] = c.fit.shape.bone_rms_mm;
       hands[std::string(HandName(c.hand))] = j;
       total.Add(c.stats);
-      fmt::print("{:<24} {:<5} {:>7} {:>9} {:>6} {:>7} {:>9} {:>9} {:>9} {:>6} {:>8} {:>9}\n", sequences[s].name,
-                 HandName(c.hand), c.stats.present, c.stats.converged, c.stats.failed, c.stats.too_few,
+      fmt::print("{:<24} {:<5} {:>7} {:>9} {:>6} {:>6} {:>7} {:>9} {:>9} {:>9} {:>6} {:>8} {:>9}\n", sequences[s].name,
+                 HandName(c.hand), c.stats.present, c.stats.converged, c.stats.filled, c.stats.failed, c.stats.too_few,
                  Cell(j["mpjpe_mm"]), Cell(j["median_mm"]), Cell(j["p95_mm"]), Cell(j["mean_iterations"], "{:.1f}"),
                  Cell(j["ms_per_hand_frame"], "{:.3f}"),
                  c.fit.shape.bones_used > 0 ? fmt::format("{:.2f}", c.fit.shape.bone_rms_mm) : std::string("-"));
@@ -340,11 +361,15 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
   nlohmann::json totals = total.ToJson();
   totals["rows_written"] = rows_written;
   totals["seconds"] = seconds;
-  fmt::print("{:<24} {:<5} {:>7} {:>9} {:>6} {:>7} {:>9} {:>9} {:>9} {:>6} {:>8}\n", "total", "", total.present,
-             total.converged, total.failed, total.too_few, Cell(totals["mpjpe_mm"]), Cell(totals["median_mm"]),
+  fmt::print("{:<24} {:<5} {:>7} {:>9} {:>6} {:>6} {:>7} {:>9} {:>9} {:>9} {:>6} {:>8}\n", "total", "", total.present,
+             total.converged, total.filled, total.failed, total.too_few, Cell(totals["mpjpe_mm"]), Cell(totals["median_mm"]),
              Cell(totals["p95_mm"]), Cell(totals["mean_iterations"], "{:.1f}"), Cell(totals["ms_per_hand_frame"], "{:.3f}"));
-  fmt::print("mpjpe: fitted vs triangulated joints of converged fits; ms/frame: solver time per fitted hand-frame "
-             "(one core); failed fits are stored with converged = 0\n");
+  fmt::print("mpjpe: fitted vs triangulated joints of converged fits; ms/frame: {} per fitted hand-frame "
+             "(one core); failed fits are stored with converged = 0{}\n",
+             temporal ? "per-frame start and temporal windows" : "solver time",
+             temporal ? "; filled: converged frames placed by their neighbours (too few or rejected joints), stored "
+                        "with converged = 1 and a summary starting \"temporal filled\""
+                      : "");
   summary["sequences"] = seq_json;
   summary["totals"] = totals;
   catalog.AddRun({run_id_t(), "fit", session->id, "", DumpJson(options.ToJson()), DumpJson(summary)});
@@ -381,6 +406,18 @@ int RunFit(int argc, char** argv) {
   app.add_option("--min-views", f.min_views, "Views a measured joint needs")->capture_default_str();
   app.add_option("--chunk-frames", f.chunk_frames, "Frames per parallel chunk")->capture_default_str();
   app.add_option("--threads", f.threads, "Worker threads (0 = all cores)")->capture_default_str();
+  TemporalFitOptions& t = options.temporal;
+  app.add_option("--temporal-window", t.window,
+                 "Temporal fit over windows of N frames (smoothness prior, one shape, gaps filled); 0 = the "
+                 "per-frame fit")->capture_default_str();
+  app.add_option("--max-fill-frames", t.max_fill_frames,
+                 "Temporal fit: longest run of frames with too few joints filled from its neighbours")->capture_default_str();
+  app.add_option("--smooth-velocity", t.velocity, "Temporal fit: weight of |Δθ|² (mm² per rad²)")->capture_default_str();
+  app.add_option("--smooth-acceleration", t.acceleration, "Temporal fit: weight of |Δ²θ|² (mm² per rad²)")->capture_default_str();
+  app.add_option("--smooth-wrist-velocity", t.wrist_velocity, "Temporal fit: weight of |Δt|² (translation in mm)")->capture_default_str();
+  app.add_option("--smooth-wrist-acceleration", t.wrist_acceleration, "Temporal fit: weight of |Δ²t|² (translation in mm)")->capture_default_str();
+  app.add_option("--pin-weight", t.pin_weight, "Temporal fit: weight factor of annotated (pinned) joints, not robustified")->capture_default_str();
+  app.add_option("--temporal-max-iterations", t.max_iterations, "Temporal fit: solver iterations per window")->capture_default_str();
 
   auto* standin = app.add_subcommand("make-standin", "Write the stand-in model files (compressed and full mesh, both hands)");
   std::string standin_out;

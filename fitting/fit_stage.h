@@ -10,6 +10,7 @@
 #include "core/catalog.h"
 #include "fitting/hand_evaluator.h"
 #include "fitting/hand_fitter.h"
+#include "fitting/temporal_fitter.h"
 
 namespace handrig {
 
@@ -23,6 +24,7 @@ struct FitStageOptions {
   std::string reference = "compressed";  // compressed | mesh (the full-mesh reference fitter)
   std::string mesh;        // full mesh (.npz, MANO keys) of one hand for --reference mesh; empty: the stand-in
   FitOptions fit;
+  TemporalFitOptions temporal;  // window 0: the per-frame fit; N > 0: the temporal fit in windows of N frames
   void Check() const;
   nlohmann::json ToJson() const;
 };

@@ -528,6 +528,7 @@ HandObservation ObservationFromKeypoints(const float* joints5, const uint8_t* fl
     const uint8_t f = flags[j];
     double w = 1.0;
     const bool annotated = f & kJointAnnotated;
+    obs.pinned[j] = annotated ? 1 : 0;
     if (!annotated && !(f & kJointMeasured) && (f & kJointFilled)) w = options.filled_weight;
     if (!annotated && (f & kJointNeedsReview)) w *= options.review_weight;
     if (!annotated && std::isfinite(v[3])) w /= 1.0 + (v[3] / options.error_scale_px) * (v[3] / options.error_scale_px);

@@ -49,19 +49,24 @@ struct FitOptions {
   nlohmann::json ToJson() const;
 };
 
-// One hand in one frame: 21 joints (Mediapipe order, metres) and their weights (0 = missing).
+// One hand in one frame: 21 joints (Mediapipe order, metres) and their weights (0 = missing). `pinned`:
+// manual points (annotated joints) the temporal fit holds as strong constraints (fitting/temporal_fitter.h);
+// the per-frame fit uses their weight only.
 struct HandObservation {
   std::array<double, kJointsPerHand * 3> joints{};
   std::array<double, kJointsPerHand> weights{};
+  std::array<uint8_t, kJointsPerHand> pinned{};
   int usable() const;
 };
 
-// Weights of one hand's joints from a keypoints3d row's values (21 x 5: x, y, z, error_px, views) and flags.
+// Weights of one hand's joints from a keypoints3d row's values (21 x 5: x, y, z, error_px, views) and flags;
+// annotated joints (kJointAnnotated) are pinned.
 HandObservation ObservationFromKeypoints(const float* joints5, const uint8_t* flags, const FitOptions& options);
 
 struct HandFrameFit {
   bool attempted = false;  // false: too few joints
   bool converged = false;
+  bool filled = false;     // temporal fit only: placed by its neighbours (too few or rejected joints)
   std::array<double, kPoseParams> pose{};  // global_orient, hand_pose (45, full), translation
   std::vector<double> pca;                 // PCA coefficients when options.pca > 0
   std::array<double, kJointsPerHand * 3> joints{};

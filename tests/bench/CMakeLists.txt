@@ -16,3 +16,7 @@ endforeach()
 if(TARGET bench_capture_frame_images AND TARGET handrig_synth)
   target_link_libraries(bench_capture_frame_images PRIVATE handrig_synth)
 endif()
+# bench_fitting_temporal runs the synthetic pipeline in process: rig, detector, triangulation, fit.
+if(TARGET bench_fitting_temporal AND TARGET handrig_synth)
+  target_link_libraries(bench_fitting_temporal PRIVATE handrig_synth handrig_triangulation)
+endif()
