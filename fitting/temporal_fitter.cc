@@ -73,20 +73,34 @@ class WindowCache : public ceres::EvaluationCallback {
   bool valid_ = false, has_jacobian_ = false;
 };
 
-// sqrt(weight)·1000·(J_j(x_f) − observed), mm.
+// The solver's parameter blocks: each frame's pose split into 17 blocks of 3 (θg, the 15 joint rotations of θl
+// in MANO order, the translation), so that a joint residual touches only the blocks it depends on and the
+// smoothness terms couple a block with the same block of the neighbouring frames only.
+constexpr int kBlocks = kPoseParams / 3;  // 17
+constexpr int kTransBlock = kBlocks - 1;
+
+// sqrt(weight)·1000·(J_j(x_f) − observed), mm, over the blocks `blocks` of frame f.
 class JointCost : public ceres::CostFunction {
  public:
-  JointCost(const WindowCache* cache, int frame, int joint, const double* observed, double weight)
-      : cache_(cache), frame_(frame), joint_(joint), observed_(observed), scale_(std::sqrt(weight) * kMm) {
+  JointCost(const WindowCache* cache, int frame, int joint, const double* observed, double weight,
+            const std::vector<int>* blocks)
+      : cache_(cache), frame_(frame), joint_(joint), observed_(observed), scale_(std::sqrt(weight) * kMm),
+        blocks_(blocks) {
     set_num_residuals(3);
-    mutable_parameter_block_sizes()->push_back(kPoseParams);
+    for (size_t b = 0; b < blocks->size(); ++b) mutable_parameter_block_sizes()->push_back(3);
   }
   bool Evaluate(double const* const*, double* residuals, double** jacobians) const override {
     const double* j = cache_->joints(frame_) + joint_ * 3;
     for (int a = 0; a < 3; ++a) residuals[a] = scale_ * (j[a] - observed_[a]);
-    if (jacobians != nullptr && jacobians[0] != nullptr) {
+    if (jacobians != nullptr) {
       const double* src = cache_->jacobian(frame_) + static_cast<size_t>(joint_) * 3 * kPoseParams;
-      for (int i = 0; i < 3 * kPoseParams; ++i) jacobians[0][i] = scale_ * src[i];
+      for (size_t k = 0; k < blocks_->size(); ++k) {
+        if (jacobians[k] == nullptr) continue;
+        const int col = (*blocks_)[k] * 3;
+        for (int a = 0; a < 3; ++a) {
+          for (int c = 0; c < 3; ++c) jacobians[k][a * 3 + c] = scale_ * src[a * kPoseParams + col + c];
+        }
+      }
     }
     return true;
   }
@@ -96,47 +110,27 @@ class JointCost : public ceres::CostFunction {
   int frame_, joint_;
   const double* observed_;
   double scale_;
+  const std::vector<int>* blocks_;
 };
 
-// sqrt(λ)·θl: the per-frame fit's pose prior.
-class PosePriorCost : public ceres::CostFunction {
+// scale·Σ_k c_k·x_k over one 3-value block of consecutive frames: sqrt(λ)·θ_m (one frame, c = 1, the pose
+// prior), a velocity (c = −1, 1) or an acceleration (1, −2, 1).
+class BlockCost : public ceres::CostFunction {
  public:
-  explicit PosePriorCost(double weight) : scale_(std::sqrt(weight)) {
-    set_num_residuals(kHandPoseDims);
-    mutable_parameter_block_sizes()->push_back(kPoseParams);
+  BlockCost(std::vector<double> coefficients, double scale) : c_(std::move(coefficients)), scale_(scale) {
+    set_num_residuals(3);
+    for (size_t k = 0; k < c_.size(); ++k) mutable_parameter_block_sizes()->push_back(3);
   }
   bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
-    for (int d = 0; d < kHandPoseDims; ++d) residuals[d] = scale_ * p[0][3 + d];
-    if (jacobians != nullptr && jacobians[0] != nullptr) {
-      std::fill(jacobians[0], jacobians[0] + kHandPoseDims * kPoseParams, 0.0);
-      for (int d = 0; d < kHandPoseDims; ++d) jacobians[0][d * kPoseParams + 3 + d] = scale_;
-    }
-    return true;
-  }
-
- private:
-  double scale_;
-};
-
-// Σ_k c_k·x_k per parameter, scaled per parameter by `scale` (51 values): a finite difference of the poses of
-// consecutive frames (c = −1, 1: velocity; 1, −2, 1: acceleration).
-class DifferenceCost : public ceres::CostFunction {
- public:
-  DifferenceCost(std::vector<double> coefficients, const Pose& scale) : c_(std::move(coefficients)), scale_(scale) {
-    set_num_residuals(kPoseParams);
-    for (size_t k = 0; k < c_.size(); ++k) mutable_parameter_block_sizes()->push_back(kPoseParams);
-  }
-  bool Evaluate(double const* const* p, double* residuals, double** jacobians) const override {
-    for (int d = 0; d < kPoseParams; ++d) {
+    for (int d = 0; d < 3; ++d) {
       double v = 0;
       for (size_t k = 0; k < c_.size(); ++k) v += c_[k] * p[k][d];
-      residuals[d] = scale_[d] * v;
+      residuals[d] = scale_ * v;
     }
     if (jacobians != nullptr) {
       for (size_t k = 0; k < c_.size(); ++k) {
         if (jacobians[k] == nullptr) continue;
-        std::fill(jacobians[k], jacobians[k] + kPoseParams * kPoseParams, 0.0);
-        for (int d = 0; d < kPoseParams; ++d) jacobians[k][d * kPoseParams + d] = c_[k] * scale_[d];
+        for (int i = 0; i < 9; ++i) jacobians[k][i] = i % 4 == 0 ? c_[k] * scale_ : 0.0;
       }
     }
     return true;
@@ -144,15 +138,8 @@ class DifferenceCost : public ceres::CostFunction {
 
  private:
   std::vector<double> c_;
-  Pose scale_;
+  double scale_;
 };
-
-Pose SmoothnessScale(double theta_weight, double wrist_weight) {
-  Pose s;
-  for (int d = 0; d < kTrans; ++d) s[d] = std::sqrt(theta_weight);
-  for (int d = kTrans; d < kPoseParams; ++d) s[d] = std::sqrt(wrist_weight) * kMm;
-  return s;
-}
 
 std::unique_ptr<ceres::LossFunction> MakeLoss(const FitOptions& fit) {
   if (fit.loss == "cauchy") return std::make_unique<ceres::CauchyLoss>(fit.loss_scale_mm);
@@ -176,36 +163,64 @@ SolveOutcome SolveWindow(const HandEvaluator& model, const std::vector<double>& 
   for (int f = 0; f < n; ++f) {
     if (included[f]) frames.push_back(f);
   }
+  // The blocks each joint depends on: the non-zero columns of d joint / d pose at the frames' starting poses.
+  std::array<std::vector<int>, kJointsPerHand> blocks;
+  {
+    std::array<std::array<bool, kBlocks>, kJointsPerHand> uses{};
+    std::array<double, kModelCoords> joints;
+    std::vector<double> d(static_cast<size_t>(kModelCoords) * kPoseParams);
+    for (int f : frames) {
+      model.Evaluate(betas.data(), (*poses)[f].data(), joints.data(), d.data(), nullptr);
+      for (int j = 0; j < kJointsPerHand; ++j) {
+        for (int i = 0; i < 3 * kPoseParams; ++i) {
+          if (d[static_cast<size_t>(j) * 3 * kPoseParams + i] != 0.0) uses[j][(i % kPoseParams) / 3] = true;
+        }
+      }
+    }
+    for (int j = 0; j < kJointsPerHand; ++j) {
+      for (int b = 0; b < kBlocks; ++b) {
+        if (uses[j][b]) blocks[j].push_back(b);
+      }
+    }
+  }
   WindowCache cache(model, betas, poses, frames);
   ceres::Problem::Options po;
   po.evaluation_callback = &cache;
   po.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
   ceres::Problem problem(po);
   const auto loss = MakeLoss(fit);
-  const Pose vel = SmoothnessScale(options.velocity, options.wrist_velocity);
-  const Pose acc = SmoothnessScale(options.acceleration, options.wrist_acceleration);
+  auto block = [&](int f, int b) { return (*poses)[f].data() + 3 * b; };
   for (int f : frames) {
-    double* x = (*poses)[f].data();
-    problem.AddParameterBlock(x, kPoseParams);
+    for (int b = 0; b < kBlocks; ++b) problem.AddParameterBlock(block(f, b), 3);
     for (int j = 0; j < kJointsPerHand; ++j) {
-      if (!Usable(obs[f], j)) continue;
+      if (!Usable(obs[f], j) || blocks[j].empty()) continue;
       const bool pin = obs[f].pinned[j] != 0;
       const double w = pin ? options.pin_weight * std::max(obs[f].weights[j], 1.0) : obs[f].weights[j];
-      problem.AddResidualBlock(new JointCost(&cache, f, j, &obs[f].joints[j * 3], w), pin ? nullptr : loss.get(), x);
+      std::vector<double*> params;
+      for (int b : blocks[j]) params.push_back(block(f, b));
+      problem.AddResidualBlock(new JointCost(&cache, f, j, &obs[f].joints[j * 3], w, &blocks[j]),
+                               pin ? nullptr : loss.get(), params);
     }
-    if (fit.pose_prior > 0) problem.AddResidualBlock(new PosePriorCost(fit.pose_prior), nullptr, x);
-    if (f > 0 && included[f - 1]) {
-      if (options.velocity > 0 || options.wrist_velocity > 0) {
-        problem.AddResidualBlock(new DifferenceCost({-1.0, 1.0}, vel), nullptr, (*poses)[f - 1].data(), x);
+    for (int b = 0; b < kBlocks; ++b) {
+      const bool wrist = b == kTransBlock;
+      if (!wrist && b > 0 && fit.pose_prior > 0) {
+        problem.AddResidualBlock(new BlockCost({1.0}, std::sqrt(fit.pose_prior)), nullptr, block(f, b));
       }
-      if (f + 1 < n && included[f + 1] && (options.acceleration > 0 || options.wrist_acceleration > 0)) {
-        problem.AddResidualBlock(new DifferenceCost({1.0, -2.0, 1.0}, acc), nullptr, (*poses)[f - 1].data(), x,
-                                 (*poses)[f + 1].data());
+      if (f == 0 || !included[f - 1]) continue;
+      const double v = wrist ? std::sqrt(options.wrist_velocity) * kMm : std::sqrt(options.velocity);
+      const double a = wrist ? std::sqrt(options.wrist_acceleration) * kMm : std::sqrt(options.acceleration);
+      if (v > 0) problem.AddResidualBlock(new BlockCost({-1.0, 1.0}, v), nullptr, block(f - 1, b), block(f, b));
+      if (a > 0 && f + 1 < n && included[f + 1]) {
+        problem.AddResidualBlock(new BlockCost({1.0, -2.0, 1.0}, a), nullptr, block(f - 1, b), block(f, b),
+                                 block(f + 1, b));
       }
     }
   }
   ceres::Solver::Options so;
   so.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+  // Eigen's simplicial Cholesky: single-threaded like the rest of a window's solve (SuiteSparse's CHOLMOD
+  // goes through a multi-threaded BLAS that spins against the windows running in parallel; 5x slower here).
+  so.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;
   so.max_num_iterations = options.max_iterations;
   so.function_tolerance = options.function_tolerance;
   so.parameter_tolerance = options.parameter_tolerance;
@@ -322,6 +337,7 @@ nlohmann::json TemporalFitOptions::ToJson() const {
           {"wrist_acceleration", wrist_acceleration},
           {"pin_weight", pin_weight},
           {"max_fill_frames", max_fill_frames},
+          {"anchor_joints", anchor_joints},
           {"reject_outlier_frames", reject_outlier_frames},
           {"max_iterations", max_iterations},
           {"function_tolerance", function_tolerance},
@@ -358,9 +374,16 @@ TemporalWindowFit FitWindow(const HandEvaluator& model, const std::vector<double
     }
     initial = &own;
   }
+  // Anchors: converged starting fits of well-observed frames (a per-frame fit to a few joints can be far off in
+  // the others, and the window would start, and stay, in its basin); any converged fit when there is none.
   std::vector<int> anchors;
   for (int f = 0; f < n; ++f) {
-    if ((*initial)[f].converged) anchors.push_back(f);
+    if ((*initial)[f].converged && UsableJoints(frames[f]) >= options.anchor_joints) anchors.push_back(f);
+  }
+  if (anchors.empty()) {
+    for (int f = 0; f < n; ++f) {
+      if ((*initial)[f].converged) anchors.push_back(f);
+    }
   }
   if (anchors.empty()) {
     for (int f = 0; f < n; ++f) out.frames[f].summary = "temporal: not fitted: no converged fit in the window to start from";

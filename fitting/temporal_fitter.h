@@ -37,6 +37,9 @@ struct TemporalFitOptions {
   // in a run of at most max_fill_frames such frames with a fitted frame on both sides; they are marked filled.
   // Runs that are longer, or open at the sequence's start or end, stay unfitted (no extrapolation).
   int max_fill_frames = 30;
+  // Starting poses: converged per-frame fits of frames with at least anchor_joints usable joints are the
+  // anchors; the frames between them start from the anchors' interpolation (FitWindow).
+  int anchor_joints = 15;
   bool reject_outlier_frames = true;  // the second solve after rejecting frames, as above
   int max_iterations = 100;
   double function_tolerance = 1e-8;
@@ -70,7 +73,8 @@ struct TemporalWindowFit {
 };
 
 // Fits frames[0..n) of one hand as one problem with shape `betas` fixed. `initial` (may be null; else one per
-// frame) gives starting poses: its converged fits are the anchors, frames between anchors start from their
+// frame) gives starting poses: its converged fits of frames with anchor_joints usable joints (else all its
+// converged fits) are the anchors, frames between anchors start from their
 // linear interpolation, frames outside from the nearest anchor. Without any anchor every frame starts from a
 // per-frame fit of its own (FitFrame, warm-started down the window). Only gaps with a fitted frame on both
 // sides inside the window are filled: a gap at a window edge is left out (kNone), its far side unknown.

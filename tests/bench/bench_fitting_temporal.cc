@@ -4,7 +4,10 @@
 // then, per rig and fitter, the share of hand-frames with a fit (converged, filled included) and their MPJPE
 // against the true joints. The goal at 12 cameras: >= 95 % of hand-frames fitted with an MPJPE within 1.5x of the
 // 20-camera per-frame fit. Not run by ctest.
-//   bench_fitting_temporal [--frames N] [--seeds 1,2,3] [--window W] [--resolution WxH] [--json PATH]
+//   bench_fitting_temporal [--frames N] [--seeds 1,2,3] [--cameras 12,20] [--window W] [--resolution WxH]
+//                          [--smooth-velocity V] [--smooth-acceleration A] [--smooth-wrist-velocity V]
+//                          [--smooth-wrist-acceleration A] [--max-fill-frames M] [--hidden-share S] [--verbose CAMERAS]
+//                          [--json PATH]
 #include <fmt/format.h>
 #include <sys/resource.h>
 #include <tbb/parallel_for.h>
@@ -59,8 +62,8 @@ struct Scene {
 };
 
 // One scene: `cameras` cameras, the motion of `seed`; per hand about one occlusion run per 80 frames (10-30
-// frames; the hand gone from every view in half of the runs, from all but two views in the others).
-Scene MakeScene(int cameras, int frames, uint64_t seed, int width, int height) {
+// frames, the hand gone from each view with probability `hidden_share`, most of the views at once).
+Scene MakeScene(int cameras, int frames, uint64_t seed, int width, int height, double hidden_share) {
   DomeRigOptions ro;
   ro.num_cameras = cameras;
   ro.width = width;
@@ -87,12 +90,10 @@ Scene MakeScene(int cameras, int frames, uint64_t seed, int width, int height) {
     for (int r = 0; r < runs; ++r) {
       const int length = 10 + rng.Index(21);
       const int start = rng.Index(std::max(1, frames - length));
-      uint64_t mask = cameras >= 64 ? ~0ull : (1ull << cameras) - 1;
-      if (r % 2 == 1) {  // two views keep the hand
-        const int a = rng.Index(cameras);
-        int b = rng.Index(cameras);
-        if (b == a) b = (a + 1) % cameras;
-        mask &= ~(1ull << a) & ~(1ull << b);
+      // The hand behind the other: gone from three quarters of the views (a fresh draw per run).
+      uint64_t mask = 0;
+      for (int c = 0; c < cameras; ++c) {
+        if (rng.Uniform() < hidden_share) mask |= 1ull << c;
       }
       for (int f = start; f < std::min(frames, start + length); ++f) hidden[f][h] |= mask;
       ++s.occlusion_runs;
@@ -141,7 +142,11 @@ struct Tally {
   double error_sum = 0, filled_error_sum = 0;  // mm, per fitted hand-frame (mean over its 21 joints)
   std::vector<double> errors;
   double seconds = 0, cpu = 0;
-  void Add(const std::vector<HandFrameFit>& fits, const TwoHandMotion& motion, int h) {
+  int64_t common = 0;  // hand-frames both fitters fitted
+  double common_error_sum = 0;
+  // `other`: the other fitter's fits of the same frames, for the MPJPE over the frames both fitted.
+  void Add(const std::vector<HandFrameFit>& fits, const std::vector<HandFrameFit>& other, const TwoHandMotion& motion,
+           int h) {
     for (size_t f = 0; f < fits.size(); ++f) {
       ++hand_frames;
       if (!fits[f].converged) continue;
@@ -155,6 +160,10 @@ struct Tally {
       e = e / kJointsPerHand * 1000.0;
       error_sum += e;
       errors.push_back(e);
+      if (other[f].converged) {
+        ++common;
+        common_error_sum += e;
+      }
       if (fits[f].filled) {
         ++filled;
         filled_error_sum += e;
@@ -170,6 +179,7 @@ struct Tally {
     return e[std::min(e.size() - 1, static_cast<size_t>(0.95 * (e.size() - 1) + 0.5))];
   }
   double filled_mpjpe() const { return filled ? filled_error_sum / filled : NAN; }
+  double common_mpjpe() const { return common ? common_error_sum / common : NAN; }
 };
 
 std::vector<uint64_t> ParseSeeds(const std::string& s) {
@@ -187,14 +197,24 @@ std::vector<uint64_t> ParseSeeds(const std::string& s) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  int frames = 240, window = 60, width = 480, height = 270;
-  std::string seeds_text = "1,2,3", json_path;
+  int frames = 240, window = 60, width = 480, height = 270, verbose = 0;
+  double hidden_share = 0.75;
+  std::string seeds_text = "1,2,3", cameras_text = "12,20", json_path;
+  TemporalFitOptions temporal;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i], v = argv[i + 1];
     if (a == "--frames") frames = std::stoi(v);
     else if (a == "--seeds") seeds_text = v;
     else if (a == "--window") window = std::stoi(v);
     else if (a == "--json") json_path = v;
+    else if (a == "--cameras") cameras_text = v;
+    else if (a == "--hidden-share") hidden_share = std::stod(v);
+    else if (a == "--smooth-velocity") temporal.velocity = std::stod(v);
+    else if (a == "--smooth-acceleration") temporal.acceleration = std::stod(v);
+    else if (a == "--smooth-wrist-velocity") temporal.wrist_velocity = std::stod(v);
+    else if (a == "--smooth-wrist-acceleration") temporal.wrist_acceleration = std::stod(v);
+    else if (a == "--max-fill-frames") temporal.max_fill_frames = std::stoi(v);
+    else if (a == "--verbose") verbose = std::stoi(v);  // per hand-frame lines of rigs with this many cameras
     else if (a == "--resolution") std::sscanf(v.c_str(), "%dx%d", &width, &height);
     else {
       std::fprintf(stderr, "unknown option %s\n", a.c_str());
@@ -202,25 +222,27 @@ int main(int argc, char** argv) {
     }
   }
   const std::vector<uint64_t> seeds = ParseSeeds(seeds_text);
+  std::vector<int> rigs;
+  for (uint64_t c : ParseSeeds(cameras_text)) rigs.push_back(static_cast<int>(c));
   const std::array<CompressedEvaluator, 2> models = {CompressedEvaluator(MakeStandinModel(Hand::kLeft)),
                                                      CompressedEvaluator(MakeStandinModel(Hand::kRight))};
   FitOptions fit;
-  TemporalFitOptions temporal;
   temporal.window = window;
   const double load_start = LoadAverage();
   std::printf("bench_fitting_temporal: %d frames x %zu seeds (%s) x 2 hands per rig, %dx%d, detector noise 1.5 px, "
-              "5 %% outliers, 3 %% swapped views, 3 %% missed hands, injected occlusion runs; temporal window %d\n",
-              frames, seeds.size(), seeds_text.c_str(), width, height, window);
+              "5 %% outliers, 3 %% swapped views, 3 %% missed hands, occlusion runs of 10-30 frames hiding a hand from %.0f %% "
+              "of the views; temporal window %d\n",
+              frames, seeds.size(), seeds_text.c_str(), width, height, 100 * hidden_share, window);
   nlohmann::json rows = nlohmann::json::array();
   std::map<std::string, Tally> tallies;
-  std::printf("%-8s %-10s %10s %9s %8s %9s %9s %11s %9s %9s\n", "cameras", "fitter", "hand-frms", "fitted %",
-              "filled", "mpjpe mm", "p95 mm", "filled mpjpe", "wall s", "cpu s");
-  for (int cameras : {12, 20}) {
+  std::printf("%-8s %-10s %10s %9s %8s %9s %9s %12s %12s %8s %8s\n", "cameras", "fitter", "hand-frms", "fitted %",
+              "filled", "mpjpe mm", "p95 mm", "filled mpjpe", "both mpjpe", "wall s", "cpu s");
+  for (int cameras : rigs) {
     Tally per, tem;
     int64_t joints_total = 0, joints_measured = 0, occluded = 0, swapped = 0;
     int runs = 0;
     for (uint64_t seed : seeds) {
-      const Scene scene = MakeScene(cameras, frames, seed, width, height);
+      const Scene scene = MakeScene(cameras, frames, seed, width, height, hidden_share);
       joints_total += scene.joints_total;
       joints_measured += scene.joints_measured;
       occluded += scene.occluded_hand_frames;
@@ -232,13 +254,45 @@ int main(int argc, char** argv) {
         const SequenceFit p = FitSequence(models[h], scene.observations[h], fit);
         per.seconds += std::chrono::duration<double>(Clock::now() - t0).count();
         per.cpu += CpuSeconds() - c0;
-        per.Add(p.frames, scene.motion, h);
+        const SequenceFit* per_fit = &p;
         t0 = Clock::now();
         c0 = CpuSeconds();
         const TemporalSequenceFit t = FitSequenceTemporal(models[h], scene.observations[h], fit, temporal);
         tem.seconds += std::chrono::duration<double>(Clock::now() - t0).count();
         tem.cpu += CpuSeconds() - c0;
-        tem.Add(t.frames, scene.motion, h);
+        per.Add(per_fit->frames, t.frames, scene.motion, h);
+        tem.Add(t.frames, per_fit->frames, scene.motion, h);
+        if (verbose == cameras) {
+          for (int f = 0; f < frames; ++f) {
+            auto err = [&](const HandFrameFit& r) {
+              if (!r.attempted) return std::string("-");
+              double e = 0;
+              for (int j = 0; j < kJointsPerHand; ++j) {
+                const double* q = &scene.motion.joints[f][(h * kJointsPerHand + j) * 3];
+                const double* p = &r.joints[j * 3];
+                e += std::sqrt((q[0] - p[0]) * (q[0] - p[0]) + (q[1] - p[1]) * (q[1] - p[1]) + (q[2] - p[2]) * (q[2] - p[2]));
+              }
+              return fmt::format("{:.1f}{}", e / kJointsPerHand * 1000, r.converged ? "" : "!");
+            };
+            std::string obs_err;
+            for (int j = 0; j < kJointsPerHand; ++j) {
+              const HandObservation& o = scene.observations[h][f];
+              if (o.weights[j] <= 0) continue;
+              const double* q = &scene.motion.joints[f][(h * kJointsPerHand + j) * 3];
+              const double* p = &o.joints[j * 3];
+              obs_err += fmt::format(" {}:{:.0f}", j, 1000 * std::sqrt((q[0] - p[0]) * (q[0] - p[0]) + (q[1] - p[1]) * (q[1] - p[1]) + (q[2] - p[2]) * (q[2] - p[2])));
+            }
+            const double* w0 = &scene.motion.joints[f][h * kJointsPerHand * 3];
+            const double* w1 = &scene.motion.joints[std::max(0, f - 1)][h * kJointsPerHand * 3];
+            const double* fw = &t.frames[f].joints[0];
+            std::printf("seed %llu hand %d frame %3d wrist speed %4.1f tem wrist err %5.1f usable %2d per %8s tem %8s %.60s |%s\n",
+                        static_cast<unsigned long long>(seed), h, f,
+                        1000 * std::sqrt((w0[0] - w1[0]) * (w0[0] - w1[0]) + (w0[1] - w1[1]) * (w0[1] - w1[1]) + (w0[2] - w1[2]) * (w0[2] - w1[2])),
+                        1000 * std::sqrt((w0[0] - fw[0]) * (w0[0] - fw[0]) + (w0[1] - fw[1]) * (w0[1] - fw[1]) + (w0[2] - fw[2]) * (w0[2] - fw[2])),
+                        scene.observations[h][f].usable(),
+                        err(p.frames[f]).c_str(), err(t.frames[f]).c_str(), t.frames[f].summary.c_str(), obs_err.c_str());
+          }
+        }
       }
     }
     std::printf("%-8d %-10s triangulated %.1f %% of the joints; %d occlusion runs (%lld hand-frames), %lld swapped "
@@ -246,20 +300,23 @@ int main(int argc, char** argv) {
                 cameras, "input", 100.0 * joints_measured / joints_total, runs, static_cast<long long>(occluded),
                 static_cast<long long>(swapped));
     for (auto [name, t] : {std::pair<const char*, Tally*>{"per-frame", &per}, {"temporal", &tem}}) {
-      std::printf("%-8d %-10s %10lld %9.1f %8lld %9.2f %9.2f %11.2f %9.1f %9.1f\n", cameras, name,
+      std::printf("%-8d %-10s %10lld %9.1f %8lld %9.2f %9.2f %12.2f %12.2f %8.1f %8.1f\n", cameras, name,
                   static_cast<long long>(t->hand_frames), 100.0 * t->share(), static_cast<long long>(t->filled),
-                  t->mpjpe(), t->p95(), t->filled_mpjpe(), t->seconds, t->cpu);
+                  t->mpjpe(), t->p95(), t->filled_mpjpe(), t->common_mpjpe(), t->seconds, t->cpu);
       rows.push_back({{"cameras", cameras}, {"fitter", name}, {"hand_frames", t->hand_frames},
                       {"fitted_share", t->share()}, {"filled", t->filled}, {"mpjpe_mm", t->mpjpe()},
-                      {"p95_mm", t->p95()}, {"filled_mpjpe_mm", t->filled_mpjpe()}, {"wall_s", t->seconds},
+                      {"p95_mm", t->p95()}, {"filled_mpjpe_mm", t->filled_mpjpe()},
+                      {"both_fitted_mpjpe_mm", t->common_mpjpe()}, {"both_fitted", t->common}, {"wall_s", t->seconds},
                       {"cpu_s", t->cpu}, {"joints_triangulated_share", static_cast<double>(joints_measured) / joints_total}});
       tallies[fmt::format("{}-{}", cameras, name)] = *t;
     }
   }
-  const Tally& goal_ref = tallies["20-per-frame"];
-  const Tally& goal = tallies["12-temporal"];
+  const Tally goal_ref = tallies["20-per-frame"];
+  const Tally goal = tallies["12-temporal"];
   const double ratio = goal.mpjpe() / goal_ref.mpjpe();
   const bool met = goal.share() >= 0.95 && ratio <= 1.5;
+  std::printf("mpjpe: fitted joints vs the true joints over the hand-frames with a fit (converged, filled included); "
+              "both mpjpe: over the hand-frames both fitters fitted\n");
   std::printf("goal at 12 cameras (temporal): fitted %.1f %% (>= 95 %%), MPJPE %.2f mm = %.2fx the 20-camera "
               "per-frame %.2f mm (<= 1.5x): %s\n",
               100.0 * goal.share(), goal.mpjpe(), ratio, goal_ref.mpjpe(), met ? "met" : "NOT met");
