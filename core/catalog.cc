@@ -4,6 +4,7 @@
 #include <sqlite3.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
@@ -1406,10 +1407,25 @@ std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_
 namespace {
 CheckReport CheckDatabase(sqlite3* db, int64_t version) {
   CheckReport report;
+  std::vector<std::string> integrity;
   for (auto& p : QueryRows(db, "PRAGMA integrity_check", 0, "integrity: "))
-    if (p != "integrity: ok") report.problems.push_back(std::move(p));
+    if (p != "integrity: ok") integrity.push_back(std::move(p));
+  std::vector<std::string> content = ContentProblems(db, 0, &report.blobs_checked);
+  // integrity_check reports a failed CHECK constraint per row on a read-write connection (not on a read-only
+  // one), without the row; where the project's rules list that table's rows, their lines say it better.
+  const std::string check_failed = "integrity: CHECK constraint failed in ";
+  for (auto& p : integrity) {
+    if (p.rfind(check_failed, 0) == 0) {
+      const std::string table = p.substr(check_failed.size());
+      const bool covered = std::any_of(content.begin(), content.end(), [&](const std::string& c) {
+        return c.rfind("rule " + table + " ", 0) == 0 || c.rfind("rule " + table + ".", 0) == 0;
+      });
+      if (covered) continue;
+    }
+    report.problems.push_back(std::move(p));
+  }
   for (auto& p : SchemaProblems(db, version)) report.problems.push_back("schema: " + p);
-  for (auto& p : ContentProblems(db, 0, &report.blobs_checked)) report.problems.push_back(std::move(p));
+  for (auto& p : content) report.problems.push_back(std::move(p));
   // A stage stopped part-way (killed, failed, interrupted) or still running: which frames are of which run.
   for (auto& p : UnfinishedRunProblems(db, version)) report.problems.push_back(std::move(p));
   return report;

@@ -70,21 +70,20 @@ std::string CatalogReadOnlyReason(const fs::path& path) {
   if (OnReadOnlyMount(exists ? path : folder)) return ReadOnlyMountText(folder);
   if (exists && !Can(path, W_OK)) {
     if (errno == EROFS) return ReadOnlyMountText(folder);
-    return fmt::format("the file's permissions ({}) do not let this user (uid {}) write it", ModeText(path),
-                       geteuid());
+    return fmt::format("the file's permissions ({}) do not let this user (uid {}) write it", ModeText(path), geteuid());
   }
   if (!Can(folder, W_OK | X_OK)) {
     if (errno == EROFS) return ReadOnlyMountText(folder);
     if (!exists)
-      return fmt::format("its folder {} does not let this user (uid {}) create files ({})", folder.string(),
-                         geteuid(), ModeText(folder));
+      return fmt::format("its folder {} does not let this user (uid {}) create files ({})", folder.string(), geteuid(),
+                         ModeText(folder));
     // A writer needs the -wal and -shm files beside the catalogue; ones that exist and may be written will do.
     const fs::path wal = path.string() + "-wal", shm = path.string() + "-shm";
     if (Exists(wal) && Exists(shm) && Can(wal, W_OK) && Can(shm, W_OK)) return {};
-    return fmt::format("its folder {} does not let this user (uid {}) create files ({}), and SQLite keeps {}-wal and "
-                       "{}-shm beside the catalogue while it writes",
-                       folder.string(), geteuid(), ModeText(folder), path.filename().string(),
-                       path.filename().string());
+    return fmt::format(
+        "its folder {} does not let this user (uid {}) create files ({}), and SQLite keeps {}-wal and "
+        "{}-shm beside the catalogue while it writes",
+        folder.string(), geteuid(), ModeText(folder), path.filename().string(), path.filename().string());
   }
   return {};
 }
@@ -118,21 +117,32 @@ std::string StorageProblem(sqlite3* db, int rc, const fs::path& path) {
 
 sqlite3* OpenCatalogForReading(const fs::path& path) {
   const fs::path wal = path.string() + "-wal", shm = path.string() + "-shm";
-  const bool wal_data = HasBytes(wal), shm_exists = Exists(shm);
-  // Without a -wal holding data and without a -shm (no connection is open on the file), immutable reads exactly
-  // what the file holds; with them, only SQLite's locking protocol sees the newest committed state.
-  const bool quiet_file = !wal_data && !shm_exists;
+  // Every connection reading a WAL catalogue maps at least one 32 KiB region of the -shm; a smaller one (SQLite
+  // makes it 3 bytes before it maps it) was left by a connection that could not grow it (a full disk).
+  std::error_code ec;
+  const bool wal_data = HasBytes(wal), shm_in_use = Exists(shm) && fs::file_size(shm, ec) >= 32768 && !ec;
+  // Without a -wal holding data and without a -shm in use (no connection is open on the file), immutable reads
+  // exactly what the file holds; with them, only SQLite's locking protocol sees the newest committed state.
+  const bool quiet_file = !wal_data && !shm_in_use;
   const std::string cannot_write = CatalogReadOnlyReason(path);
+  // Where this user may write the catalogue, it is opened read-write with query_only on: nothing can be written
+  // through it, and the last connection to close merges and removes the -wal and -shm, as a writer's does (a
+  // mode=ro connection leaves both behind, owned by the reader, where another user's writer may not open them).
+  const bool writable = cannot_write.empty();
   auto open = [&](bool immutable, sqlite3** db) {
-    const std::string uri = SqliteUri(path, immutable ? "mode=ro&immutable=1" : "mode=ro");
-    int rc = sqlite3_open_v2(uri.c_str(), db, SQLITE_OPEN_READONLY | SQLITE_OPEN_URI | SQLITE_OPEN_NOMUTEX, nullptr);
+    const std::string uri = SqliteUri(path, immutable ? "mode=ro&immutable=1" : writable ? "mode=rw" : "mode=ro");
+    const int flags =
+        (writable && !immutable ? SQLITE_OPEN_READWRITE : SQLITE_OPEN_READONLY) | SQLITE_OPEN_URI | SQLITE_OPEN_NOMUTEX;
+    int rc = sqlite3_open_v2(uri.c_str(), db, flags, nullptr);
     if (rc != SQLITE_OK) return rc;
     // Another process may be opening (recovering the WAL, migrating) at the same moment: wait as writes do.
     sqlite3_busy_timeout(*db, 15000);
+    rc = sqlite3_exec(*db, "PRAGMA query_only = ON", nullptr, nullptr, nullptr);
+    if (rc != SQLITE_OK) return rc;
     return sqlite3_exec(*db, "SELECT count(*) FROM sqlite_master", nullptr, nullptr, nullptr);
   };
   sqlite3* db = nullptr;
-  bool immutable = quiet_file && !cannot_write.empty();
+  bool immutable = quiet_file && !writable;
   int rc = open(immutable, &db);
   if (rc != SQLITE_OK && !immutable && quiet_file && !StorageProblem(db, rc, path).empty()) {
     // A full disk (the -shm cannot be made) or a file system that refuses the -shm: nothing else has the file
@@ -149,10 +159,11 @@ sqlite3* OpenCatalogForReading(const fs::path& path) {
   if ((rc & 0xff) == SQLITE_CORRUPT || (rc & 0xff) == SQLITE_NOTADB)
     ThrowInput("{}: corrupt catalogue ({}); the file was left as it is", path.string(), msg);
   if (wal_data && !cannot_write.empty())
-    ThrowInput("{}: cannot be read here: {} holds changes not yet merged into it, which SQLite reads only through {} "
-               "and cannot make that file here: {}. Open it once where it can be written (any stage that writes "
-               "merges them) and publish the file without the -wal",
-               path.string(), wal.string(), shm.filename().string(), cannot_write);
+    ThrowInput(
+        "{}: cannot be read here: {} holds changes not yet merged into it, which SQLite reads only through {} "
+        "and cannot make that file here: {}. Open it once where it can be written (any stage that writes "
+        "merges them) and publish the file without the -wal",
+        path.string(), wal.string(), shm.filename().string(), cannot_write);
   if (!storage.empty()) ThrowInput("{}: cannot read the catalogue: {}", path.string(), storage);
   ThrowInput("{}: cannot open the catalogue ({})", path.string(), msg);
 }

@@ -1,3 +1,5 @@
+#include <fmt/format.h>
+
 #include <catch2/catch.hpp>
 #include <nlohmann/json.hpp>
 
@@ -49,7 +51,8 @@ TEST_CASE("handrig-catalog init, info, list and check", "[catalog][cli]") {
   FillWithResults(db);
   REQUIRE(test::Run(Tool() + " info --catalog " + db.string() + " --summary-json " + (dir / "info.json").string(),
                     &out) == 0);
-  CHECK_THAT(out, Catch::Contains("schema version  2") && Catch::Contains("keypoints3d"));
+  CHECK_THAT(
+      out, Catch::Contains(fmt::format("schema version  {}", kCatalogSchemaVersion)) && Catch::Contains("keypoints3d"));
   const auto info = nlohmann::json::parse(test::ReadFile(dir / "info.json"));
   CHECK(info["counts"]["keypoints3d"] == 4);
   CHECK(info["counts"]["cameras"] == 3);
@@ -157,7 +160,8 @@ TEST_CASE("export --session writes every motion sequence, and unknown names list
   CHECK_THAT(out, Catch::Contains("c3d") && Catch::Contains("trc or csv"));
 }
 
-TEST_CASE("export as TRC and as anipose CSV: joints named, metres in TRC, the chosen unit in CSV, blanks where "
+TEST_CASE(
+    "export as TRC and as anipose CSV: joints named, metres in TRC, the chosen unit in CSV, blanks where "
     "missing",
     "[catalog][cli][export]") {
   test::TempDir dir;

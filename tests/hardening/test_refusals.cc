@@ -313,6 +313,7 @@ TEST_CASE("handrig-catalog check reports rows breaking the rules", "[hardening][
   CHECK_THAT(out, Catch::Contains("rule cameras") && Catch::Contains("cam00 0 270") && Catch::Contains("cam01 480 -5"));
   CHECK_THAT(out, Catch::Contains("rule sequences") && Catch::Contains("bad name/.."));
   const auto summary = nlohmann::json::parse(ReadFile(dir / "s.json"));
+  INFO(summary["problems"].dump(1));
   CHECK(summary["problems"].size() == 3);
 }
 

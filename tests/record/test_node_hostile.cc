@@ -398,8 +398,9 @@ TEST_CASE("nodes stopped on their own (the controller frozen past the heartbeat)
   REQUIRE(catalog.FindSession("frozen"));
 }
 
-TEST_CASE("--root on a regular file, a missing or a read-only folder: the node refuses at start, check names the host",
-          "[multihost][hostile]") {
+TEST_CASE(
+    "a node's --root on a regular file, a missing or a read-only folder: it refuses at start, check names the host",
+    "[multihost][hostile]") {
   test::TempDir dir;
   auto start = [&](const fs::path& root, std::string* out) {
     return test::Run(Exe() + " node --listen 127.0.0.2:0 --insecure --root " + root.string(), out);

@@ -4,6 +4,7 @@
 #include <sqlite3.h>
 
 #include <catch2/catch.hpp>
+#include <csignal>
 #include <nlohmann/json.hpp>
 
 #include "core/catalog.h"
@@ -24,6 +25,8 @@ namespace fs = std::filesystem;
 using test::TempDir;
 
 constexpr int kFrames = 200, kCameras = 8, kBatch = 20;
+// test::Run goes through the shell (for its 2>&1), which reports a child killed by SIGKILL as 128 + 9.
+constexpr int kKilledBySigkill = 128 + SIGKILL;
 
 std::string Bin(const char* name) { return (test::BinDir() / name).string(); }
 
@@ -60,6 +63,7 @@ std::vector<std::string> Methods(const fs::path& db, const test::SyntheticSessio
 void WriteFrameFiles(const fs::path& root, const test::SyntheticSession& s) {
   for (size_t c = 0; c < s.cameras.size(); ++c) {
     const Camera& cam = s.rig.cameras[c];
+    fs::create_directories(root / cam.name);
     for (size_t f = 0; f < s.frames.size(); ++f)
       test::WriteFile(root / cam.name / fmt::format("{:06d}.json", f),
                       test::MediapipeJson(s.views[f][c].points, cam.width, cam.height));
@@ -83,7 +87,7 @@ TEST_CASE("a re-triangulation killed after 3 batches is reported by check and re
 
   std::string out;
   // SIGKILL right after the 3rd batch's commit: no handler runs, nothing is cleaned up.
-  CHECK(test::Run(Retriangulate(db, "HANDRIG_TEST_SIGNAL_AFTER_BATCHES=3:KILL"), &out) == -1);
+  CHECK(test::Run(Retriangulate(db, "HANDRIG_TEST_SIGNAL_AFTER_BATCHES=3:KILL"), &out) == kKilledBySigkill);
   // What the marker exists for: the frames are a mix of two runs.
   const auto methods = Methods(db, s);
   REQUIRE(methods.size() == static_cast<size_t>(kFrames));
@@ -237,7 +241,7 @@ TEST_CASE("a re-import killed part-way is reported, and triangulate refuses the 
   };
   const int64_t all_rows = count();
   REQUIRE(all_rows > 3 * kBatch * kCameras);
-  CHECK(test::Run("HANDRIG_TEST_SIGNAL_AFTER_BATCHES=2:KILL " + import, &out) == -1);
+  CHECK(test::Run("HANDRIG_TEST_SIGNAL_AFTER_BATCHES=2:KILL " + import, &out) == kKilledBySigkill);
   const int64_t stored = count();
   CHECK(stored > 0);
   CHECK(stored <= 2 * kBatch * kCameras);
