@@ -1,7 +1,8 @@
 // handrig-annotate as a process: scripted edits persisted for a new process, kill -9 after an edit, two
 // annotators on one catalogue, --screenshot, bad input.
-#include <sys/stat.h>
+#include <pwd.h>
 #include <signal.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -10,6 +11,7 @@
 #include <cmath>
 #include <nlohmann/json.hpp>
 #include <thread>
+#include <tuple>
 
 #include "core/catalog_annotation.h"
 #include "tests/annotator/annotator_fixture.h"
@@ -174,6 +176,100 @@ TEST_CASE("two annotator processes on one catalogue: both edits kept, claims res
   CHECK(statuses[1].annotator == "bob");
   CHECK(statuses[0].state == AnnotationState::kSubmitted);
   CHECK(statuses[1].state == AnnotationState::kSubmitted);
+}
+
+TEST_CASE(
+    "a submitted frame stays its submitter's: another annotator's edits and Submit are refused, each refusal "
+    "naming its own frame and reason",
+    "[annotator][app][submitted]") {
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  std::string out;
+  INFO(out);
+  test::WriteFile(dir / "alice.txt", "frame 2\nplace cam03 8 101.5 77.25\nsubmit\n");
+  REQUIRE(test::Run(Annotate(db, "alice") + " --script " + (dir / "alice.txt").string(), &out) == 0);
+  // Alice has left (her claim is released); Bob opens her submitted frame.
+  test::WriteFile(dir / "bob.txt",
+                  "frame 3\n"
+                  "delete cam03 8\n"  // 2: nothing there to delete
+                  "frame 2\n"
+                  "place cam03 8 120 90\n"  // 4
+                  "occluded cam05 30\n"     // 5
+                  "submit\n"                // 6
+                  "frame 4\n"
+                  "delete cam03 8\n");  // 8
+  REQUIRE(test::Run(Annotate(db, "bob") + " --script " + (dir / "bob.txt").string() + " --summary-json " +
+                        (dir / "bob.json").string(),
+                    &out) == 0);
+  const auto bs = nlohmann::json::parse(test::ReadFile(dir / "bob.json"));
+  INFO(bs.dump(1));
+  CHECK(bs["script"]["applied"] == 0);
+  CHECK(bs["script"]["refused"] == 5);
+  const std::vector<std::tuple<int, int, std::string>> expected = {
+      {2, 3, "delete: nothing to change in frame 3"},
+      {4, 2, "place: frame 2 was submitted by alice and stays theirs"},
+      {5, 2, "occluded: frame 2 was submitted by alice and stays theirs"},
+      {6, 2, "submit: frame 2 was submitted by alice and stays theirs"},
+      {8, 4, "delete: nothing to change in frame 4"}};
+  const auto& refusals = bs["script"]["refusals"];
+  REQUIRE(refusals.size() == expected.size());
+  for (size_t i = 0; i < expected.size(); ++i) {
+    CHECK(refusals[i]["line"] == std::get<0>(expected[i]));
+    CHECK(refusals[i]["frame"] == std::get<1>(expected[i]));
+    CHECK(refusals[i]["message"] == std::get<2>(expected[i]));
+  }
+  {
+    Catalog c(db, OpenMode::kReadOnly);
+    const auto frames = c.Frames(c.Sequences()[0].id);
+    const auto st = FrameStatusOf(c, frames[2].id);
+    REQUIRE(st);
+    CHECK(st->state == AnnotationState::kSubmitted);
+    CHECK(st->annotator == "alice");
+    const Keypoints2dRow row = ManualRow(c, 2, "cam03");
+    CHECK(row.points[8 * 3] == 101.5f);
+    CHECK(std::isnan(ManualRow(c, 2, "cam05").points[30 * 3 + 2]));
+    for (const auto& f : frames)
+      for (const auto& a : c.AnnotationsOfFrame(f.id)) CHECK(a.annotator == "alice");
+    CHECK(c.AnnotationsOfFrame(frames[2].id).size() == 2);  // place, submit
+  }
+  // The frame is still Alice's own: she may reopen and change it.
+  test::WriteFile(dir / "alice2.txt", "frame 2\nplace cam03 8 100 70\nexpect-state in_progress\n");
+  CHECK(test::Run(Annotate(db, "alice") + " --script " + (dir / "alice2.txt").string(), &out) == 0);
+}
+
+TEST_CASE("without --annotator and without $USER (env -i) the login name from the password database is used",
+          "[annotator][app][names]") {
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  const struct passwd* pw = getpwuid(geteuid());
+  REQUIRE(pw != nullptr);  // the test runs as a user the password database knows
+  const std::string login = pw->pw_name;
+  test::WriteFile(dir / "edit.txt", "frame 2\nplace cam03 8 101.5 77.25\n");
+  std::string out;
+  INFO(out);
+  // Nothing of the environment: no USER, no DISPLAY, no QT_QPA_PLATFORM (the tool picks offscreen itself).
+  REQUIRE(test::Run("env -i " + test::Bin("handrig-annotate") + " --log-level warn --catalog " + db.string() +
+                        " --session ann --script " + (dir / "edit.txt").string() + " --summary-json " +
+                        (dir / "s.json").string(),
+                    &out) == 0);
+  CHECK(nlohmann::json::parse(test::ReadFile(dir / "s.json"))["annotator"] == login);
+  Catalog c(db, OpenMode::kReadOnly);
+  const auto frames = c.Frames(c.Sequences()[0].id);
+  const auto log = c.AnnotationsOfFrame(frames[2].id);
+  REQUIRE(log.size() == 1);
+  CHECK(log[0].annotator == login);
+  const auto st = FrameStatusOf(c, frames[2].id);
+  REQUIRE(st);
+  CHECK(st->annotator == login);
+  // An empty $USER counts as none.
+  test::WriteFile(dir / "edit2.txt", "frame 2\nplace cam03 8 110 80\n");
+  CHECK(test::Run("env -i USER= " + test::Bin("handrig-annotate") + " --log-level warn --catalog " + db.string() +
+                      " --session ann --script " + (dir / "edit2.txt").string(),
+                  &out) == 0);
+  const auto log2 = c.AnnotationsOfFrame(frames[2].id);
+  REQUIRE(log2.size() == 2);
+  CHECK(log2[1].annotator == login);
+  CHECK(log2[1].action == "move");
 }
 
 TEST_CASE("handrig-annotate --screenshot writes the main window as PNG", "[annotator][app][screenshot]") {
