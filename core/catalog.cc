@@ -224,6 +224,12 @@ Catalog::Catalog(const fs::path& path, OpenMode mode) : path_(path), mode_(mode)
                  "(handrig-catalog info, check, list, export) work on it",
                  path.string(), why);
     }
+    // One file shared by machines over a network file system is not safe for SQLite (core/catalog_storage.h).
+    const fs::path where = exists ? path : path.has_parent_path() ? path.parent_path() : fs::path(".");
+    if (const std::string why = NetworkFileSystemProblem(where); !why.empty()) {
+      if (!exists) ThrowInput("{}: cannot create the catalogue: {}", path.string(), why);
+      ThrowInput("{}: refused for writing: {}", path.string(), why);
+    }
   }
   if (exists) ProbeExisting(path, /*check_contents=*/true);
 

@@ -1,11 +1,14 @@
 #include "core/catalog_storage.h"
 
 #include <fcntl.h>
+#include <spdlog/spdlog.h>
 #include <sqlite3.h>
 #include <sys/stat.h>
+#include <sys/vfs.h>
 #include <unistd.h>
 
 #include <cerrno>
+#include <cstdlib>
 #include <fstream>
 #include <sstream>
 
@@ -23,21 +26,38 @@ fs::path FolderOf(const fs::path& path) { return path.has_parent_path() ? path.p
 // Whether this process (its effective uid, as the kernel checks it) may do `mode` at `path`; errno on false.
 bool Can(const fs::path& path, int mode) { return faccessat(AT_FDCWD, path.c_str(), mode, AT_EACCESS) == 0; }
 
-// The mount point holding `path` (from /proc/self/mounts: the longest mount path above it), or "" unknown.
-std::string MountPointOf(const fs::path& path) {
+struct Mount {
+  std::string point;  // "" unknown
+  std::string type;   // as /proc/self/mounts says ("ext4", "nfs4", "fuse.sshfs")
+};
+
+// The mount holding `path` (from /proc/self/mounts: the longest mount path above it; the last such line, as the
+// kernel lists mounts over one another in order).
+Mount MountOf(const fs::path& path) {
   std::error_code ec;
   const std::string target = fs::weakly_canonical(fs::absolute(path, ec), ec).string();
   std::ifstream in("/proc/self/mounts");
-  std::string line, best;
+  std::string line;
+  Mount best;
   while (std::getline(in, line)) {
     std::istringstream fields(line);
-    std::string device, mount;
-    fields >> device >> mount;
+    std::string device, mount, type;
+    fields >> device >> mount >> type;
     const bool above = target == mount || mount == "/" ||
                        (target.rfind(mount, 0) == 0 && target.size() > mount.size() && target[mount.size()] == '/');
-    if (above && mount.size() >= best.size()) best = mount;
+    if (above && mount.size() >= best.point.size()) best = {mount, type};
   }
   return best;
+}
+
+std::string MountPointOf(const fs::path& path) { return MountOf(path).point; }
+
+// The nearest existing folder at or above `path` (statfs needs something that exists).
+fs::path ExistingAt(const fs::path& path) {
+  std::error_code ec;
+  fs::path p = fs::absolute(path, ec);
+  while (!p.empty() && !fs::exists(p, ec) && p.has_parent_path() && p.parent_path() != p) p = p.parent_path();
+  return p;
 }
 
 std::string ReadOnlyMountText(const fs::path& path) {
@@ -87,6 +107,89 @@ std::string CatalogReadOnlyReason(const fs::path& path) {
                        path.filename().string());
   }
   return {};
+}
+
+FileSystemKind ClassifyFileSystem(uint32_t f_type, std::string_view mount_type) {
+  switch (f_type) {
+    case 0x6969:  // NFS_SUPER_MAGIC (NFS 2, 3 and 4)
+      return {"NFS", true};
+    case 0x517B:      // SMB_SUPER_MAGIC
+    case 0xFF534D42:  // CIFS_SUPER_MAGIC
+    case 0xFE534D42:  // SMB2_SUPER_MAGIC (cifs.ko mounting SMB 2/3)
+      return {"SMB/CIFS", true};
+    case 0x564C:  // NCP_SUPER_MAGIC
+      return {"NCP (NetWare)", true};
+    case 0x73757245:  // CODA_SUPER_MAGIC
+      return {"Coda", true};
+    case 0x5346414F:  // AFS_SUPER_MAGIC
+    case 0x6B414653:  // AFS_FS_MAGIC (kAFS)
+      return {"AFS", true};
+    case 0x01021997:  // V9FS_MAGIC (9P: virtual machines' shared folders, WSL's Windows drives)
+      return {"9P", true};
+    case 0x00C36400:  // CEPH_SUPER_MAGIC
+      return {"CephFS", true};
+    case 0x01161970:  // GFS2_MAGIC
+      return {"GFS2", true};
+    case 0x7461636F:  // OCFS2_SUPER_MAGIC
+      return {"OCFS2", true};
+    case 0x0BD00BD0:  // Lustre
+      return {"Lustre", true};
+    case 0x47504653:  // GPFS (IBM Spectrum Scale)
+      return {"GPFS", true};
+    case 0x65735546: {  // FUSE_SUPER_MAGIC: the mount type says which
+      std::string_view sub = mount_type;
+      if (sub.rfind("fuse.", 0) == 0) sub.remove_prefix(5);
+      // FUSE file systems of one machine's own storage; every other one (sshfs, rclone, s3fs, gcsfuse, GlusterFS,
+      // a kind this list does not know) is treated as shared.
+      for (std::string_view local : {"fuseblk", "fuse-overlayfs", "squashfuse", "squashfuse_ll", "bindfs", "ntfs-3g",
+                                     "lxcfs", "gocryptfs", "encfs", "apfs-fuse", "exfat-fuse"})
+        if (sub == local) return {};
+      if (sub.empty() || sub == "fuse") return {"FUSE", true};
+      return {fmt::format("FUSE ({})", sub), true};
+    }
+    default:
+      return {};
+  }
+}
+
+std::string NetworkFileSystemProblem(const fs::path& path) {
+  const fs::path at = ExistingAt(path);
+  uint32_t f_type = 0;
+  std::string mount_type;
+  if (const char* seam = std::getenv("HANDRIG_TEST_FS_TYPE"); seam && *seam) {
+    const std::string spec = seam;
+    const size_t colon = spec.find(':');
+    try {
+      f_type = static_cast<uint32_t>(std::stoul(spec.substr(0, colon), nullptr, 0));
+    } catch (const std::exception&) {
+      ThrowInput("HANDRIG_TEST_FS_TYPE={}: not F_TYPE[:MOUNT_TYPE]", spec);
+    }
+    if (colon != std::string::npos) mount_type = spec.substr(colon + 1);
+  } else {
+    struct statfs st {};
+    if (statfs(at.c_str(), &st) != 0) return {};  // unknown: the open itself will tell what is wrong
+    f_type = static_cast<uint32_t>(st.f_type);
+    mount_type = MountOf(at).type;
+  }
+  const FileSystemKind kind = ClassifyFileSystem(f_type, mount_type);
+  if (!kind.network) return {};
+  const std::string mount = MountPointOf(at);
+  const std::string where = mount.empty() ? fmt::format("a network file system ({})", kind.name)
+                                          : fmt::format("a network file system ({}, mounted at {})", kind.name, mount);
+  const char* allow = std::getenv("HANDRIG_ALLOW_NETWORK_FS");
+  if (allow && std::string_view(allow) == "1") {
+    spdlog::warn(
+        "{}: lies on {}; opened for writing anyway (HANDRIG_ALLOW_NETWORK_FS=1): let one machine at a time "
+        "use it",
+        path.string(), where);
+    return {};
+  }
+  return fmt::format(
+      "it lies on {}, where SQLite's locking does not hold between machines: edits could be lost or "
+      "the file damaged. Keep the catalogue on a local disk, or share it through a PostgreSQL server; "
+      "to write it here anyway (one machine at a time), give --allow-network-fs or set "
+      "HANDRIG_ALLOW_NETWORK_FS=1",
+      where);
 }
 
 std::string SqliteUri(const fs::path& path, const std::string& query) {

@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <cstdlib>
 #include <fstream>
 
 #include "core/error.h"
@@ -19,6 +20,12 @@ void AddCommonOptions(CLI::App& app, CommonOptions* options, bool catalog_requir
   app.add_option("--summary-json", options->summary_json, "Write this run's figures as JSON to PATH");
   app.add_option("--log-level", options->log_level, "trace, debug, info, warn, error or off")
       ->capture_default_str();
+  // The catalogue's open reads the switch from the environment (core/catalog_storage.h), so one switch reaches
+  // every open of this process and of the stages it starts.
+  app.add_flag_callback(
+      "--allow-network-fs", [] { setenv("HANDRIG_ALLOW_NETWORK_FS", "1", 1); },
+      "Write a SQLite catalogue on a network file system (NFS, SMB/CIFS, sshfs) anyway, as "
+      "HANDRIG_ALLOW_NETWORK_FS=1 does: safe only while one machine at a time uses it");
 }
 
 int RunStage(CLI::App& app, int argc, char** argv, const CommonOptions& common, const std::function<int()>& body) {

@@ -16,7 +16,7 @@ struct CommonOptions {
   std::string log_level = "info";
 };
 
-// Adds --catalog (required when `catalog_required`), --summary-json and --log-level to `app`.
+// Adds --catalog (required when `catalog_required`), --summary-json, --log-level and --allow-network-fs to `app`.
 void AddCommonOptions(CLI::App& app, CommonOptions* options, bool catalog_required = true);
 
 // Parses argv and runs `body`; a --summary-json that cannot be written is refused before `body` runs. Exit codes: 0 done, 1 the user's input is wrong (InputError, bad
