@@ -63,12 +63,18 @@ nlohmann::json RunScript(const fs::path& path, AnnotationModel& model, MainWindo
     if (!(ss >> j) || j < 0 || j >= kFrameJoints) fail("joint must be 0..41");
     return j;
   };
+  // Each refusal is reported with its own reason (the model's last_refusal, set by the command just run; never a
+  // message left over from an earlier line) and the frame the tool is on after it.
   auto count = [&](bool ok) {
     if (ok) {
       ++applied;
     } else {
       ++refused;
-      refusals.push_back({{"line", line_no}, {"command", line}, {"message", model.last_message()}});
+      HR_CHECK(!model.last_refusal().empty(), "{}:{}: '{}' was refused without a reason", path.string(), line_no, line);
+      refusals.push_back({{"line", line_no},
+                          {"command", line},
+                          {"frame", model.frame().info.index},
+                          {"message", model.last_refusal()}});
     }
   };
   while (std::getline(in, line)) {

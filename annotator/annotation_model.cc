@@ -381,7 +381,9 @@ void AnnotationModel::ClaimCurrent(std::optional<frame_id_t> release) {
     if (release) ReleaseClaim(*catalog_, *release, options_.annotator);
     state_.claim = ClaimFrame(*catalog_, state_.info.id, options_.annotator, options_.claim_ttl_s);
     tx.Commit();
+    claim_error_.clear();
   } catch (const InputError& e) {
+    claim_error_ = e.what();
     if (release) Enqueue([frame = *release, who = options_.annotator](Catalog& c) { ReleaseClaim(c, frame, who); });
     // A busy catalogue: keep the claim we had; the heartbeat tries again.
     Say(std::string("claim not renewed: ") + e.what());
@@ -415,34 +417,71 @@ std::vector<FrameClaim> AnnotationModel::Claims() const { return LiveClaimsOfSeq
 AnnotationProgress AnnotationModel::SequenceProgress() const { return ProgressOfSequence(*catalog_, sequence_.id); }
 AnnotationProgress AnnotationModel::SessionProgress() const { return ProgressOfSession(*catalog_, session_.id); }
 
+bool AnnotationModel::Refuse(const std::string& why) {
+  HR_CHECK(!why.empty(), "a refusal without a reason");
+  refusal_ = why;
+  Say(why);
+  return false;
+}
+
+void AnnotationModel::StoreRefused(frame_id_t frame, const std::string& why) {
+  Refuse(why);
+  refused_in_queue_ = true;
+  // What the window shows goes back to what the catalogue holds (the Save or Submit did not happen).
+  const int index = IndexOfFrame(frame);
+  if (index >= 0) {
+    for (const FrameInfo& f : catalog_->Frames(sequence_.id))
+      if (f.id == frame) frames_[index].needs_review = f.needs_review;
+    if (index == current_) {
+      state_.info.needs_review = frames_[index].needs_review;
+      FrameStatus none;
+      none.frame = frame;
+      state_.status = FrameStatusOf(*catalog_, frame).value_or(none);
+    }
+  }
+  Q_EMIT framesChanged();
+  Q_EMIT frameChanged();
+}
+
 bool AnnotationModel::Editable(const char* what) {
-  if (current_ < 0) return false;
+  if (current_ < 0) return Refuse(fmt::format("{}: no frame is open", what));
   if (state_.Editable(options_.annotator)) return true;
   ClaimCurrent();  // the other's claim may have expired
   if (state_.Editable(options_.annotator)) return true;
-  Say(fmt::format("{}: frame {} is in progress by {}", what, state_.info.index,
-                  state_.claim ? state_.claim->annotator : std::string("someone else")));
-  return false;
+  const int64_t index = state_.info.index;
+  if (!state_.claim) return Refuse(fmt::format("{}: frame {} could not be claimed ({})", what, index, claim_error_));
+  if (state_.claim->submitted)
+    return Refuse(fmt::format(
+        "{}: {}", what,
+        FrameRefusal{FrameRefusal::kSubmittedByOther, state_.claim->annotator}.Describe(index, options_.annotator)));
+  return Refuse(fmt::format(
+      "{}: {}", what,
+      FrameRefusal{FrameRefusal::kClaimedByOther, state_.claim->annotator}.Describe(index, options_.annotator)));
 }
 
 bool AnnotationModel::PushPointChanges(std::vector<PointChange> changes, std::optional<std::array<bool, 2>> cleared,
                                        const std::string& action) {
   std::erase_if(changes, [](const PointChange& c) { return SameSlot(c.before, c.after); });
-  if (changes.empty() && !(cleared && (*cleared)[0] != (*cleared)[1])) return false;
+  if (changes.empty() && !(cleared && (*cleared)[0] != (*cleared)[1]))
+    return Refuse(fmt::format("{}: nothing to change in frame {}", action, state_.info.index));
   undo_.push(new PointsCommand(this, state_.info.id, std::move(changes), cleared, action));
   return true;
 }
 
 bool AnnotationModel::PlacePoint(int view, int joint, float x, float y) {
+  refusal_.clear();
   HR_CHECK(view >= 0 && view < static_cast<int>(cameras_.size()) && joint >= 0 && joint < kFrameJoints,
            "view {} joint {}", view, joint);
-  if (!std::isfinite(x) || !std::isfinite(y) || !Editable("place")) return false;
+  if (!std::isfinite(x) || !std::isfinite(y))
+    return Refuse(fmt::format("place: ({}, {}) is no point (frame {})", x, y, state_.info.index));
+  if (!Editable("place")) return false;
   const auto before = Slot(state_.views[view].manual, joint);
   const char* action = IsPlaced(state_.views[view].manual, joint) ? "move" : "place";
   return PushPointChanges({{view, joint, before, {x, y, 1.0f}}}, std::nullopt, action);
 }
 
 bool AnnotationModel::DeletePoint(int view, int joint) {
+  refusal_.clear();
   if (!Editable("delete")) return false;
   return PushPointChanges(
       {{view, joint, Slot(state_.views[view].manual, joint), state_.status.detector_cleared ? kClearedMark : kEmpty}},
@@ -450,12 +489,14 @@ bool AnnotationModel::DeletePoint(int view, int joint) {
 }
 
 bool AnnotationModel::MarkOccluded(int view, int joint) {
+  refusal_.clear();
   if (!Editable("occluded")) return false;
   return PushPointChanges({{view, joint, Slot(state_.views[view].manual, joint), kOccludedMark}}, std::nullopt,
                           "occluded");
 }
 
 bool AnnotationModel::ClearCurrent(int joint) {
+  refusal_.clear();
   if (!Editable("clear current")) return false;
   std::vector<PointChange> changes;
   const auto empty = state_.status.detector_cleared ? kClearedMark : kEmpty;
@@ -465,6 +506,7 @@ bool AnnotationModel::ClearCurrent(int joint) {
 }
 
 bool AnnotationModel::ClearAuto() {
+  refusal_.clear();
   if (!Editable("clear auto")) return false;
   // Every joint without a manual point or an occluded mark gets the "detector cleared" mark in every view
   // the detector saw, so that handrig-triangulate, re-run later, ignores the detector here too; the mark
@@ -480,6 +522,7 @@ bool AnnotationModel::ClearAuto() {
 }
 
 bool AnnotationModel::ClearAll() {
+  refusal_.clear();
   if (!Editable("clear all")) return false;
   // Points and occluded marks go; the detector-cleared marks stay while Clear Auto holds (undo it to bring
   // the detector back), and take the place of what went.
@@ -494,9 +537,13 @@ bool AnnotationModel::ClearAll() {
 }
 
 bool AnnotationModel::ChooseView(int slot, int view) {
+  refusal_.clear();
   HR_CHECK(slot >= 0 && slot < kAnnotatorViews, "slot {}", slot);
   HR_CHECK(view >= 0 && view < static_cast<int>(cameras_.size()), "view {}", view);
-  if (!Editable("choose view") || state_.slots[slot] == view) return false;
+  if (!Editable("choose view")) return false;
+  if (state_.slots[slot] == view)
+    return Refuse(fmt::format("choose view: slot {} of frame {} already shows {}", slot + 1, state_.info.index,
+                              cameras_[view].name));
   undo_.push(new ViewChoiceCommand(this, state_.info.id, slot, state_.slots[slot], view));
   return true;
 }
@@ -505,8 +552,12 @@ bool AnnotationModel::Undo() { return UndoRedo(true); }
 bool AnnotationModel::Redo() { return UndoRedo(false); }
 
 bool AnnotationModel::UndoRedo(bool undo) {
+  refusal_.clear();
   const int at = undo ? undo_.index() - 1 : undo_.index();
-  if (at < 0 || at >= undo_.count()) return false;
+  if (at < 0 || at >= undo_.count())
+    return Refuse(current_ < 0
+                      ? fmt::format("{0}: nothing to {0}", undo ? "undo" : "redo")
+                      : fmt::format("{0}: nothing to {0} (at frame {1})", undo ? "undo" : "redo", state_.info.index));
   const auto* command = dynamic_cast<const FrameCommand*>(undo_.command(at));
   HR_CHECK(command != nullptr, "undo step {} is not an edit of a frame", at);
   const int index = IndexOfFrame(command->frame());
@@ -610,13 +661,15 @@ void AnnotationModel::RetryPending() {
   }
   if (was_saving) {
     retry_timer_.stop();
-    Say("saved");
+    if (!refused_in_queue_) Say("saved");  // else the refusal stays in the status bar
     Q_EMIT savingChanged(false);
   }
+  refused_in_queue_ = false;
 }
 
 bool AnnotationModel::Triangulate() {
-  if (current_ < 0) return false;
+  refusal_.clear();
+  if (current_ < 0) return Refuse("triangulate: no frame is open");
   std::vector<ViewKeypoints> views;
   for (const ViewPoints& v : state_.views) {
     if (!rig_.calibrated[v.view]) continue;
@@ -640,6 +693,7 @@ bool AnnotationModel::Triangulate() {
 }
 
 bool AnnotationModel::StoreJoints(bool submit) {
+  refusal_.clear();
   if (!Editable(submit ? "submit" : "save")) return false;
   if (!state_.triangulated_since_edit || !state_.joints3d || state_.joints3d->method != "annotated") Triangulate();
   Keypoints3dRow row = *state_.joints3d;
@@ -658,12 +712,18 @@ bool AnnotationModel::StoreJoints(bool submit) {
   log.annotator = options_.annotator;
   log.action = submit ? "submit" : "save";
   FrameStatus status = state_.status;
-  Enqueue([row, log, status, submit](Catalog& c) {
-    c.PutKeypoints3d(std::span<const Keypoints3dRow>(&row, 1));
-    if (submit) c.SetNeedsReview(row.frame, false);
-    PutFrameStatus(c, status);
-    c.AddAnnotation(log);
+  // The catalogue decides (core/catalog_annotation.h StoreFrame): a write that waited for the lock may find the
+  // frame taken over or submitted by someone else meanwhile, and is then refused, naming frame and holder.
+  const std::string what = submit ? "submit" : "save";
+  Enqueue([this, row, log, status, submit, what, index = state_.info.index](Catalog& c) {
+    const FrameRefusal refused = StoreFrame(c, status, [&] {
+      c.PutKeypoints3d(std::span<const Keypoints3dRow>(&row, 1));
+      if (submit) c.SetNeedsReview(row.frame, false);
+      c.AddAnnotation(log);
+    });
+    if (refused) StoreRefused(row.frame, what + ": " + refused.Describe(index, options_.annotator));
   });
+  if (!refusal_.empty()) return false;  // written at once, and refused
   Say(submit ? fmt::format("frame {} submitted", state_.info.index) : fmt::format("frame {} saved", state_.info.index));
   Q_EMIT frameChanged();
   Q_EMIT framesChanged();

@@ -150,6 +150,10 @@ class AnnotationModel : public QObject {
   size_t pending_writes() const { return pending_.size(); }
   void RetryPending();  // also run by a timer while writes are pending
   const std::string& last_message() const { return message_; }
+  // Why the last edit or action (the methods above that return bool) was refused: its own frame and reason
+  // ("place: frame 3 was submitted by alice and stays theirs"); empty when it was applied. A Save or Submit
+  // that had to wait for the catalogue and was refused when written sets it too.
+  const std::string& last_refusal() const { return refusal_; }
 
   // Internal, for the undo commands: applies points (and the detector-cleared flag) to a frame and writes them.
   struct PointChange {
@@ -173,6 +177,8 @@ class AnnotationModel : public QObject {
   void LoadFrame(int index);
   void ClaimCurrent(std::optional<frame_id_t> release = std::nullopt);  // and release the frame left
   bool Editable(const char* what);
+  bool Refuse(const std::string& why);                          // records and shows why; returns false
+  void StoreRefused(frame_id_t frame, const std::string& why);  // a Save/Submit the catalogue refused
   bool UndoRedo(bool undo);
   void Enqueue(std::function<void(Catalog&)> write);
   void Say(const std::string& text);
@@ -200,6 +206,9 @@ class AnnotationModel : public QObject {
   QTimer retry_timer_;
   QTimer heartbeat_timer_;
   std::string message_;
+  std::string refusal_;
+  bool refused_in_queue_ = false;  // a queued Save/Submit was refused while the queue drained
+  std::string claim_error_;        // why the last claim could not be made (a busy catalogue); empty when it was
   // Fitted bone lengths of the sequence (median over hand_fits), per hand and bone; NaN when unfitted.
   std::array<std::array<double, kJointsPerHand>, 2> fitted_bone_m_{};
 };

@@ -471,7 +471,9 @@ void MainWindow::RefreshStatus() {
     saving_->setText("all edits saved");
     saving_->setStyleSheet("color: #2a7a2a;");
   }
-  if (f.claim && f.claim->annotator != model_->options().annotator)
+  if (f.claim && f.claim->submitted)
+    claim_->setText("submitted by " + QString::fromStdString(f.claim->annotator) + " (read only)");
+  else if (f.claim && f.claim->annotator != model_->options().annotator)
     claim_->setText("in progress by " + QString::fromStdString(f.claim->annotator) + " (read only)");
   else
     claim_->setText("claimed by " + QString::fromStdString(model_->options().annotator));

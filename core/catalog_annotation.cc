@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "core/catalog_internal.h"
+#include "core/safe_text.h"
 
 namespace handrig {
 
@@ -64,6 +65,22 @@ FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& ann
   HR_CHECK(ttl_s > 0, "claim ttl {}", ttl_s);
   auto tx = catalog.Begin();
   {
+    // A submitted frame stays its submitter's: nobody else claims it, so nobody else edits or submits it.
+    Statement by(catalog,
+                 "SELECT annotator, submitted_at FROM frame_status WHERE frame_id = ?1 AND state = 'submitted'");
+    by.Bind(1, frame);
+    if (by.Step() && by.Text(0) != annotator) {
+      FrameClaim c;
+      c.frame = frame;
+      c.annotator = by.Text(0);
+      c.claimed_at = by.Text(1);
+      c.submitted = true;
+      by.Reset();
+      tx.Commit();
+      return c;
+    }
+  }
+  {
     Statement held(catalog,
                    "SELECT frame_id, annotator, claimed_at, heartbeat_at, expires_at FROM frame_claims "
                    "WHERE frame_id = ?1");
@@ -95,6 +112,49 @@ FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& ann
   back.Reset();
   tx.Commit();
   return c;
+}
+
+std::string FrameRefusal::Describe(int64_t frame_index, const std::string& annotator) const {
+  switch (reason) {
+    case kClaimedByOther:
+      return fmt::format("frame {} is in progress by {}", frame_index, SafeText(holder));
+    case kSubmittedByOther:
+      return fmt::format("frame {} was submitted by {} and stays theirs", frame_index, SafeText(holder));
+    case kNotClaimed:
+      return fmt::format("frame {} is not claimed by {} (the claim was released or taken over since)", frame_index,
+                         SafeText(annotator));
+    case kNone:
+      break;
+  }
+  return {};
+}
+
+FrameRefusal WriteRefusal(const Catalog& catalog, frame_id_t frame, const std::string& annotator, double now_s) {
+  {
+    Statement by(catalog, "SELECT annotator FROM frame_status WHERE frame_id = ?1 AND state = 'submitted'");
+    by.Bind(1, frame);
+    if (by.Step() && by.Text(0) != annotator) return {FrameRefusal::kSubmittedByOther, by.Text(0)};
+  }
+  Statement held(catalog, "SELECT annotator, expires_at FROM frame_claims WHERE frame_id = ?1");
+  held.Bind(1, frame);
+  if (!held.Step()) return {FrameRefusal::kNotClaimed, ""};
+  if (held.Text(0) == annotator) return {};
+  if (held.Real(1) > now_s) return {FrameRefusal::kClaimedByOther, held.Text(0)};
+  return {FrameRefusal::kNotClaimed, ""};
+}
+
+FrameRefusal StoreFrame(Catalog& catalog, const FrameStatus& status, const std::function<void()>& write, double now_s) {
+  HR_CHECK(status.state != AnnotationState::kNone, "a stored frame has a state");
+  auto tx = catalog.Begin();
+  const FrameRefusal refused = WriteRefusal(catalog, status.frame, status.annotator, now_s);
+  if (refused) {
+    tx.Commit();  // nothing was written
+    return refused;
+  }
+  write();
+  PutFrameStatus(catalog, status);
+  tx.Commit();
+  return {};
 }
 
 void ReleaseClaim(Catalog& catalog, frame_id_t frame, const std::string& annotator) {

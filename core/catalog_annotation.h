@@ -26,10 +26,14 @@ struct FrameClaim {
   std::string claimed_at;    // ISO 8601 UTC
   std::string heartbeat_at;  // ISO 8601 UTC, last renewal
   double expires_at_s = 0;   // UnixNow() clock
+  // `annotator` submitted the frame: it stays theirs and nobody else may claim it (no claim row; the times are
+  // empty, submitted_at in claimed_at).
+  bool submitted = false;
 };
 
 // Claims `frame` for `annotator` for ttl_s seconds (renews the caller's own claim). Returns the claim that
-// holds afterwards: the caller's when granted, another annotator's live claim otherwise.
+// holds afterwards: the caller's when granted, another annotator's live claim otherwise, or (`submitted`) the
+// annotator who submitted the frame when that is someone else: a submitted frame stays its submitter's.
 FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& annotator, double ttl_s,
                       double now_s = UnixNow());
 // Drops `annotator`'s claim on `frame` (another's claim stays).
@@ -53,6 +57,29 @@ struct FrameStatus {
 void PutFrameStatus(Catalog& catalog, const FrameStatus& status);
 std::optional<FrameStatus> FrameStatusOf(const Catalog& catalog, frame_id_t frame);
 std::vector<FrameStatus> FrameStatusesOfSequence(const Catalog& catalog, sequence_id_t sequence);
+
+// Why the catalogue refuses an annotator a write of a frame's result (Save, Submit); kNone: it does not.
+struct FrameRefusal {
+  enum Reason { kNone, kClaimedByOther, kSubmittedByOther, kNotClaimed };
+  Reason reason = kNone;
+  std::string holder;  // the other annotator (kClaimedByOther, kSubmittedByOther)
+  explicit operator bool() const { return reason != kNone; }
+  // "frame 12 is in progress by alice", "frame 12 was submitted by alice and stays theirs", "frame 12 is not
+  // claimed by bob (...)".
+  std::string Describe(int64_t frame_index, const std::string& annotator) const;
+};
+
+// Whether `annotator` may store `frame`'s result now: nobody else submitted it and they hold its claim (their
+// claim row; one past its expiry still counts while nobody took it over: nobody else can have written since).
+FrameRefusal WriteRefusal(const Catalog& catalog, frame_id_t frame, const std::string& annotator,
+                          double now_s = UnixNow());
+
+// An annotator's Save (status.state kInProgress) or Submit (kSubmitted) of status.frame, by status.annotator, in
+// one transaction, decided here so that a write that waited (a busy catalogue) is judged when it is made:
+// refused as WriteRefusal says, nothing written; granted, `write` runs (the joints, needs_review, the log row)
+// and the status is put.
+FrameRefusal StoreFrame(Catalog& catalog, const FrameStatus& status, const std::function<void()>& write,
+                        double now_s = UnixNow());
 
 // The view picker: camera shown in slot 1..6 of a frame instead of the ranked one.
 struct ViewChoice {

@@ -299,6 +299,50 @@ TEST_CASE("a busy catalogue makes an edit wait as 'saving…' and it is written 
   CHECK(catalog.AnnotationsOfFrame(m.frame().info.id).size() == 2);
 }
 
+TEST_CASE("a Submit that waited for a busy catalogue is refused when the frame was taken over meanwhile",
+          "[annotator][model][busy][submitted]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  Catalog catalog(db, OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options("alice"));
+  m.GoToFrame(1);
+  const frame_id_t frame = m.frame().info.id;
+  const int64_t index = m.frame().info.index;
+  const bool needs_review = catalog.Frames(m.sequence().id)[1].needs_review;
+  const auto joints_before = catalog.Keypoints3dOfFrame(frame);
+  REQUIRE(m.PlacePoint(m.frame().slots[0], 4, 70, 50));
+  REQUIRE_FALSE(m.saving());
+  sqlite3* other = nullptr;
+  REQUIRE(sqlite3_open(db.c_str(), &other) == SQLITE_OK);
+  REQUIRE(sqlite3_exec(other, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) == SQLITE_OK);
+  REQUIRE(m.Submit());  // shown at once, waiting for the lock
+  CHECK(m.saving());
+  // Meanwhile Alice's claim went to Bob (as when her lease ran out and he opened the frame).
+  const std::string take =
+      "UPDATE frame_claims SET annotator = 'bob', expires_at = " + std::to_string(UnixNow() + 600) +
+      " WHERE frame_id = " + std::to_string(frame.value);
+  REQUIRE(sqlite3_exec(other, take.c_str(), nullptr, nullptr, nullptr) == SQLITE_OK);
+  REQUIRE(sqlite3_exec(other, "COMMIT", nullptr, nullptr, nullptr) == SQLITE_OK);
+  sqlite3_close(other);
+  WaitUntil([&] { return !m.saving(); });
+  REQUIRE_FALSE(m.saving());
+  CHECK(m.last_refusal() == "submit: frame " + std::to_string(index) + " is in progress by bob");
+  CHECK(m.last_message() == m.last_refusal());
+  // Nothing of the Submit was stored, and the tool shows what the catalogue holds.
+  const auto st = FrameStatusOf(catalog, frame);
+  REQUIRE(st);
+  CHECK(st->state == AnnotationState::kInProgress);
+  CHECK(st->annotator == "alice");
+  CHECK(m.frame().status.state == AnnotationState::kInProgress);
+  CHECK(catalog.Frames(m.sequence().id)[1].needs_review == needs_review);
+  CHECK(m.frames()[1].needs_review == needs_review);
+  const auto joints_after = catalog.Keypoints3dOfFrame(frame);
+  REQUIRE(joints_after.has_value() == joints_before.has_value());
+  if (joints_after) CHECK(joints_after->method == joints_before->method);
+  for (const auto& a : catalog.AnnotationsOfFrame(frame)) CHECK(a.action != "submit");
+}
+
 TEST_CASE("Check Label flags a joint moved 3 cm off and a left/right mix-up", "[annotator][model][check]") {
   test::EnsureQtApp();
   TempDir dir;

@@ -137,6 +137,76 @@ TEST_CASE("a frame claim is exclusive until it expires or is released", "[catalo
   CHECK(LiveClaimsOfSequence(catalog, small.sequence, t0 + 112).empty());
 }
 
+TEST_CASE("a submitted frame stays its submitter's, and only the claim's holder may Save or Submit a frame",
+          "[catalog][annotation][submitted]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  const double t0 = 1000.0;
+  const frame_id_t f = small.frames[1];
+  bool wrote = false;
+  auto write = [&] { wrote = true; };
+  REQUIRE(ClaimFrame(catalog, f, "alice", 60, t0).annotator == "alice");
+  CHECK_FALSE(StoreFrame(catalog, {f, AnnotationState::kSubmitted, "alice", "", "", false}, write, t0 + 1));
+  CHECK(wrote);
+  ReleaseClaim(catalog, f, "alice");  // she moves on
+
+  // Bob is not given the frame: no claim row is made, and he is told who submitted it.
+  const FrameClaim b = ClaimFrame(catalog, f, "bob", 60, t0 + 2);
+  CHECK(b.submitted);
+  CHECK(b.annotator == "alice");
+  CHECK(LiveClaimsOfSequence(catalog, small.sequence, t0 + 2).empty());
+  // His Submit (or Save) is refused by the catalogue itself: nothing written, the submitter stays.
+  for (const AnnotationState state : {AnnotationState::kSubmitted, AnnotationState::kInProgress}) {
+    wrote = false;
+    const FrameRefusal r = StoreFrame(catalog, {f, state, "bob", "", "", false}, write, t0 + 3);
+    CHECK(r.reason == FrameRefusal::kSubmittedByOther);
+    CHECK(r.holder == "alice");
+    CHECK(r.Describe(7, "bob") == "frame 7 was submitted by alice and stays theirs");
+    CHECK_FALSE(wrote);
+    const auto st = FrameStatusOf(catalog, f);
+    REQUIRE(st);
+    CHECK(st->state == AnnotationState::kSubmitted);
+    CHECK(st->annotator == "alice");
+  }
+  // Alice herself may come back to her frame.
+  const FrameClaim again = ClaimFrame(catalog, f, "alice", 60, t0 + 4);
+  CHECK(again.annotator == "alice");
+  CHECK_FALSE(again.submitted);
+
+  // A frame in progress: only the holder of its claim stores it.
+  const frame_id_t g = small.frames[2];
+  REQUIRE(ClaimFrame(catalog, g, "carol", 60, t0).annotator == "carol");
+  wrote = false;
+  FrameRefusal r = StoreFrame(catalog, {g, AnnotationState::kSubmitted, "bob", "", "", false}, write, t0 + 5);
+  CHECK(r.reason == FrameRefusal::kClaimedByOther);
+  CHECK(r.holder == "carol");
+  CHECK(r.Describe(2, "bob") == "frame 2 is in progress by carol");
+  CHECK_FALSE(wrote);
+  CHECK_FALSE(FrameStatusOf(catalog, g));
+  // Nobody's claim: nobody's Submit.
+  r = StoreFrame(catalog, {small.frames[0], AnnotationState::kSubmitted, "bob", "", "", false}, write, t0 + 5);
+  CHECK(r.reason == FrameRefusal::kNotClaimed);
+  CHECK(r.Describe(0, "bob").find("frame 0 is not claimed by bob") == 0);
+  CHECK_FALSE(wrote);
+  // Carol's claim past its expiry that nobody took over is still hers to store (nobody else wrote the frame);
+  // once another annotator took it over, her late Submit is refused.
+  CHECK_FALSE(StoreFrame(catalog, {g, AnnotationState::kInProgress, "carol", "", "", false}, write, t0 + 100));
+  CHECK(wrote);
+  wrote = false;
+  CHECK(StoreFrame(catalog, {g, AnnotationState::kSubmitted, "bob", "", "", false}, write, t0 + 100).reason ==
+        FrameRefusal::kNotClaimed);
+  REQUIRE(ClaimFrame(catalog, g, "dave", 60, t0 + 101).annotator == "dave");
+  r = StoreFrame(catalog, {g, AnnotationState::kSubmitted, "carol", "", "", false}, write, t0 + 102);
+  CHECK(r.reason == FrameRefusal::kClaimedByOther);
+  CHECK(r.holder == "dave");
+  CHECK_FALSE(wrote);
+  const auto sg = FrameStatusOf(catalog, g);
+  REQUIRE(sg);
+  CHECK(sg->state == AnnotationState::kInProgress);
+  CHECK(sg->annotator == "carol");
+}
+
 TEST_CASE("frame status, view choices and progress round trip", "[catalog][annotation]") {
   test::TempDir dir;
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
