@@ -1,16 +1,20 @@
 #include "annotator/annotate_app.h"
 
+#include <pwd.h>
 #include <spdlog/spdlog.h>
+#include <unistd.h>
 
 #include <QApplication>
 #include <QElapsedTimer>
 #include <QPixmap>
 #include <QThread>
+#include <cerrno>
 #include <cmath>
 #include <cstdlib>
 #include <fstream>
 #include <map>
 #include <sstream>
+#include <vector>
 
 #include "annotator/annotation_model.h"
 #include "annotator/main_window.h"
@@ -191,6 +195,30 @@ nlohmann::json RunScript(const fs::path& path, AnnotationModel& model, MainWindo
   return {{"applied", applied}, {"refused", refused}, {"refusals", refusals}};
 }
 
+// The default of --annotator and where it came from (for the text check's message).
+struct NameFrom {
+  std::string name;  // empty: none
+  std::string from;
+};
+
+// $USER, else (cron, systemd units, env -i leave it unset) the login name of the effective user in the password
+// database, as id -un prints it; empty when neither is known.
+NameFrom DefaultAnnotator() {
+  if (const char* user = std::getenv("USER"); user && *user)
+    return {user, "$USER (the default of --annotator; give --annotator NAME)"};
+  const uid_t uid = geteuid();
+  long size = sysconf(_SC_GETPW_R_SIZE_MAX);
+  std::vector<char> buffer(size > 0 ? static_cast<size_t>(size) : 16384);
+  struct passwd entry {};
+  struct passwd* found = nullptr;
+  while (getpwuid_r(uid, &entry, buffer.data(), buffer.size(), &found) == ERANGE && buffer.size() < (1u << 20))
+    buffer.resize(buffer.size() * 2);
+  if (!found || !found->pw_name || !*found->pw_name) return {};
+  return {found->pw_name, fmt::format("the login name of uid {} in the password database (the default of --annotator "
+                                      "when $USER is not set; give --annotator NAME)",
+                                      uid)};
+}
+
 }  // namespace
 
 int RunAnnotate(int argc, char** argv) {
@@ -198,24 +226,23 @@ int RunAnnotate(int argc, char** argv) {
   CommonOptions common;
   AddCommonOptions(app, &common);
   AnnotationModelOptions options;
-  const char* user = std::getenv("USER");
-  options.annotator = user ? user : "";
+  const NameFrom default_name = DefaultAnnotator();
+  options.annotator = default_name.name;
   std::optional<int64_t> frame;
   std::string screenshot, script;
   app.add_option("--session", options.session, "Session to annotate")->required();
   app.add_option("--sequence", options.sequence, "Sequence (default: the session's first)");
   app.add_option("--frame", frame, "Frame index to open (default: the first needing review)");
   auto* annotator = app.add_option("--annotator", options.annotator,
-                                   "Your name in the catalogue (default: $USER): UTF-8, no control characters, at "
-                                   "most 64 bytes");
+                                   "Your name in the catalogue (default: $USER, else your login name from the password "
+                                   "database): UTF-8, no control characters, at most 64 bytes");
   app.add_option("--screenshot", screenshot, "Render the main window for --frame into this PNG and exit");
   app.add_option("--script", script, "Apply the edits of this file through the tool, then exit (docs/annotator.md)");
   app.add_option("--claim-ttl", options.claim_ttl_s, "Seconds before an unrenewed frame claim expires")
       ->capture_default_str();
   return RunStage(app, argc, argv, common, [&]() -> int {
     // A name from the environment is checked as one typed: it is stored with every edit and read by everyone.
-    if (annotator->count() == 0 && !options.annotator.empty())
-      CheckTextName(options.annotator, "$USER (the default of --annotator; give --annotator NAME)");
+    if (annotator->count() == 0 && !options.annotator.empty()) CheckTextName(options.annotator, default_name.from);
     options.Check();
     const bool headless = !screenshot.empty() || !script.empty();
     if (!std::getenv("QT_QPA_PLATFORM") && !std::getenv("DISPLAY") && !std::getenv("WAYLAND_DISPLAY")) {

@@ -1,5 +1,7 @@
 #include "annotator/annotation_model.h"
 
+#include <unistd.h>
+
 #include <QUndoCommand>
 #include <algorithm>
 #include <cmath>
@@ -121,7 +123,11 @@ void AnnotationModelOptions::Check() const {
   if (session.empty()) ThrowInput("--session: required");
   CheckName(session, "--session");
   if (!sequence.empty()) CheckName(sequence, "--sequence");
-  if (annotator.empty()) ThrowInput("--annotator: required (defaults to $USER, which is not set)");
+  if (annotator.empty())
+    ThrowInput(
+        "--annotator: required (defaults to $USER, else the login name of this user, uid {}, which the "
+        "password database does not know)",
+        geteuid());
   CheckTextName(annotator, "--annotator");
   if (!(claim_ttl_s > 0)) ThrowInput("claim_ttl_s {}: must be > 0", claim_ttl_s);
   if (!(heartbeat_s > 0 && heartbeat_s < claim_ttl_s))
