@@ -11,6 +11,7 @@ add_library(handrig_fuzz_parsers STATIC
   ${_src}/core/error.cc ${_src}/core/safe_text.cc ${_src}/core/paths.cc ${_src}/core/number.cc ${_src}/core/npy.cc
   ${_src}/core/log.cc ${_src}/core/camera.cc ${_src}/core/skeleton.cc ${_src}/core/catalog.cc
   ${_src}/core/catalog_annotation.cc ${_src}/core/catalog_fits.cc ${_src}/core/catalog_import.cc
+  ${_src}/core/catalog_runs.cc ${_src}/core/catalog_storage.cc ${_src}/core/machine.cc ${_src}/core/stop_signals.cc
   ${_src}/core/catalog_keypoints.cc ${_src}/core/catalog_sessions.cc ${_src}/core/catalog_triangulation.cc
   ${_src}/triangulation/keypoint_formats.cc ${_src}/triangulation/json_scan.cc
   ${_src}/calibration/formats.cc ${_src}/calibration/lens_model.cc ${_src}/calibration/opencv_yaml.cc)
