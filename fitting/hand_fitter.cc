@@ -19,6 +19,7 @@
 #include "core/error.h"
 #include "core/machine.h"
 #include "fitting/pose_solver.h"
+#include "fitting/solver_outcome.h"
 
 namespace handrig {
 
@@ -409,14 +410,7 @@ SolveResult Solve(const PoseLayout& layout, const std::vector<double>& betas, co
   so.minimizer_progress_to_stdout = false;
   ceres::Solver::Summary summary;
   ceres::Solve(so, &problem, &summary);
-  // A run stopped by the iteration limit while its cost no longer moves (relative change < 1e-5 in the
-  // last step) has converged in all but name: a slow crawl along the poorly observed twist directions.
-  bool crawling = false;
-  if (summary.termination_type == ceres::NO_CONVERGENCE && !summary.iterations.empty()) {
-    const auto& last = summary.iterations.back();
-    crawling = last.cost > 0 && std::abs(last.cost_change) / last.cost < 1e-5;
-  }
-  result.converged = summary.termination_type == ceres::CONVERGENCE || crawling;
+  result.converged = SolveConverged(summary);
   result.iterations = summary.num_successful_steps + summary.num_unsuccessful_steps;
   result.initial_cost = summary.initial_cost;
   result.final_cost = summary.final_cost;

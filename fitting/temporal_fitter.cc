@@ -14,6 +14,7 @@
 #include <optional>
 
 #include "core/error.h"
+#include "fitting/solver_outcome.h"
 
 namespace handrig {
 
@@ -231,12 +232,7 @@ SolveOutcome SolveWindow(const HandEvaluator& model, const std::vector<double>& 
   ceres::Solver::Summary summary;
   ceres::Solve(so, &problem, &summary);
   SolveOutcome out;
-  bool crawling = false;
-  if (summary.termination_type == ceres::NO_CONVERGENCE && !summary.iterations.empty()) {
-    const auto& last = summary.iterations.back();
-    crawling = last.cost > 0 && std::abs(last.cost_change) / last.cost < 1e-5;
-  }
-  out.usable = (summary.termination_type == ceres::CONVERGENCE || crawling) && std::isfinite(summary.final_cost);
+  out.usable = SolveConverged(summary) && std::isfinite(summary.final_cost);
   out.iterations = summary.num_successful_steps + summary.num_unsuccessful_steps;
   out.initial_cost = summary.initial_cost;
   out.final_cost = summary.final_cost;
