@@ -178,7 +178,7 @@ nlohmann::json ExportSequence(const Catalog& catalog, const ExportOptions& optio
   // (core/catalog_runs.h).
   RefuseUnfinishedRuns(catalog, std::span(&*seq, 1), "handrig-catalog export", {"import", "triangulate"});
   const auto frames = catalog.Frames(seq->id);
-  ExpectOutputDirectory(options.out_dir, "--out");
+  ExpectWritableOutputDirectory(options.out_dir, "--out");
   if (options.format == "trc" || options.format == "csv") {
     const auto k3d = catalog.Keypoints3dOfSequence(seq->id);
     std::map<int64_t, const Keypoints3dRow*> by_frame;

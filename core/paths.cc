@@ -110,7 +110,20 @@ void ExpectOutputDirectory(const fs::path& path, const std::string& what) {
   }
   std::error_code ec;
   fs::create_directories(path, ec);
-  if (ec) ThrowInput("{}: cannot create the folder {} ({})", what, path.string(), ec.message());
+  if (ec) ThrowInput("{}: cannot create the folder {}: {}", what, path.string(), WriteErrorText(path, ec.value()));
+}
+
+void ExpectWritableOutputDirectory(const fs::path& path, const std::string& what) {
+  ExpectOutputDirectory(path, what);
+  // A file made and removed in it: the only test that is true for root, for mounts and for ACLs alike.
+  std::string probe = (path / ".handrig-probe-XXXXXX").string();
+  const int fd = mkstemp(probe.data());
+  if (fd < 0) {
+    const int error = errno;
+    ThrowInput("{}: cannot write into {}: {}", what, path.string(), WriteErrorText(path / "x", error));
+  }
+  close(fd);
+  unlink(probe.c_str());
 }
 
 void ExpectOutputFile(const fs::path& path, const std::string& what) {
@@ -182,8 +195,10 @@ std::string WriteErrorText(const fs::path& path, int error) {
       return fmt::format("read-only: {} is on a file system mounted read-only", where.string());
     case EACCES:
     case EPERM:
-      return fmt::format("read-only: permission denied (the permissions of {} or of its folder {} do not let "
-                         "this user write)", path.string(), where.string());
+      return fmt::format(
+          "read-only: permission denied (the permissions of {} or of its folder {} do not let "
+          "this user write)",
+          path.string(), where.string());
     default:
       return std::strerror(error);
   }
@@ -216,8 +231,10 @@ void WriteFileAtomic(const fs::path& path, std::string_view bytes, const std::st
   for (size_t done = 0; done < bytes.size() && error == 0;) {
     const ssize_t n = write(fd, bytes.data() + done, bytes.size() - done);
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) error = n < 0 ? errno : ENOSPC;
-    else done += static_cast<size_t>(n);
+    if (n <= 0)
+      error = n < 0 ? errno : ENOSPC;
+    else
+      done += static_cast<size_t>(n);
   }
   if (error == 0 && fsync(fd) != 0) error = errno;
   if (close(fd) != 0 && error == 0) error = errno;

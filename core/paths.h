@@ -19,6 +19,9 @@ void ExpectFile(const std::filesystem::path& path, const std::string& what);
 void ExpectDirectory(const std::filesystem::path& path, const std::string& what);
 // `path` is a directory or can be created as one (its nearest existing ancestor is a directory); creates it.
 void ExpectOutputDirectory(const std::filesystem::path& path, const std::string& what);
+// ExpectOutputDirectory, then proves a file can be made in it (one is created and removed): an output folder
+// on a read-only mount or without write permission is refused before any work.
+void ExpectWritableOutputDirectory(const std::filesystem::path& path, const std::string& what);
 // `path` is a regular file or nothing, in an existing directory: a file the stage may create or replace.
 void ExpectOutputFile(const std::filesystem::path& path, const std::string& what);
 // ExpectOutputFile, then proves the stage may write it: a file can be made in its folder (one is created and

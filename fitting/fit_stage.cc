@@ -438,7 +438,7 @@ int RunFit(int argc, char** argv) {
 
   return RunStage(app, argc, argv, common, [&]() -> int {
     if (standin->parsed()) {
-      ExpectOutputDirectory(standin_out, "--out");
+      ExpectWritableOutputDirectory(standin_out, "--out");
       WriteStandinFiles(standin_out);
       fmt::print("wrote the stand-in models to {}\n", standin_out);
       WriteSummaryJson(common.summary_json, {{"out", standin_out}});

@@ -145,7 +145,7 @@ int RunSample(const SampleStageOptions& so, const SampleOptions& options, const 
   if (so.videos < 0) ThrowInput("--videos: {} must not be negative", so.videos);
   const int threads = CheckThreads(so.threads, "--threads");
   if (so.threads > 0) at::set_num_threads(threads);
-  if (!so.out_dir.empty()) ExpectOutputDirectory(so.out_dir, "--out");  // before any sampling
+  if (!so.out_dir.empty()) ExpectWritableOutputDirectory(so.out_dir, "--out");  // before any sampling
   const std::string model_path = so.model.empty() ? ShippedGeneratorPath(o.task).string() : so.model;
   const Generator g(model_path, so.device);
   std::unique_ptr<Catalog> catalog;

@@ -177,8 +177,8 @@ TrainSummary Train(Catalog& catalog, const TrainOptions& options) {
   const std::filesystem::path out = options.out, resume_path = options.out + ".resume";
   const nlohmann::json options_json = options.ToJson();
   // Before the data is loaded and a step is trained: a checkpoint that cannot be written there fails now.
-  ExpectOutputFile(out, "--out");
-  ExpectOutputFile(resume_path, "--out (its .resume file)");
+  ExpectWritableOutputFile(out, "--out");
+  ExpectWritableOutputFile(resume_path, "--out (its .resume file)");
   if (!options.resume && std::filesystem::exists(resume_path)) {
     ThrowInput("{}: a training run is stored here; pass --resume to continue it, or remove it to start over",
                resume_path.string());

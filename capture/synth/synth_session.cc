@@ -69,7 +69,7 @@ void PrepareFolder(const SynthOptions& o) {
     fs::remove_all(o.out_dir, ec);
     if (ec) ThrowInput("{}: cannot remove ({})", o.out_dir.string(), ec.message());
   }
-  ExpectOutputDirectory(o.out_dir, "--out");
+  ExpectWritableOutputDirectory(o.out_dir, "--out");
 }
 
 // Board poses moved through the volume: the printed face turned towards one part of the dome after another

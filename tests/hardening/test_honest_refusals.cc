@@ -204,11 +204,24 @@ TEST_CASE("A catalogue on a read-only mount is read, writers say read-only namin
   const uint64_t before = HashFile(db);
   const size_t runs = Runs(db);
   CHECK(ExecAs(false, "handrig-triangulate",
-               {"--quiet", "--catalog", db.string(), "--session", "hr", "--summary-json", (dir / "ro" / "s.json").string()},
+               {"--quiet", "--catalog", db.string(), "--session", "hr", "--summary-json",
+                (dir / "ro" / "s.json").string()},
                &text) == 1);
   CHECK_THAT(text, Catch::Contains("--summary-json") && Catch::Contains("read-only"));
   CHECK(HashFile(db) == before);
   CHECK(Runs(db) == runs);
+  // Output folders and files on the read-only mount: refused before any work, naming the option and why.
+  for (const fs::path& out : {dir / "ro", dir / "ro" / "new-folder"}) {
+    CHECK(ExecAs(false, "handrig-catalog",
+                 {"export", "--catalog", db.string(), "--sequence", "take", "--format", "csv", "--out", out.string()},
+                 &text) == 1);
+    INFO(text);
+    CHECK_THAT(text, Catch::Contains("--out") && Catch::Contains(out.string()) && Catch::Contains("read-only"));
+  }
+  CHECK(ExecAs(false, "handrig-generate", {"train", "--catalog", db.string(), "--out", (dir / "ro" / "m.pt").string()},
+               &text) == 1);
+  CHECK_THAT(text, Catch::Contains("--out") && Catch::Contains("m.pt") && Catch::Contains("read-only"));
+  CHECK(Names(dir / "ro") == std::vector<std::string>{"c.db"});
   mount.ReadWrite();
 }
 
@@ -244,9 +257,11 @@ TEST_CASE("A full disk says disk full with the free space, the catalogue stays s
     std::ofstream keep(dir / "full" / "filler2", std::ios::binary);
     const std::string block(64 * 1024, 'y');
     const auto space = fs::space(dir / "full");
-    for (uintmax_t left = space.available; left > 96 * 1024; left -= block.size()) keep.write(block.data(), block.size());
+    for (uintmax_t left = space.available; left > 96 * 1024; left -= block.size())
+      keep.write(block.data(), block.size());
   }
-  const int rc = ExecAs(false, "handrig-triangulate", {"--quiet", "--catalog", full.string(), "--session", "hr"}, &text);
+  const int rc =
+      ExecAs(false, "handrig-triangulate", {"--quiet", "--catalog", full.string(), "--session", "hr"}, &text);
   INFO(text);
   if (rc != 0) {
     CHECK(rc == 1);
@@ -260,7 +275,8 @@ TEST_CASE("A full disk says disk full with the free space, the catalogue stays s
   CHECK(ExecAs(false, "handrig-catalog", {"check", "--catalog", full.string()}, &text) == 0);
 }
 
-TEST_CASE("init on a full disk leaves nothing, and a retry on the freed disk makes the catalogue", "[hardening][diskfull]") {
+TEST_CASE("init on a full disk leaves nothing, and a retry on the freed disk makes the catalogue",
+          "[hardening][diskfull]") {
   TempDir dir;
   Tmpfs mount(dir / "full", "256k");
   if (!mount.ok) {
@@ -362,7 +378,7 @@ TEST_CASE("Thread counts beyond the machine are refused naming the option, the v
                {"--catalog", (dir / "synth.db").string(), "--no-footage", "--session", "corpus", "--threads",
                 std::to_string(MaxThreads() + 1)},
                &text) == 1);
-  CHECK_THAT(text, Catch::Contains("--threads " + std::to_string(MaxThreads() + 1)) &&
-                       Catch::Contains("at most " + bound));
+  CHECK_THAT(text,
+             Catch::Contains("--threads " + std::to_string(MaxThreads() + 1)) && Catch::Contains("at most " + bound));
   CHECK_FALSE(fs::exists(dir / "synth.db"));
 }
