@@ -1,7 +1,8 @@
 // Detector output formats -> one view's 42x3 keypoints (x, y in pixels, confidence; NaN where absent), in the
-// subject's handedness. Formats: Mediapipe legacy solutions JSON, Mediapipe Tasks JSON (Python and JS field
-// names), OpenPose JSON, the documented CSV and DeepLabCut's CSV (its HDF5: triangulation/dlc_h5.h), with the
-// bodypart -> joint map DeepLabCut files need (docs/import.md).
+// subject's handedness. Formats: Mediapipe legacy solutions JSON (Python's MessageToDict or the web
+// solution's JSON.stringify), Mediapipe Tasks JSON (Python and JS field names), OpenPose JSON, the documented CSV and
+// DeepLabCut's CSV (its HDF5: triangulation/dlc_h5.h), with the bodypart -> joint map DeepLabCut files need
+// (docs/import.md).
 #pragma once
 
 #include <cstdint>
@@ -58,6 +59,7 @@ struct ParsedView {
   int duplicate_labels = 0;     // two hands with the same label: the weaker took the free slot
   int dropped_hands = 0;        // hands beyond the two slots (or extra OpenPose people)
   int per_landmark_scores = 0;  // landmarks that carried their own score/visibility/presence
+  int zero_confidence_hands = 0;  // hands whose score/visibility/presence were 0 on every landmark: the hand's score
 };
 
 // Parses one JSON detection (a per-frame file or one JSON Lines line). Throws InputError whose message names

@@ -52,6 +52,60 @@ inline std::string TasksJson(const Keypoints2d& p, int w, int h) {
   return fmt::format("{{\"handedness\":[{}],\"hand_landmarks\":[{}],\"hand_world_landmarks\":[]}}", cls, lms);
 }
 
+// MediaPipe Tasks for the web (tasks-vision): JSON.stringify of a HandLandmarkerResult. Its landmarks carry
+// `visibility: 0` (the hand model computes none; the wrapper fills 0), its categories JS names and the same
+// list twice (`handednesses` and the deprecated `handedness`); the world landmarks are metres around the hand.
+inline std::string TasksWebJson(const Keypoints2d& p, int w, int h, double hand_score = 0.96) {
+  std::string lms, world, cls;
+  for (int hand = 0; hand < kHands; ++hand) {
+    if (!HandPresent(p, hand)) continue;
+    std::string l, wl;
+    for (int j = 0; j < kJointsPerHand; ++j) {
+      const float* q = &p[(hand * kJointsPerHand + j) * 3];
+      l += fmt::format("{}{{\"x\":{:.17g},\"y\":{:.17g},\"z\":-0.0312,\"visibility\":0}}", j ? "," : "",
+                       (q[0] + 0.5) / w, (q[1] + 0.5) / h);
+      wl += fmt::format("{}{{\"x\":0.01{},\"y\":-0.02,\"z\":0.003,\"visibility\":0}}", j ? "," : "", j);
+    }
+    lms += fmt::format("{}[{}]", lms.empty() ? "" : ",", l);
+    world += fmt::format("{}[{}]", world.empty() ? "" : ",", wl);
+    cls += fmt::format("{}[{{\"score\":{},\"index\":{},\"categoryName\":\"{}\",\"displayName\":\"{}\"}}]",
+                       cls.empty() ? "" : ",", hand_score, hand, Label(hand, false), Label(hand, false));
+  }
+  return fmt::format("{{\"landmarks\":[{}],\"worldLandmarks\":[{}],\"handednesses\":[{}],\"handedness\":[{}]}}", lms,
+                     world, cls, cls);
+}
+
+// MediaPipe's legacy web solution (@mediapipe/hands): JSON.stringify of its Results. Landmarks are plain arrays
+// of {x, y, z} (visibility optional), `multiHandedness` plain {index, score, label} objects (or, with `js_names`,
+// {index, score, categoryName, displayName}); `image` (an ImageBitmap or canvas) stringifies as {}. No hands:
+// the solution leaves the lists undefined, so only `image` remains.
+inline std::string MediapipeWebJson(const Keypoints2d& p, int w, int h, bool mirrored = false, bool per_landmark = true,
+                                    bool js_names = false) {
+  std::string lms, world, cls;
+  for (int hand = 0; hand < kHands; ++hand) {
+    if (!HandPresent(p, hand)) continue;
+    std::string l, wl;
+    for (int j = 0; j < kJointsPerHand; ++j) {
+      const float* q = &p[(hand * kJointsPerHand + j) * 3];
+      l += fmt::format("{}{{\"x\":{:.17g},\"y\":{:.17g},\"z\":-0.0205{}}}", j ? "," : "", (q[0] + 0.5) / w,
+                       (q[1] + 0.5) / h, per_landmark ? fmt::format(",\"visibility\":{:.9g}", q[2]) : "");
+      wl += fmt::format("{}{{\"x\":0.01{},\"y\":-0.02,\"z\":0.003}}", j ? "," : "", j);
+    }
+    lms += fmt::format("{}[{}]", lms.empty() ? "" : ",", l);
+    world += fmt::format("{}[{}]", world.empty() ? "" : ",", wl);
+    const char* label = Label(hand, mirrored);
+    cls += js_names
+               ? fmt::format("{}{{\"index\":{},\"score\":0.97,\"categoryName\":\"{}\",\"displayName\":\"{}\"}}",
+                             cls.empty() ? "" : ",", hand, label, label)
+               : fmt::format("{}{{\"index\":{},\"score\":0.97,\"label\":\"{}\"}}", cls.empty() ? "" : ",", hand, label);
+  }
+  if (lms.empty()) return "{\"image\":{}}";
+  return fmt::format(
+      "{{\"image\":{{}},\"multiHandLandmarks\":[{}],\"multiHandWorldLandmarks\":[{}],"
+      "\"multiHandedness\":[{}]}}",
+      lms, world, cls);
+}
+
 inline std::string OpenPoseJson(const Keypoints2d& p) {
   std::string person;
   for (int hand = 0; hand < kHands; ++hand) {

@@ -250,6 +250,94 @@ TEST_CASE("import: mirrored handedness, hand-score fallback and the cross-view h
       if (std::isfinite(r.points[j2 * 3])) REQUIRE(r.points[j2 * 3 + 2] == 0.97f);
 }
 
+TEST_CASE("import: MediaPipe Tasks for the web (visibility 0 on every landmark): the handedness score, triangulated",
+          "[import]") {
+  Fixture fx(6, 8);
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  fx.WriteFrameFiles(fx.dir / "web",
+                     [&](const Keypoints2d& p, size_t, size_t) { return test::TasksWebJson(p, w, h, 0.96); });
+  const auto summary = fx.dir / "s.json";
+  std::string out;
+  REQUIRE(test::Run((test::BinDir() / "handrig-import").string() + " --quiet --catalog " + fx.db.string() +
+                        " --session imp --detections " + (fx.dir / "web").string() + " --summary-json " +
+                        summary.string(),
+                    &out) == 0);
+  INFO(out);
+  const auto j = ReadJson(summary);
+  CHECK(j["malformed"] == 0);
+  CHECK(j["formats"] == nlohmann::json{{"tasks", fx.s.frames.size() * fx.s.cameras.size()}});
+  CHECK(j["confidence_source"] == "hand score");
+  CHECK(j["hands"].get<int>() > 0);
+  CHECK(j["zero_confidence_hands"] == j["hands"]);
+  CHECK(out.find(fmt::format("{} hands had visibility/presence 0 on every landmark", j["hands"].get<int>())) !=
+        std::string::npos);
+  const auto rows = fx.Rows();
+  REQUIRE(rows.size() == fx.s.frames.size() * fx.s.cameras.size());
+  for (const auto& r : rows) {
+    const auto& want = fx.s.views[r.frame.value - fx.s.frames[0].value][r.camera.value - fx.s.cameras[0].value];
+    for (int k = 0; k < kFrameJoints; ++k) {
+      REQUIRE(std::isfinite(r.points[k * 3]) == std::isfinite(want.points[k * 3]));
+      if (!std::isfinite(want.points[k * 3])) continue;
+      REQUIRE(r.points[k * 3] == want.points[k * 3]);
+      REQUIRE(r.points[k * 3 + 2] == 0.96f);
+    }
+  }
+  // The 0.95 filter keeps them: triangulation measures the joints.
+  const auto tri = fx.dir / "t.json";
+  REQUIRE(test::Run((test::BinDir() / "handrig-triangulate").string() + " --quiet --catalog " + fx.db.string() +
+                        " --session imp --summary-json " + tri.string(),
+                    &out) == 0);
+  const auto t = ReadJson(tri);
+  INFO(t.dump(1));
+  CHECK(t["confidence_filter"]["dropped"] == 0);
+  CHECK(t["joints_measured"].get<int64_t>() > t["joints"].get<int64_t>() / 2);
+}
+
+TEST_CASE("import: MediaPipe's legacy web solution (@mediapipe/hands) gives the rows of the legacy Python one",
+          "[import]") {
+  Fixture fx;
+  const auto& s = fx.s;
+  const int w = fx.cam(0).width, h = fx.cam(0).height;
+  const size_t all = s.frames.size() * s.cameras.size();
+  fx.WriteFrameFiles(fx.dir / "web",
+                     [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeWebJson(p, w, h); });
+  fx.WriteFrameFiles(fx.dir / "names", [&](const Keypoints2d& p, size_t, size_t) {
+    return test::MediapipeWebJson(p, w, h, false, true, true);
+  });
+  fx.WriteFrameFiles(fx.dir / "mirrored",
+                     [&](const Keypoints2d& p, size_t, size_t) { return test::MediapipeWebJson(p, w, h, true); });
+  fs::create_directories(fx.dir / "jsonl");
+  for (size_t c = 0; c < s.cameras.size(); ++c) {
+    std::string jsonl;  // JSON.stringify per frame, one line each: line n is frame n-1
+    for (size_t f = 0; f < s.frames.size(); ++f) jsonl += test::MediapipeWebJson(s.views[f][c].points, w, h) + "\n";
+    test::WriteFile(fx.dir / "jsonl" / (fx.cam(c).name + ".jsonl"), jsonl);
+  }
+  for (const char* folder : {"web", "names", "mirrored", "jsonl"}) {
+    INFO(folder);
+    const auto summary = fx.dir / (std::string(folder) + ".json");
+    REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / folder).string(), "--session", "imp",
+                    "--handedness", folder == std::string("mirrored") ? "mirrored" : "subject", "--summary-json",
+                    summary.string()}) == 0);
+    const auto j = ReadJson(summary);
+    CHECK(j["malformed"] == 0);
+    CHECK(j["formats"] == nlohmann::json{{"mediapipe", all}});
+    CHECK(j["confidence_source"] == "per-landmark");
+    fx.CheckRowsMatch(fx.Rows());
+  }
+  // Without the optional visibility: the hands' scores.
+  fx.WriteFrameFiles(fx.dir / "scores", [&](const Keypoints2d& p, size_t, size_t) {
+    return test::MediapipeWebJson(p, w, h, false, false);
+  });
+  const auto summary = fx.dir / "scores.json";
+  REQUIRE(Import({"--catalog", fx.db.string(), "--detections", (fx.dir / "scores").string(), "--session", "imp",
+                  "--summary-json", summary.string()}) == 0);
+  CHECK(ReadJson(summary)["confidence_source"] == "hand score");
+  CHECK(ReadJson(summary)["zero_confidence_hands"] == 0);
+  for (const auto& r : fx.Rows())
+    for (int k = 0; k < kFrameJoints; ++k)
+      if (std::isfinite(r.points[k * 3])) REQUIRE(r.points[k * 3 + 2] == 0.97f);
+}
+
 TEST_CASE("import: re-import replaces the detector's rows and never touches manual ones", "[import]") {
   Fixture fx;
   const int w = fx.cam(0).width, h = fx.cam(0).height;
@@ -381,6 +469,9 @@ TEST_CASE("import: truncated JSON, NaN, unknown camera, frames out of range: cle
   // A frame the sequence does not have.
   const fs::path range = copy("range");
   test::WriteFile(range / "cam02" / "000099.json", test::ReadFile(good / "cam02" / "000000.json"));
+  // An object of no known layout (a detector's own keys): never an empty frame.
+  const fs::path layout = copy("layout");
+  test::WriteFile(layout / "cam01" / "000002.json", "{\"image\":{},\"hands\":[{\"keypoints\":[]}]}");
   // A camera the session does not have.
   const fs::path unknown = copy("unknown");
   fs::create_directories(unknown / "cam77");
@@ -389,7 +480,8 @@ TEST_CASE("import: truncated JSON, NaN, unknown camera, frames out of range: cle
   for (const auto& [dir, expect] : std::vector<std::pair<fs::path, std::string>>{
            {trunc, "000002.json: line 1, column"},
            {nan, "multi_hand_landmarks[0].landmark[1].x: NaN is not a finite"},
-           {range, "frame 99 is not in sequence 'imp_seq' (frames 0..3)"}}) {
+           {range, "frame 99 is not in sequence 'imp_seq' (frames 0..3)"},
+           {layout, "000002.json: no known detection layout: the object's keys are \"image\", \"hands\""}}) {
     INFO(dir.string());
     REQUIRE(Import({"--catalog", fx.db.string(), "--detections", good.string(), "--session", "imp"}) == 0);
     // Strict: exit 1, the message names the file and the problem, and nothing changed.
