@@ -354,7 +354,7 @@ constexpr int kFormats = static_cast<int>(KeypointFormat::kDlc) + 1;
 
 struct Stats {
   int64_t units = 0, rows = 0, hands = 0, duplicate_labels = 0, dropped_hands = 0, malformed = 0, out_of_range = 0;
-  int64_t duplicates = 0, per_landmark_scores = 0, landmarks = 0, deleted = 0;
+  int64_t duplicates = 0, per_landmark_scores = 0, landmarks = 0, deleted = 0, zero_confidence_hands = 0;
   std::array<int64_t, kFormats> formats{};
   std::vector<std::string> errors;  // the first 100
   int64_t checked_frames = 0, checked_views = 0, inconsistent_views = 0;
@@ -720,6 +720,7 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
         stats->duplicate_labels += u.view.duplicate_labels;
         stats->dropped_hands += u.view.dropped_hands;
         stats->per_landmark_scores += u.view.per_landmark_scores;
+        stats->zero_confidence_hands += u.view.zero_confidence_hands;
         stats->landmarks += u.view.hands * kJointsPerHand;
         Keypoints2dRow& row = rows.emplace_back();
         row.frame = ctx.frames[*pos].id;
@@ -1081,12 +1082,18 @@ nlohmann::json ImportKeypoints(Catalog& catalog, const ImportOptions& options) {
                             {"duplicates", stats.duplicates},
                             {"skipped", stats.errors},
                             {"confidence_source", confidence_source},
+                            {"zero_confidence_hands", stats.zero_confidence_hands},
                             {"handedness", options.handedness == Handedness::kSubject ? "subject" : "mirrored"},
                             {"handedness_check", handedness_check},
                             {"seconds", seconds},
                             {"frame_views_per_second", seconds > 0 ? stats.rows / seconds : 0.0}};
   // The run is complete: its row (in progress since the first batch) says so, with the summary.
   summary["run_id"] = stage_run->Complete(summary).value;
+  if (stats.zero_confidence_hands > 0)
+    spdlog::info(
+        "{} hands had visibility/presence 0 on every landmark (MediaPipe's fill: its hand model computes neither): "
+        "their joints take the hand's handedness score",
+        stats.zero_confidence_hands);
   spdlog::info(
       "import {}: {} rows from {} detections of {} cameras ({} malformed, {} out of range skipped), "
       "{:.0f} frame-views/s",

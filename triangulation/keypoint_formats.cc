@@ -63,7 +63,9 @@ inline float Pixel(double v, Name&& name) {
 struct HandIn {
   std::array<float, kJointsPerHand * 3> xyc;
   double score = 1;
-  int label = -1;  // as written in the file: 0 "Left", 1 "Right"
+  int label = -1;                // as written in the file: 0 "Left", 1 "Right"
+  int per_landmark = 0;          // landmarks with their own confidence
+  bool zero_confidence = false;  // confidence members 0 on every landmark (a fill): the hand's score instead
 };
 
 // A field name for error messages, formatted only when there is an error: "<array>[<index>]<suffix>".
@@ -120,21 +122,27 @@ double Confidence(double c, const F& field) {
   return c;
 }
 
-// 21 landmark objects {x, y[, z][, score|visibility|presence]} in normalised coordinates.
+// The landmarks' own confidence members, the most trusted first.
+constexpr std::array<std::string_view, 3> kConfidenceKeys = {"score", "visibility", "presence"};
+
+// 21 landmark objects {x, y[, z][, score|visibility|presence]} in normalised coordinates. A confidence member
+// that is exactly 0 on every landmark of the hand is a fill, not a measurement (MediaPipe's hand model computes
+// no visibility or presence; its Tasks API writes 0 for both): the next member counts, else the hand's score.
 template <typename F>
 void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseContext& ctx, const F& field,
-                   HandIn* hand, int* per_landmark) {
+                   HandIn* hand) {
   if (array.kind != JsonNode::kArray) ThrowInput("{}: expected an array of landmarks", Str(field));
   if (array.count != kJointsPerHand)
     ThrowInput("{}: {} landmarks, expected {}", Str(field), array.count, kJointsPerHand);
+  auto name = [&](int j, std::string_view member) { return fmt::format("{}[{}]{}", Str(field), j, member); };
+  std::array<std::array<double, kConfidenceKeys.size()>, kJointsPerHand> conf;  // NaN: absent
+  std::array<bool, kConfidenceKeys.size()> nonzero{}, seen{};
   int j = 0;
   for (uint32_t i = array.first; i; i = doc.node(i).next, ++j) {
     const JsonNode& lm = doc.node(i);
-    auto name = [&](const char* member) { return fmt::format("{}[{}]{}", Str(field), j, member); };
-    if (lm.kind != JsonNode::kObject) ThrowInput("{}: expected a landmark object", name(""));
-    const JsonNode *x = nullptr, *y = nullptr, *score = nullptr;
-    const char* score_key = nullptr;
-    int score_rank = 4;  // score > visibility > presence
+    if (lm.kind != JsonNode::kObject) ThrowInput("{}: expected a landmark object", name(j, ""));
+    const JsonNode *x = nullptr, *y = nullptr;
+    std::array<const JsonNode*, kConfidenceKeys.size()> c{};
     for (uint32_t m = lm.first; m; m = doc.node(m).next) {
       const JsonNode& member = doc.node(m);
       const std::string_view key = doc.Key(member);
@@ -142,26 +150,36 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
         x = &member;
       else if (KeyIs(key, "y"))
         y = &member;
-      else if (KeyIs(key, "score") && score_rank > 1)
-        score = &member, score_rank = 1, score_key = ".score";
-      else if (KeyIs(key, "visibility") && score_rank > 2)
-        score = &member, score_rank = 2, score_key = ".visibility";
-      else if (KeyIs(key, "presence") && score_rank > 3)
-        score = &member, score_rank = 3, score_key = ".presence";
+      else
+        for (size_t k = 0; k < c.size(); ++k)
+          if (KeyIs(key, kConfidenceKeys[k])) c[k] = &member;
     }
-    if (!x || !y) ThrowInput("{}: x or y is missing", name(""));
-    const double xn = NumberAt(doc, *x, [&] { return name(".x"); });
-    const double yn = NumberAt(doc, *y, [&] { return name(".y"); });
-    double c = std::numeric_limits<double>::quiet_NaN();
-    if (score) {
-      c = NumberAt(doc, *score, [&] { return name(score_key); });
-      if (!(c >= 0 && c <= 1)) Confidence(c, name(score_key));
-      ++*per_landmark;
+    if (!x || !y) ThrowInput("{}: x or y is missing", name(j, ""));
+    const double xn = NumberAt(doc, *x, [&] { return name(j, ".x"); });
+    const double yn = NumberAt(doc, *y, [&] { return name(j, ".y"); });
+    for (size_t k = 0; k < c.size(); ++k) {
+      conf[j][k] = std::numeric_limits<double>::quiet_NaN();
+      if (!c[k]) continue;
+      conf[j][k] = NumberAt(doc, *c[k], [&] { return name(j, fmt::format(".{}", kConfidenceKeys[k])); });
+      seen[k] = true;
+      nonzero[k] |= conf[j][k] != 0;
     }
-    hand->xyc[j * 3] = Pixel(xn * ctx.width - 0.5, [&] { return name(".x"); });
-    hand->xyc[j * 3 + 1] = Pixel(yn * ctx.height - 0.5, [&] { return name(".y"); });
-    hand->xyc[j * 3 + 2] = static_cast<float>(c);  // NaN: the hand's score fills it in
+    hand->xyc[j * 3] = Pixel(xn * ctx.width - 0.5, [&] { return name(j, ".x"); });
+    hand->xyc[j * 3 + 1] = Pixel(yn * ctx.height - 0.5, [&] { return name(j, ".y"); });
   }
+  for (j = 0; j < kJointsPerHand; ++j) {
+    float c = kNaN;  // NaN: the hand's score fills it in
+    for (size_t k = 0; k < conf[j].size(); ++k)
+      if (nonzero[k] && !std::isnan(conf[j][k])) {
+        if (!(conf[j][k] >= 0 && conf[j][k] <= 1))
+          Confidence(conf[j][k], name(j, fmt::format(".{}", kConfidenceKeys[k])));
+        c = static_cast<float>(conf[j][k]);
+        ++hand->per_landmark;
+        break;
+      }
+    hand->xyc[j * 3 + 2] = c;
+  }
+  hand->zero_confidence = hand->per_landmark == 0 && (seen[0] || seen[1] || seen[2]);
 }
 
 // {index, score, label | category_name | categoryName | display_name | displayName}
@@ -196,6 +214,8 @@ void Assign(std::vector<HandIn>& hands, const ParseContext& ctx, ParsedView* out
     }
     used[slot] = true;
     ++out->hands;
+    out->per_landmark_scores += h.per_landmark;
+    out->zero_confidence_hands += h.zero_confidence;
     for (int j = 0; j < kJointsPerHand; ++j) {
       float* p = &out->points[(slot * kJointsPerHand + j) * 3];
       p[0] = h.xyc[j * 3];
@@ -216,29 +236,80 @@ void ReadFrameFields(const JsonDocument& doc, const JsonNode& root, ParsedView* 
   if (const JsonNode* t = doc.Find(root, "timestamp_ms")) out->timestamp_s = NumberOf(doc, *t, "timestamp_ms") / 1000.0;
 }
 
+// An object without the member that names its layout: "no hands" when each of its members is a frame field
+// or a layout's other member with nothing in it ({}, {"image": {}}, {"handedness": []}); anything else is no
+// known layout, an error naming the keys (never an empty frame).
+void CheckNoHands(const JsonDocument& doc, const JsonNode& root) {
+  static constexpr std::array<std::pair<std::string_view, std::string_view>, 8> kOthers = {{
+      {"multi_handedness", "multi_hand_landmarks"},
+      {"multi_hand_world_landmarks", "multi_hand_landmarks"},
+      {"multiHandedness", "multiHandLandmarks"},
+      {"multiHandWorldLandmarks", "multiHandLandmarks"},
+      {"handedness", "landmarks (hand_landmarks or landmarks)"},
+      {"handednesses", "landmarks (hand_landmarks or landmarks)"},
+      {"hand_world_landmarks", "landmarks (hand_landmarks or landmarks)"},
+      {"worldLandmarks", "landmarks (hand_landmarks or landmarks)"},
+  }};
+  bool unknown = false;
+  for (uint32_t m = root.first; m; m = doc.node(m).next) {
+    const JsonNode& member = doc.node(m);
+    const std::string_view key = doc.Key(member);
+    // Frame fields, and the legacy web solution's `image` (an ImageBitmap or canvas: JSON.stringify gives {}).
+    if (key == "frame" || key == "timestamp_s" || key == "timestamp_ms" || key == "image") continue;
+    const auto other = std::find_if(kOthers.begin(), kOthers.end(), [&](const auto& o) { return o.first == key; });
+    if (other == kOthers.end()) {
+      unknown = true;
+    } else if (member.kind == JsonNode::kArray && member.count > 0) {
+      ThrowInput("{}: {} entries but no {}", key, member.count, other->second);
+    }
+  }
+  if (!unknown) return;
+  std::string keys;
+  int n = 0;
+  for (uint32_t m = root.first; m; m = doc.node(m).next, ++n)
+    if (n < 12) keys += fmt::format("{}\"{}\"", n ? ", " : "", doc.Key(doc.node(m)));
+  if (n > 12) keys += fmt::format(" and {} more", n - 12);
+  ThrowInput(
+      "no known detection layout: the object's keys are {} (Mediapipe legacy: multi_hand_landmarks or "
+      "multiHandLandmarks; Mediapipe Tasks: hand_landmarks or landmarks; OpenPose: people; no hands: {{}} or empty "
+      "lists)",
+      keys);
+}
+
+// The legacy solution: Python's MessageToDict (`multi_hand_landmarks[h].landmark[i]`,
+// `multi_handedness[h].classification[0]`) or the web solution's JSON.stringify (`multiHandLandmarks[h][i]`,
+// `multiHandedness[h]`).
 void ParseMediapipe(const JsonDocument& doc, const JsonNode& root, const ParseContext& ctx, ParsedView* out) {
   std::vector<HandIn> hands;
   const JsonNode* landmarks = doc.Find(root, "multi_hand_landmarks");
+  const bool web = !landmarks && (landmarks = doc.Find(root, "multiHandLandmarks"));
+  const char* lm_key = web ? "multiHandLandmarks" : "multi_hand_landmarks";
+  const char* hd_key = web ? "multiHandedness" : "multi_handedness";
+  if (!landmarks) CheckNoHands(doc, root);
   if (landmarks && landmarks->kind != JsonNode::kNull) {
-    if (landmarks->kind != JsonNode::kArray) ThrowInput("multi_hand_landmarks: expected an array");
-    const JsonNode* labels = doc.Find(root, "multi_handedness");
-    if (!labels || labels->kind != JsonNode::kArray)
-      ThrowInput("multi_handedness: missing; the hands cannot be told apart");
+    if (landmarks->kind != JsonNode::kArray) ThrowInput("{}: expected an array", lm_key);
+    const JsonNode* labels = doc.Find(root, hd_key);
+    if (!labels || labels->kind != JsonNode::kArray) ThrowInput("{}: missing; the hands cannot be told apart", hd_key);
     if (labels->count != landmarks->count)
-      ThrowInput("multi_handedness: {} entries for {} hands", labels->count, landmarks->count);
+      ThrowInput("{}: {} entries for {} hands", hd_key, labels->count, landmarks->count);
     const auto lms = doc.Children(*landmarks);
     const auto cls = doc.Children(*labels);
     for (size_t h = 0; h < lms.size(); ++h) {
       HandIn hand;
-      const FieldRef hf{"multi_hand_landmarks", h, ""};
-      if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", Str(hf));
-      ReadLandmarks(doc, Member(doc, *lms[h], "landmark", hf, JsonNode::kArray), ctx,
-                    FieldRef{"multi_hand_landmarks", h, ".landmark"}, &hand, &out->per_landmark_scores);
-      const FieldRef cf{"multi_handedness", h, ""};
-      if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", Str(cf));
-      const JsonNode& classification = Member(doc, *cls[h], "classification", cf, JsonNode::kArray);
-      if (classification.count < 1) ThrowInput("{}.classification: empty", Str(cf));
-      ReadCategory(doc, doc.node(classification.first), FieldRef{"multi_handedness", h, ".classification[0]"}, &hand);
+      const FieldRef hf{lm_key, h, ""};
+      const FieldRef cf{hd_key, h, ""};
+      if (web) {
+        ReadLandmarks(doc, *lms[h], ctx, hf, &hand);
+        ReadCategory(doc, *cls[h], cf, &hand);
+      } else {
+        if (lms[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", Str(hf));
+        ReadLandmarks(doc, Member(doc, *lms[h], "landmark", hf, JsonNode::kArray), ctx,
+                      FieldRef{lm_key, h, ".landmark"}, &hand);
+        if (cls[h]->kind != JsonNode::kObject) ThrowInput("{}: expected an object", Str(cf));
+        const JsonNode& classification = Member(doc, *cls[h], "classification", cf, JsonNode::kArray);
+        if (classification.count < 1) ThrowInput("{}.classification: empty", Str(cf));
+        ReadCategory(doc, doc.node(classification.first), FieldRef{hd_key, h, ".classification[0]"}, &hand);
+      }
       hands.push_back(hand);
     }
   }
@@ -248,6 +319,7 @@ void ParseMediapipe(const JsonDocument& doc, const JsonNode& root, const ParseCo
 void ParseTasks(const JsonDocument& doc, const JsonNode& root, const ParseContext& ctx, ParsedView* out) {
   const char* lm_key = doc.Find(root, "hand_landmarks") ? "hand_landmarks" : "landmarks";
   const JsonNode* landmarks = doc.Find(root, lm_key);
+  if (!landmarks) CheckNoHands(doc, root);
   std::vector<HandIn> hands;
   if (landmarks && landmarks->kind != JsonNode::kNull) {
     if (landmarks->kind != JsonNode::kArray) ThrowInput("{}: expected an array", lm_key);
@@ -260,7 +332,7 @@ void ParseTasks(const JsonDocument& doc, const JsonNode& root, const ParseContex
     const auto cls = doc.Children(*labels);
     for (size_t h = 0; h < lms.size(); ++h) {
       HandIn hand;
-      ReadLandmarks(doc, *lms[h], ctx, FieldRef{lm_key, h, ""}, &hand, &out->per_landmark_scores);
+      ReadLandmarks(doc, *lms[h], ctx, FieldRef{lm_key, h, ""}, &hand);
       const FieldRef cf{hd_key, h, ""};
       if (cls[h]->kind != JsonNode::kArray || cls[h]->count < 1) ThrowInput("{}: expected a non-empty array", Str(cf));
       ReadCategory(doc, doc.node(cls[h]->first), FieldRef{hd_key, h, "[0]"}, &hand);
@@ -307,8 +379,8 @@ void ParseOpenPose(const JsonDocument& doc, const JsonNode& root, const ParseCon
       }
       if (present == 0) continue;
       hand.score = sum / present;
+      hand.per_landmark = kJointsPerHand;
       total += sum;
-      out->per_landmark_scores += kJointsPerHand;
       hands.push_back(hand);
     }
     persons.push_back(std::move(hands));
@@ -338,7 +410,7 @@ ParsedView ParseDetectionJson(const JsonDocument& doc, const ParseContext& ctx) 
     else if (doc.Find(root, "hand_landmarks") || doc.Find(root, "landmarks"))
       format = KeypointFormat::kTasks;
     else
-      format = KeypointFormat::kMediapipe;  // also an empty result: {} is "no hands"
+      format = KeypointFormat::kMediapipe;  // Python or web; also "no hands" ({}) and no known layout (an error)
   }
   out.format = format;
   ReadFrameFields(doc, root, &out);

@@ -153,7 +153,7 @@ TEST_CASE("mediapipe: the legacy web solution (@mediapipe/hands) is read like th
 }
 
 TEST_CASE("mediapipe: an empty result is no hands in every layout", "[import]") {
-  for (const std::string text : {
+  for (const std::string& text : {
            std::string("{}"),
            std::string("{\"frame\": 3, \"timestamp_ms\": 100.0}"),
            Sample("mediapipe_hands_web_no_hands.json"),
