@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <charconv>
 #include <cmath>
 #include <limits>
@@ -135,8 +136,9 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
   if (array.count != kJointsPerHand)
     ThrowInput("{}: {} landmarks, expected {}", Str(field), array.count, kJointsPerHand);
   auto name = [&](int j, std::string_view member) { return fmt::format("{}[{}]{}", Str(field), j, member); };
-  std::array<std::array<double, kConfidenceKeys.size()>, kJointsPerHand> conf;  // NaN: absent
-  std::array<bool, kConfidenceKeys.size()> nonzero{}, seen{};
+  std::array<std::array<double, kConfidenceKeys.size()>, kJointsPerHand> conf;
+  std::array<uint8_t, kJointsPerHand> has{};  // bit k: landmark j has member k
+  unsigned seen = 0, nonzero = 0;             // bit k: some landmark has member k (non-zero)
   int j = 0;
   for (uint32_t i = array.first; i; i = doc.node(i).next, ++j) {
     const JsonNode& lm = doc.node(i);
@@ -146,40 +148,49 @@ void ReadLandmarks(const JsonDocument& doc, const JsonNode& array, const ParseCo
     for (uint32_t m = lm.first; m; m = doc.node(m).next) {
       const JsonNode& member = doc.node(m);
       const std::string_view key = doc.Key(member);
-      if (KeyIs(key, "x"))
-        x = &member;
-      else if (KeyIs(key, "y"))
-        y = &member;
-      else
-        for (size_t k = 0; k < c.size(); ++k)
-          if (KeyIs(key, kConfidenceKeys[k])) c[k] = &member;
+      switch (key.size()) {  // x, y, z, score, presence, visibility
+        case 1:
+          if (key[0] == 'x') x = &member;
+          if (key[0] == 'y') y = &member;
+          break;
+        case 5:
+          if (KeyIs(key, kConfidenceKeys[0])) c[0] = &member;
+          break;
+        case 10:
+          if (KeyIs(key, kConfidenceKeys[1])) c[1] = &member;
+          break;
+        case 8:
+          if (KeyIs(key, kConfidenceKeys[2])) c[2] = &member;
+          break;
+      }
     }
     if (!x || !y) ThrowInput("{}: x or y is missing", name(j, ""));
     const double xn = NumberAt(doc, *x, [&] { return name(j, ".x"); });
     const double yn = NumberAt(doc, *y, [&] { return name(j, ".y"); });
-    for (size_t k = 0; k < c.size(); ++k) {
-      conf[j][k] = std::numeric_limits<double>::quiet_NaN();
-      if (!c[k]) continue;
-      conf[j][k] = NumberAt(doc, *c[k], [&] { return name(j, fmt::format(".{}", kConfidenceKeys[k])); });
-      seen[k] = true;
-      nonzero[k] |= conf[j][k] != 0;
-    }
+    for (size_t k = 0; k < c.size(); ++k)
+      if (c[k]) {
+        const double v = NumberAt(doc, *c[k], [&] { return name(j, fmt::format(".{}", kConfidenceKeys[k])); });
+        conf[j][k] = v;
+        has[j] |= 1u << k;
+        nonzero |= static_cast<unsigned>(v != 0) << k;
+      }
+    seen |= has[j];
     hand->xyc[j * 3] = Pixel(xn * ctx.width - 0.5, [&] { return name(j, ".x"); });
     hand->xyc[j * 3 + 1] = Pixel(yn * ctx.height - 0.5, [&] { return name(j, ".y"); });
   }
   for (j = 0; j < kJointsPerHand; ++j) {
-    float c = kNaN;  // NaN: the hand's score fills it in
-    for (size_t k = 0; k < conf[j].size(); ++k)
-      if (nonzero[k] && !std::isnan(conf[j][k])) {
-        if (!(conf[j][k] >= 0 && conf[j][k] <= 1))
-          Confidence(conf[j][k], name(j, fmt::format(".{}", kConfidenceKeys[k])));
-        c = static_cast<float>(conf[j][k]);
-        ++hand->per_landmark;
-        break;
-      }
-    hand->xyc[j * 3 + 2] = c;
+    const unsigned usable = has[j] & nonzero;  // members 0 on every landmark are passed over
+    if (!usable) {
+      hand->xyc[j * 3 + 2] = kNaN;  // the hand's score fills it in
+      continue;
+    }
+    const int k = std::countr_zero(usable);
+    const double v = conf[j][k];
+    if (!(v >= 0 && v <= 1)) Confidence(v, name(j, fmt::format(".{}", kConfidenceKeys[k])));
+    hand->xyc[j * 3 + 2] = static_cast<float>(v);
+    ++hand->per_landmark;
   }
-  hand->zero_confidence = hand->per_landmark == 0 && (seen[0] || seen[1] || seen[2]);
+  hand->zero_confidence = hand->per_landmark == 0 && seen != 0;
 }
 
 // {index, score, label | category_name | categoryName | display_name | displayName}
