@@ -1,4 +1,4 @@
-// libFuzzer: one JSON detection (Mediapipe legacy / Tasks, OpenPose) through the importer's parser.
+// libFuzzer: one JSON detection (Mediapipe legacy Python / web, Tasks, OpenPose) through the importer's parser.
 #include <cstdint>
 #include <string>
 

@@ -61,6 +61,9 @@ std::vector<Sample> DetectionJson(const fs::path& root) {
       const std::string name = fmt::format("{:06d}.json", f);
       out.push_back({fmt::format("{}_{}", cam, name), Read(Session(root) / "detections" / cam / name)});
     }
+  // MediaPipe's Tasks (Python, web) and legacy web layouts as the importer's tests hold them.
+  for (const auto& e : fs::directory_iterator(root / "tests" / "triangulation" / "samples"))
+    if (e.path().extension() == ".json") out.push_back({e.path().filename().string(), Read(e.path())});
   return out;
 }
 
