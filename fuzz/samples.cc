@@ -62,8 +62,11 @@ std::vector<Sample> DetectionJson(const fs::path& root) {
       out.push_back({fmt::format("{}_{}", cam, name), Read(Session(root) / "detections" / cam / name)});
     }
   // MediaPipe's Tasks (Python, web) and legacy web layouts as the importer's tests hold them.
+  std::vector<fs::path> mediapipe;  // in name order: the mutation tests cycle through the samples
   for (const auto& e : fs::directory_iterator(root / "tests" / "triangulation" / "samples"))
-    if (e.path().extension() == ".json") out.push_back({e.path().filename().string(), Read(e.path())});
+    if (e.path().extension() == ".json") mediapipe.push_back(e.path());
+  std::sort(mediapipe.begin(), mediapipe.end());
+  for (const auto& path : mediapipe) out.push_back({path.filename().string(), Read(path)});
   return out;
 }
 
