@@ -1,7 +1,9 @@
 #include "core/catalog_annotation.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <unordered_map>
 
 #include "core/catalog_internal.h"
 #include "core/safe_text.h"
@@ -112,6 +114,34 @@ FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& ann
   back.Reset();
   tx.Commit();
   return c;
+}
+
+std::vector<AnnotatedFrame> AnnotatedFramesOf(const Catalog& catalog, std::span<const FrameInfo> frames) {
+  std::vector<AnnotatedFrame> out;
+  if (frames.empty()) return out;
+  int64_t low = frames.front().id.value, high = low;
+  std::unordered_map<int64_t, AnnotationState> state_of;
+  for (const FrameInfo& f : frames) {
+    low = std::min(low, f.id.value);
+    high = std::max(high, f.id.value);
+    state_of[f.id.value] = AnnotationState::kNone;
+  }
+  // frame_status holds the annotated frames only: a range scan of its key, the frames of other sequences in the
+  // range dropped here.
+  Statement st(catalog,
+               "SELECT s.frame_id, s.state, k.method FROM frame_status s LEFT JOIN keypoints3d k "
+               "ON k.frame_id = s.frame_id WHERE s.frame_id BETWEEN ?1 AND ?2");
+  st.Bind(1, low).Bind(2, high);
+  while (st.Step()) {
+    const auto it = state_of.find(st.Int(0));
+    if (it == state_of.end()) continue;
+    const AnnotationState state = StateFrom(st.Text(1));
+    const bool saved = !st.IsNull(2) && st.Text(2) == kAnnotatedMethod;
+    if (state == AnnotationState::kSubmitted || (state == AnnotationState::kInProgress && saved)) it->second = state;
+  }
+  for (const FrameInfo& f : frames)
+    if (const AnnotationState s = state_of[f.id.value]; s != AnnotationState::kNone) out.push_back({f.id, s});
+  return out;
 }
 
 std::string FrameRefusal::Describe(int64_t frame_index, const std::string& annotator) const {

@@ -4,6 +4,7 @@
 
 #include <functional>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -15,6 +16,9 @@ namespace handrig {
 // annotator's mark: the detector's point of that joint in that view is not used. The number says why.
 inline constexpr float kMarkOccluded = 0.0f;          // the joint is occluded in this view
 inline constexpr float kMarkDetectorCleared = -1.0f;  // Clear Auto: the frame's detector points are not used
+
+// The method of the keypoints3d rows an annotator stores (Save, Submit).
+inline constexpr char kAnnotatedMethod[] = "annotated";
 
 // Seconds since the Unix epoch (claims expire on this clock).
 double UnixNow();
@@ -57,6 +61,15 @@ struct FrameStatus {
 void PutFrameStatus(Catalog& catalog, const FrameStatus& status);
 std::optional<FrameStatus> FrameStatusOf(const Catalog& catalog, frame_id_t frame);
 std::vector<FrameStatus> FrameStatusesOfSequence(const Catalog& catalog, sequence_id_t sequence);
+
+// A frame whose 3D joints the annotators made: submitted, or in progress with joints saved (its keypoints3d row
+// of method kAnnotatedMethod). handrig-triangulate leaves such frames as they are.
+struct AnnotatedFrame {
+  frame_id_t frame;
+  AnnotationState state = AnnotationState::kNone;
+};
+// The annotated frames among `frames` (frames of one sequence), in the order of `frames`.
+std::vector<AnnotatedFrame> AnnotatedFramesOf(const Catalog& catalog, std::span<const FrameInfo> frames);
 
 // Why the catalogue refuses an annotator a write of a frame's result (Save, Submit); kNone: it does not.
 struct FrameRefusal {

@@ -16,7 +16,9 @@
 #include <mutex>
 #include <thread>
 #include <unordered_map>
+#include <unordered_set>
 
+#include "core/catalog_annotation.h"
 #include "core/catalog_rig.h"
 #include "core/catalog_runs.h"
 #include "core/catalog_triangulation.h"
@@ -81,6 +83,7 @@ nlohmann::json TriangulateOptions::ToJson() const {
           {"review_min_views", frame.review_min_views},
           {"review_error_px", frame.review_error_px},
           {"use_manual", frame.use_manual},
+          {"overwrite_annotated", overwrite_annotated},
           {"ranked_views", frame.ranked_views},
           {"seed", frame.seed},
           {"fill_gaps", temporal.max_gap_frames},
@@ -101,6 +104,7 @@ struct Batch {
 struct Totals {
   int64_t frames = 0, joints_measured = 0, joints_review = 0, frames_review = 0, swaps = 0, hypotheses = 0;
   int64_t views_used = 0, rows_2d = 0, manual_rows = 0;
+  int64_t kept_submitted = 0, kept_in_progress = 0;  // annotated frames left as they were
   std::vector<int64_t> swaps_per_camera;
   std::vector<int64_t> detections_per_camera, low_confidence_per_camera;  // the confidence filter's input, drops
   nlohmann::json swapped_views = nlohmann::json::array();                 // [frame_index, camera], the first 1000
@@ -278,67 +282,91 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
           tbb::make_filter<std::shared_ptr<Batch>, void>(
               tbb::filter_mode::serial_in_order, [&](std::shared_ptr<Batch> batch) {
                 CpuTimer timer(&write_cpu);
-                std::vector<Keypoints3dRow> rows;
-                std::vector<ViewScore> scores;
-                std::vector<frame_id_t> ids;
-                rows.reserve(batch->frames.size());
-                scores.reserve(batch->rows.size());
-                for (size_t i = 0; i < batch->frames.size(); ++i) {
-                  const FrameTriangulation& r = batch->results[i];
-                  Keypoints3dRow row;
-                  row.frame = batch->frames[i].id;
-                  row.joints = r.joints;
-                  row.flags = r.flags;
-                  row.inliers = r.inliers;
-                  row.method = method;
-                  rows.push_back(row);
-                  ids.push_back(row.frame);
-                  for (const ViewScoreResult& s : r.view_scores) {
-                    scores.push_back(
-                        {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
-                    seq.detections_per_camera[s.view] += s.detections;
-                    seq.low_confidence_per_camera[s.view] += s.low_confidence;
-                  }
-                  ++seq.frames;
-                  seq.joints_measured += r.joints_measured;
-                  seq.joints_review += r.joints_review;
-                  seq.frames_review += r.needs_review;
-                  seq.hypotheses += r.hypotheses;
-                  seq.swaps += r.swapped_views.size();
-                  for (int v : r.swapped_views) {
-                    ++seq.swaps_per_camera[v];
-                    if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
-                      seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
-                  }
-                  for (int j = 0; j < kFrameJoints; ++j) {
-                    if (!(r.flags[j] & kJointMeasured)) continue;
-                    seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
-                    seq.errors.push_back(r.joints[j * 5 + 3]);
-                  }
-                }
                 for (const auto& vk : batch->views)
                   for (const auto& v : vk) {
                     seq.rows_2d += v.detector != nullptr;
                     seq.manual_rows += v.manual != nullptr;
                   }
+                std::vector<Keypoints3dRow> ordered_rows;  // every frame's, for the temporal stage
                 {
                   // SIGINT/SIGTERM: this batch is not written (WriteRun marks the run and says what is).
                   check_stop();
                   std::lock_guard lock(catalog_mutex);
                   auto tx = catalog.Begin();
+                  // Frames the annotators made (submitted, or in progress with joints saved) keep their joints, review
+                  // flag and view scores; decided in this transaction, so a Submit committed meanwhile counts too.
+                  std::vector<AnnotationState> annotated(batch->frames.size(), AnnotationState::kNone);
+                  if (!options.overwrite_annotated) {
+                    size_t i = 0;
+                    for (const AnnotatedFrame& a : AnnotatedFramesOf(catalog, batch->frames)) {
+                      while (batch->frames[i].id != a.frame) ++i;
+                      annotated[i] = a.state;
+                    }
+                  }
+                  std::vector<Keypoints3dRow> rows;  // written now (without the temporal stage)
+                  std::vector<ViewScore> scores;
+                  rows.reserve(batch->frames.size());
+                  scores.reserve(batch->rows.size());
+                  for (size_t i = 0; i < batch->frames.size(); ++i) {
+                    const frame_id_t id = batch->frames[i].id;
+                    if (annotated[i] != AnnotationState::kNone) {
+                      ++(annotated[i] == AnnotationState::kSubmitted ? seq.kept_submitted : seq.kept_in_progress);
+                      for (const ViewScore& s : catalog.ViewScoresOfFrame(id)) scores.push_back(s);
+                      if (temporal) {
+                        // The annotated joints take part in the neighbours' smoothing; they are not rewritten.
+                        Keypoints3dRow stored;
+                        stored.frame = id;
+                        stored.joints.fill(std::numeric_limits<float>::quiet_NaN());
+                        stored.flags.fill(0);
+                        stored.inliers.fill(0);
+                        ordered_rows.push_back(catalog.Keypoints3dOfFrame(id).value_or(stored));
+                      }
+                      continue;
+                    }
+                    const FrameTriangulation& r = batch->results[i];
+                    Keypoints3dRow row;
+                    row.frame = id;
+                    row.joints = r.joints;
+                    row.flags = r.flags;
+                    row.inliers = r.inliers;
+                    row.method = method;
+                    if (temporal)
+                      ordered_rows.push_back(row);
+                    else
+                      rows.push_back(row);
+                    for (const ViewScoreResult& s : r.view_scores) {
+                      scores.push_back(
+                          {row.frame, camera_ids[s.view], s.occlusion, s.agreement_px, s.overlap, s.score, s.rank});
+                      seq.detections_per_camera[s.view] += s.detections;
+                      seq.low_confidence_per_camera[s.view] += s.low_confidence;
+                    }
+                    ++seq.frames;
+                    seq.joints_measured += r.joints_measured;
+                    seq.joints_review += r.joints_review;
+                    seq.frames_review += r.needs_review;
+                    seq.hypotheses += r.hypotheses;
+                    seq.swaps += r.swapped_views.size();
+                    for (int v : r.swapped_views) {
+                      ++seq.swaps_per_camera[v];
+                      if (totals->swapped_views.size() + seq.swapped_views.size() < 1000)
+                        seq.swapped_views.push_back({batch->frames[i].index, rig.cameras[v].name});
+                    }
+                    for (int j = 0; j < kFrameJoints; ++j) {
+                      if (!(r.flags[j] & kJointMeasured)) continue;
+                      seq.views_used += static_cast<int64_t>(r.joints[j * 5 + 4]);
+                      seq.errors.push_back(r.joints[j * 5 + 3]);
+                    }
+                    if (batch->frames[i].needs_review != r.needs_review) catalog.SetNeedsReview(id, r.needs_review);
+                  }
                   if (!temporal) catalog.PutKeypoints3d(rows);
                   ReplaceViewScores(catalog, batch->frames, scores);
-                  for (size_t i = 0; i < ids.size(); ++i) {
-                    if (batch->frames[i].needs_review != batch->results[i].needs_review)
-                      catalog.SetNeedsReview(ids[i], batch->results[i].needs_review);
-                  }
                   frames_written += batch->frames.size();
                   // The sequence's last batch completes it, unless its joints come at the end (temporal).
                   run->Mark(progress(!temporal && frames_written == frames.size()));
                   tx.Commit();
                 }
                 TestSignalAfterBatch(run->batches());
-                if (temporal) kept_rows.insert(kept_rows.end(), rows.begin(), rows.end());
+                if (temporal) kept_rows.insert(kept_rows.end(), ordered_rows.begin(), ordered_rows.end());
                 if (progress_bar) progress_bar->Add(batch->frames.size());
               }));
   if (progress_bar) progress_bar->Finish();
@@ -353,6 +381,12 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
     // The smoothed joints of the whole sequence in one transaction, with the mark that the sequence is done: its
     // frames never hold a mix of this run's joints and the run before's.
     auto tx = catalog.Begin();
+    // The annotated frames (as this transaction finds them) keep their joints.
+    if (!options.overwrite_annotated) {
+      std::unordered_set<int64_t> annotated;
+      for (const AnnotatedFrame& a : AnnotatedFramesOf(catalog, frames)) annotated.insert(a.frame.value);
+      std::erase_if(kept_rows, [&](const Keypoints3dRow& r) { return annotated.count(r.frame.value) > 0; });
+    }
     for (size_t b = 0; b < kept_rows.size(); b += batch_frames) {
       const size_t n = std::min<size_t>(batch_frames, kept_rows.size() - b);
       catalog.PutKeypoints3d(std::span(kept_rows).subspan(b, n));
@@ -380,6 +414,9 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
       {"joints_measured", seq.joints_measured},
       {"joints_review", seq.joints_review},
       {"frames_needs_review", seq.frames_review},
+      {"frames_kept_annotated", seq.kept_submitted + seq.kept_in_progress},
+      {"frames_kept_submitted", seq.kept_submitted},
+      {"frames_kept_in_progress", seq.kept_in_progress},
       {"swapped_views", seq.swaps},
       {"swaps_per_camera", swaps_per_camera},
       {"mean_views_per_joint", seq.joints_measured ? double(seq.views_used) / seq.joints_measured : 0.0},
@@ -396,7 +433,14 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
       "median error {:.2f} px, {:.0f} joints/s",
       sequence.name, seq.frames, seq.joints_measured, joints, seq.joints_review, seq.frames_review, seq.swaps,
       Quantile(seq.errors, 0.5), seconds > 0 ? joints / seconds : 0.0);
+  if (seq.kept_submitted + seq.kept_in_progress > 0)
+    spdlog::info(
+        "{}: kept {} frames as annotated ({} submitted, {} in progress with saved joints): their joints, review flags "
+        "and view scores are the annotators'; --overwrite-annotated recomputes them",
+        sequence.name, seq.kept_submitted + seq.kept_in_progress, seq.kept_submitted, seq.kept_in_progress);
   totals->frames += seq.frames;
+  totals->kept_submitted += seq.kept_submitted;
+  totals->kept_in_progress += seq.kept_in_progress;
   totals->joints_measured += seq.joints_measured;
   totals->joints_review += seq.joints_review;
   totals->frames_review += seq.frames_review;
@@ -496,20 +540,21 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
                              totals.low_confidence_per_camera, "session '" + session->name + "'", true);
   if (options.print_table) PrintConfidenceTable(filter);
   nlohmann::json summary = {{"session", session->name},
-          {"cameras", rig.size()},
-          {"uncalibrated_cameras", partial.uncalibrated},
-          {"threshold_px", options.frame.robust.threshold_px},
-          {"frames", totals.frames},
-          {"joints", joints},
-          {"joints_measured", totals.joints_measured},
-          {"joints_review", totals.joints_review},
-          {"frames_needs_review", totals.frames_review},
-          {"swapped_views", totals.swaps},
-          {"swapped_views_list", totals.swapped_views},
-          {"confidence_filter", filter},
-          {"seconds", seconds},
-          {"joints_per_second", seconds > 0 ? joints / seconds : 0.0},
-          {"sequences", per_sequence}};
+                            {"cameras", rig.size()},
+                            {"uncalibrated_cameras", partial.uncalibrated},
+                            {"threshold_px", options.frame.robust.threshold_px},
+                            {"frames", totals.frames},
+                            {"joints", joints},
+                            {"joints_measured", totals.joints_measured},
+                            {"joints_review", totals.joints_review},
+                            {"frames_needs_review", totals.frames_review},
+                            {"frames_kept_annotated", totals.kept_submitted + totals.kept_in_progress},
+                            {"swapped_views", totals.swaps},
+                            {"swapped_views_list", totals.swapped_views},
+                            {"confidence_filter", filter},
+                            {"seconds", seconds},
+                            {"joints_per_second", seconds > 0 ? joints / seconds : 0.0},
+                            {"sequences", per_sequence}};
   // The run is complete: its row (in progress since the first batch) says so, with the summary.
   summary["run_id"] = run.Complete(summary).value;
   return summary;
@@ -546,6 +591,9 @@ int RunTriangulate(int argc, char** argv) {
   app.add_option("--review-error-px", o.frame.review_error_px, "A joint with a larger RMS error needs review")
       ->capture_default_str();
   app.add_flag("--ignore-manual", ignore_manual, "Use the detector's points only, not the annotators'");
+  app.add_flag("--overwrite-annotated", o.overwrite_annotated,
+               "Recompute the frames annotators submitted or saved too (default: they keep their joints, review "
+               "flag and view scores)");
   app.add_option("--ranked-views", o.frame.ranked_views, "Views ranked for the annotator")->capture_default_str();
   app.add_option("--seed", o.frame.seed, "Seed of the view-pair sampling")->capture_default_str();
   app.add_option("--fill-gaps", o.temporal.max_gap_frames, "Fill gaps of up to N frames (0: off)")

@@ -19,6 +19,9 @@ struct TriangulateOptions {
   FrameTriangulationOptions frame;
   bool auto_threshold = true;  // threshold_px from the images: 0.5 % of the median width, >= 4 px
   TemporalOptions temporal;
+  // Recompute the annotated frames too (submitted, or in progress with saved joints: AnnotatedFramesOf); by
+  // default they keep their joints, review flag and view scores.
+  bool overwrite_annotated = false;
   int batch_frames = 0;      // frames per read/compute/write batch (one transaction each); 0: BatchFrames
   bool print_table = false;  // print the confidence filter's per-camera table
   int threads = 0;           // 0: every core
