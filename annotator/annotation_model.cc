@@ -137,6 +137,7 @@ void AnnotationModelOptions::Check() const {
   if (!(check_bone_rel > 0)) ThrowInput("check_bone_rel {}: must be > 0", check_bone_rel);
   if (!(check_bone_mm >= 0)) ThrowInput("check_bone_mm {}: must be >= 0", check_bone_mm);
   if (!(check_error_px >= 0)) ThrowInput("check_error_px {}: must be >= 0", check_error_px);
+  if (!(place_margin >= 0)) ThrowInput("place_margin {}: must be >= 0", place_margin);
   if (image_cache_bytes < 0) ThrowInput("image_cache_bytes {}: must be >= 0", image_cache_bytes);
   CheckThreads(prefetch_threads, "prefetch_threads");
 }
@@ -480,6 +481,16 @@ bool AnnotationModel::PlacePoint(int view, int joint, float x, float y) {
            "view {} joint {}", view, joint);
   if (!std::isfinite(x) || !std::isfinite(y))
     return Refuse(fmt::format("place: ({}, {}) is no point (frame {})", x, y, state_.info.index));
+  // A point far outside the image is a slip (a click beside the view, a wrong script line), not a joint.
+  const CameraInfo& camera = cameras_[view];
+  const double margin_x = options_.place_margin * camera.width, margin_y = options_.place_margin * camera.height;
+  if (camera.width > 0 && camera.height > 0 &&
+      (x < -0.5 - margin_x || x > camera.width - 0.5 + margin_x || y < -0.5 - margin_y ||
+       y > camera.height - 0.5 + margin_y))
+    return Refuse(fmt::format(
+        "place: frame {}, {}, {}: ({}, {}) lies outside the {}x{} image (by more than {:g} % of its width or height)",
+        state_.info.index, camera.name, JointLabel(joint), x, y, camera.width, camera.height,
+        100 * options_.place_margin));
   if (!Editable("place")) return false;
   const auto before = Slot(state_.views[view].manual, joint);
   const char* action = IsPlaced(state_.views[view].manual, joint) ? "move" : "place";
@@ -690,7 +701,7 @@ bool AnnotationModel::Triangulate() {
   row.joints = t.joints;
   row.flags = t.flags;
   row.inliers = t.inliers;
-  row.method = "annotated";
+  row.method = kAnnotatedMethod;
   state_.joints3d = row;
   state_.triangulated_since_edit = true;
   Say(fmt::format("triangulated {} joints ({} need review)", t.joints_measured, t.joints_review));
@@ -701,7 +712,19 @@ bool AnnotationModel::Triangulate() {
 bool AnnotationModel::StoreJoints(bool submit) {
   refusal_.clear();
   if (!Editable(submit ? "submit" : "save")) return false;
-  if (!state_.triangulated_since_edit || !state_.joints3d || state_.joints3d->method != "annotated") Triangulate();
+  if (!state_.triangulated_since_edit || !state_.joints3d || state_.joints3d->method != kAnnotatedMethod) Triangulate();
+  if (submit) {
+    // A fixed joint that could not be triangulated would be exported as NaN: Check Label's finding refuses it.
+    const std::vector<LabelProblem> lacking = NotTriangulated(*state_.joints3d);
+    if (!lacking.empty()) {
+      std::vector<std::string> joints;
+      for (const LabelProblem& p : lacking) joints.push_back(p.message);
+      return Refuse(fmt::format(
+          "submit: frame {}: {}; a joint needs points in {} views to be triangulated: place it in more views, or "
+          "delete its points",
+          state_.info.index, fmt::join(joints, ", "), triangulation_.robust.min_views));
+    }
+  }
   Keypoints3dRow row = *state_.joints3d;
   if (submit)
     for (int j = 0; j < kFrameJoints; ++j)
@@ -817,10 +840,17 @@ std::vector<LabelProblem> AnnotationModel::CheckLabel() const {
                        fmt::format("{} in {}: the 3D joint projects outside the image", JointLabel(j), cam.name)});
     }
   }
-  // Joints with points in enough views but no 3D joint.
+  for (LabelProblem& p : NotTriangulated(k)) out.push_back(std::move(p));
+  return out;
+}
+
+std::vector<LabelProblem> AnnotationModel::NotTriangulated(const Keypoints3dRow& k) const {
+  std::vector<LabelProblem> out;
   for (int j = 0; j < kFrameJoints; ++j) {
     int placed = 0;
     for (const ViewPoints& v : state_.views) placed += IsPlaced(v.manual, j);
+    // One manual point alone is a correction of one view, which the detections of the others may or may not
+    // support; two or more are the annotator's own triangulation.
     if (placed >= 2 && !HasJoint(k, j))
       out.push_back({LabelProblem::kNotTriangulated, j, -1,
                      fmt::format("{}: placed in {} views but not triangulated", JointLabel(j), placed)});

@@ -38,6 +38,7 @@ struct AnnotationModelOptions {
   double check_bone_rel = 0.2;  // Check Label: bone length off the fitted hand by more than this share ...
   double check_bone_mm = 6;     // ... and more than this
   double check_error_px = 0;    // reprojection error limit per view (0: 3x the triangulation threshold)
+  double place_margin = 0.1;    // a placed point may lie outside the image by this share of its width / height
   bool images = true;           // open the footage (tests of the model alone may not need it)
   int64_t image_cache_bytes = int64_t{1} << 30;
   int prefetch_threads = 2;
@@ -136,8 +137,10 @@ class AnnotationModel : public QObject {
   // Actions.
   bool Triangulate();  // joints again from manual points + trusted detections (not stored until Save/Submit)
   std::vector<LabelProblem> CheckLabel() const;
-  bool Save();    // stores the current joints as annotated (frame stays in progress)
-  bool Submit();  // Save + the frame marked submitted, needs_review cleared
+  bool Save();  // stores the current joints as annotated (frame stays in progress)
+  // Save + the frame marked submitted, needs_review cleared. Refused, nothing stored, while a joint placed in 2+
+  // views has no 3D joint (Check Label's kNotTriangulated): its exported joint would stay NaN.
+  bool Submit();
   // Writes the sequence's annotations, manual points and joints (JSON, plus handrig-catalog export's NPZ or
   // JSON of the joints and fits) into `dir`. Returns the files written.
   std::vector<std::filesystem::path> Download(const std::filesystem::path& dir, const std::string& format = "npz");
@@ -186,6 +189,8 @@ class AnnotationModel : public QObject {
   bool PushPointChanges(std::vector<PointChange> changes, std::optional<std::array<bool, 2>> cleared,
                         const std::string& action);
   bool StoreJoints(bool submit);
+  // Check Label's kNotTriangulated findings over `joints`: joints placed in 2+ views but without a 3D joint.
+  std::vector<LabelProblem> NotTriangulated(const Keypoints3dRow& joints) const;
 
   Catalog* catalog_;
   AnnotationModelOptions options_;

@@ -115,6 +115,40 @@ TEST_CASE("handrig-annotate: move, undo, redo, triangulate, submit, a new proces
   CHECK(test::Run(Annotate(db, "bob") + " --script " + (dir / "wrong.txt").string(), &out) == 1);
 }
 
+TEST_CASE("a script's Submit of a joint placed in too few views and its point far outside the image are refused",
+          "[annotator][app][submit]") {
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  std::string out;
+  INFO(out);
+  test::WriteFile(dir / "s.txt",
+                  "frame 1\n"
+                  "clear-auto\n"             // only manual points count
+                  "place cam03 29 100 80\n"  // right index3 in two views: too few for three
+                  "place cam04 29 110 85\n"
+                  "place cam05 29 2000 85\n"  // 5: far outside the 480x270 image
+                  "submit\n"                  // 6
+                  "expect-state in_progress\n");
+  REQUIRE(test::Run(Annotate(db, "alice") + " --script " + (dir / "s.txt").string() + " --summary-json " +
+                        (dir / "s.json").string(),
+                    &out) == 0);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "s.json"));
+  INFO(summary.dump(1));
+  const auto& refusals = summary["script"]["refusals"];
+  REQUIRE(refusals.size() == 2);
+  CHECK(refusals[0]["line"] == 5);
+  CHECK(refusals[0]["message"] ==
+        "place: frame 1, cam05, right index3: (2000, 85) lies outside the 480x270 image (by more than 10 % of its "
+        "width or height)");
+  CHECK(refusals[1]["line"] == 6);
+  CHECK(refusals[1]["message"].get<std::string>().find(
+            "submit: frame 1: right index3: placed in 2 views but not triangulated") == 0);
+  Catalog c(db, OpenMode::kReadOnly);
+  const auto frames = c.Frames(c.Sequences()[0].id);
+  CHECK(FrameStatusOf(c, frames[1].id)->state == AnnotationState::kInProgress);
+  CHECK(std::isnan(ManualRow(c, 1, "cam05").points[29 * 3]));
+}
+
 TEST_CASE("an edit followed by kill -9 of the annotator is in the catalogue", "[annotator][app][kill]") {
   TempDir dir;
   const fs::path db = test::CopyCatalog(dir);

@@ -1,11 +1,13 @@
 // The annotation model without a window: edits written at once, undo/redo, claims, a busy catalogue, the
 // view picker, Check Label, the Clear buttons, Submit, Download, and the end-to-end MPJPE gain.
+#include <fmt/format.h>
 #include <sqlite3.h>
 
 #include <QElapsedTimer>
 #include <QThread>
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <nlohmann/json.hpp>
 
 #include "annotator/annotation_model.h"
@@ -452,10 +454,13 @@ TEST_CASE("Clear current, Clear Auto and Clear All, occluded and cleared stay ap
   }
   // The stage re-run over the catalogue sees the same: the detector is ignored in this frame.
   std::string out;
-  REQUIRE(test::Run(test::Bin("handrig-triangulate") + " --quiet --catalog " + db.string() + " --session ann", &out) ==
-          0);
+  // (--overwrite-annotated: the stage recomputes the submitted frame from its points instead of keeping it.)
+  REQUIRE(test::Run(test::Bin("handrig-triangulate") + " --quiet --overwrite-annotated --catalog " + db.string() +
+                        " --session ann",
+                    &out) == 0);
   Catalog catalog(db, OpenMode::kReadOnly);
   const auto k = catalog.Keypoints3dOfFrame(frame);
+  CHECK(k->method == "robust+swap");
   REQUIRE(k);
   int measured = 0;
   for (int j = 0; j < kFrameJoints; ++j) measured += std::isfinite(k->joints[j * 5]);
@@ -644,6 +649,126 @@ TEST_CASE("clicking the true projections of the detector's outliers lowers the f
     CHECK(model_mm[i] < before_mm[i]);
     CHECK(after < before_mm[i]);
   }
+}
+
+TEST_CASE("Submit is refused while a fixed joint lacks the views to triangulate it, as Check Label reports",
+          "[annotator][model][submit]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(1);
+  const frame_id_t frame = m.frame().info.id;
+  const auto truth = Truth(catalog, m, frame);
+  const int joint = FrameIndex(Hand::kRight, Joint::kIndexTip);
+  REQUIRE(m.ClearAuto());  // only manual points count: the index tip needs three of them
+  auto place = [&](int slot) {
+    const int view = m.frame().slots[slot];
+    const Eigen::Vector2d p = m.rig().cameras[view].Project(truth[joint]);
+    REQUIRE(m.PlacePoint(view, joint, static_cast<float>(p.x()), static_cast<float>(p.y())));
+  };
+  // Placed in two views, the tip cannot be triangulated (3 are needed): Check Label says so and Submit refuses.
+  place(0);
+  place(1);
+  REQUIRE(m.Triangulate());
+  const auto problems = m.CheckLabel();
+  CHECK(std::any_of(problems.begin(), problems.end(), [&](const LabelProblem& p) {
+    return p.kind == LabelProblem::kNotTriangulated && p.joint == joint;
+  }));
+  CHECK_FALSE(m.Submit());
+  INFO(m.last_refusal());
+  CHECK(m.last_refusal().find("submit: frame 1: right index3: placed in 2 views but not triangulated; a joint needs "
+                              "points in 3 views") == 0);
+  // Nothing of it is stored: the frame is in progress, its joints are the stage's.
+  CHECK(FrameStatusOf(catalog, frame)->state == AnnotationState::kInProgress);
+  CHECK(catalog.Keypoints3dOfFrame(frame)->method != "annotated");
+  // In a third view it is triangulated, and the Submit goes through.
+  place(2);
+  REQUIRE(m.Submit());
+  CHECK(m.last_refusal().empty());
+  const auto k = catalog.Keypoints3dOfFrame(frame);
+  REQUIRE(k);
+  CHECK(k->method == "annotated");
+  CHECK(std::isfinite(k->joints[joint * 5]));
+  CHECK(FrameStatusOf(catalog, frame)->state == AnnotationState::kSubmitted);
+}
+
+TEST_CASE("a point placed outside the image beyond the margin is refused, naming frame, camera, joint and size",
+          "[annotator][model][place]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  Catalog catalog(test::CopyCatalog(dir), OpenMode::kReadWrite);
+  AnnotationModel m(&catalog, Options());
+  m.GoToFrame(3);
+  const int view = m.frame().slots[0];
+  const CameraInfo& cam = m.cameras()[view];
+  REQUIRE(cam.width == 480);
+  REQUIRE(cam.height == 270);
+  const int joint = FrameIndex(Hand::kLeft, Joint::kWrist);
+  const size_t rows = catalog.Keypoints2dOfFrame(m.frame().info.id, KeypointSource::kManual).size();
+  for (const auto& [x, y] : {std::pair{600.0f, 100.0f}, std::pair{-60.0f, 100.0f}, std::pair{100.0f, 300.0f},
+                             std::pair{100.0f, -30.0f}, std::pair{5000.0f, 5000.0f}}) {
+    INFO(x << ", " << y);
+    CHECK_FALSE(m.PlacePoint(view, joint, x, y));
+    CHECK(m.last_refusal() == fmt::format("place: frame 3, {}, left wrist: ({}, {}) lies outside the 480x270 image (by "
+                                          "more than 10 % of its width or height)",
+                                          cam.name, x, y));
+  }
+  CHECK(catalog.Keypoints2dOfFrame(m.frame().info.id, KeypointSource::kManual).size() == rows);  // nothing written
+  CHECK(std::isnan(m.frame().views[view].manual[joint * 3]));
+  // Within the margin (a joint just beyond the image's edge) it is placed.
+  CHECK(m.PlacePoint(view, joint, 520, -20));
+  CHECK(m.frame().views[view].manual[joint * 3] == 520.0f);
+}
+
+TEST_CASE("a re-run of handrig-triangulate keeps a submitted frame as its annotator left it",
+          "[annotator][model][submit]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  frame_id_t frame;
+  Keypoints3dRow submitted;
+  {
+    Catalog catalog(db, OpenMode::kReadWrite);
+    AnnotationModel m(&catalog, Options());
+    m.GoToFrame(2);
+    frame = m.frame().info.id;
+    catalog.SetNeedsReview(frame, true);
+    const auto truth = Truth(catalog, m, frame);
+    const int joint = FrameIndex(Hand::kLeft, Joint::kThumbTip);
+    for (int s = 0; s < 3; ++s) {
+      const int view = m.frame().slots[s];
+      const Eigen::Vector2d p = m.rig().cameras[view].Project(truth[joint]);
+      REQUIRE(m.PlacePoint(view, joint, static_cast<float>(p.x()), static_cast<float>(p.y())));
+    }
+    REQUIRE(m.Submit());
+    submitted = *catalog.Keypoints3dOfFrame(frame);
+  }
+  std::string out;
+  INFO(out);
+  REQUIRE(test::Run(test::Bin("handrig-triangulate") + " --catalog " + db.string() + " --session ann --summary-json " +
+                        (dir / "t.json").string(),
+                    &out) == 0);
+  CHECK(out.find("kept 1 frames as annotated (1 submitted, 0 in progress") != std::string::npos);
+  const auto summary = nlohmann::json::parse(test::ReadFile(dir / "t.json"));
+  CHECK(summary["frames_kept_annotated"] == 1);
+  {
+    Catalog catalog(db, OpenMode::kReadOnly);
+    const auto k = catalog.Keypoints3dOfFrame(frame);
+    REQUIRE(k);
+    CHECK(k->method == "annotated");
+    CHECK(k->flags == submitted.flags);
+    CHECK(std::memcmp(k->joints.data(), submitted.joints.data(), sizeof(float) * k->joints.size()) == 0);
+    for (const FrameInfo& f : catalog.Frames(catalog.Sequences()[0].id))
+      if (f.id == frame) CHECK_FALSE(f.needs_review);
+    CHECK(FrameStatusOf(catalog, frame)->state == AnnotationState::kSubmitted);
+  }
+  // Asked for, the stage recomputes it.
+  REQUIRE(test::Run(test::Bin("handrig-triangulate") + " --quiet --overwrite-annotated --catalog " + db.string() +
+                        " --session ann",
+                    &out) == 0);
+  Catalog catalog(db, OpenMode::kReadOnly);
+  CHECK(catalog.Keypoints3dOfFrame(frame)->method == "robust+swap");
 }
 
 }  // namespace
