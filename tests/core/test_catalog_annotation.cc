@@ -245,6 +245,44 @@ TEST_CASE("frame status, view choices and progress round trip", "[catalog][annot
   CHECK(catalog.Check().problems.empty());
 }
 
+TEST_CASE("AnnotatedFramesOf: submitted frames and frames in progress with saved joints, in the frames' order",
+          "[catalog][annotation]") {
+  test::TempDir dir;
+  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  auto joints = [&](frame_id_t frame, const char* method) {
+    Keypoints3dRow row;
+    row.frame = frame;
+    row.joints.fill(kNaN);
+    row.flags.fill(0);
+    row.inliers.fill(0);
+    row.method = method;
+    catalog.PutKeypoints3d(std::span<const Keypoints3dRow>(&row, 1));
+  };
+  PutFrameStatus(catalog, {small.frames[1], AnnotationState::kSubmitted, "bob", "", "", false});  // no joints: kept
+  PutFrameStatus(catalog, {small.frames[3], AnnotationState::kInProgress, "alice", "", "", false});
+  joints(small.frames[3], kAnnotatedMethod);  // saved
+  PutFrameStatus(catalog, {small.frames[4], AnnotationState::kInProgress, "alice", "", "", false});
+  joints(small.frames[4], "robust+swap");  // edits, no Save
+  PutFrameStatus(catalog, {small.frames[6], AnnotationState::kSubmitted, "bob", "", "", false});
+  joints(small.frames[6], "robust+swap");     // submitted, its joints overwritten by an older handrig: still kept
+  joints(small.frames[7], kAnnotatedMethod);  // no status: nobody holds it
+  const std::vector<FrameInfo> frames = catalog.Frames(small.sequence);
+  const auto all = AnnotatedFramesOf(catalog, frames);
+  REQUIRE(all.size() == 3);
+  CHECK(all[0].frame == small.frames[1]);
+  CHECK(all[0].state == AnnotationState::kSubmitted);
+  CHECK(all[1].frame == small.frames[3]);
+  CHECK(all[1].state == AnnotationState::kInProgress);
+  CHECK(all[2].frame == small.frames[6]);
+  // Only the frames asked about, also when others lie between them.
+  const std::vector<FrameInfo> some = {frames[0], frames[6], frames[9]};
+  const auto part = AnnotatedFramesOf(catalog, some);
+  REQUIRE(part.size() == 1);
+  CHECK(part[0].frame == small.frames[6]);
+  CHECK(AnnotatedFramesOf(catalog, std::span<const FrameInfo>()).empty());
+}
+
 TEST_CASE("a manual edit stores its row and its log entry together", "[catalog][annotation]") {
   test::TempDir dir;
   Catalog catalog(dir / "c.db", OpenMode::kCreate);
