@@ -399,15 +399,7 @@ SolveResult Solve(const PoseLayout& layout, const std::vector<double>& betas, co
     problem.AddResidualBlock(new PoseResidual(layout, options.pose_prior + w, result.prior_target.data()), nullptr,
                              result.x.data());
   }
-  ceres::Solver::Options so;
-  so.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
-  so.max_num_iterations = options.max_iterations;
-  so.function_tolerance = options.function_tolerance;
-  so.parameter_tolerance = options.parameter_tolerance;
-  so.gradient_tolerance = options.gradient_tolerance;
-  so.num_threads = 1;
-  so.logging_type = ceres::SILENT;
-  so.minimizer_progress_to_stdout = false;
+  const ceres::Solver::Options so = SolverOptions(options, ceres::DENSE_NORMAL_CHOLESKY);
   ceres::Solver::Summary summary;
   ceres::Solve(so, &problem, &summary);
   result.converged = SolveConverged(summary);

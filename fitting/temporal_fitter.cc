@@ -217,18 +217,10 @@ SolveOutcome SolveWindow(const HandEvaluator& model, const std::vector<double>& 
       }
     }
   }
-  ceres::Solver::Options so;
-  so.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+  ceres::Solver::Options so = SolverOptions(options, ceres::SPARSE_NORMAL_CHOLESKY);
   // Eigen's simplicial Cholesky: single-threaded like the rest of a window's solve (SuiteSparse's CHOLMOD
   // goes through a multi-threaded BLAS that spins against the windows running in parallel; 5x slower here).
   so.sparse_linear_algebra_library_type = ceres::EIGEN_SPARSE;
-  so.max_num_iterations = options.max_iterations;
-  so.function_tolerance = options.function_tolerance;
-  so.parameter_tolerance = options.parameter_tolerance;
-  so.gradient_tolerance = options.gradient_tolerance;
-  so.num_threads = 1;
-  so.logging_type = ceres::SILENT;
-  so.minimizer_progress_to_stdout = false;
   ceres::Solver::Summary summary;
   ceres::Solve(so, &problem, &summary);
   SolveOutcome out;
