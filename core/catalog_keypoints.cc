@@ -24,4 +24,12 @@ int64_t CountKeypoints2d(const Catalog& catalog, sequence_id_t sequence, Keypoin
   return st.Step() ? st.Int(0) : 0;
 }
 
+bool HasKeypoints2d(const Catalog& catalog, sequence_id_t sequence) {
+  Statement st(catalog,
+               "SELECT EXISTS (SELECT 1 FROM frames f JOIN keypoints2d k ON k.frame_id = f.frame_id "
+               "WHERE f.sequence_id = ?1)");
+  st.Bind(1, sequence);
+  return st.Step() && st.Int(0) != 0;
+}
+
 }  // namespace handrig

@@ -17,5 +17,7 @@ std::vector<Keypoints2dRow> Keypoints2dOfFrameRange(const Catalog& catalog, sequ
 
 // Number of 2D keypoint rows of a sequence per source.
 int64_t CountKeypoints2d(const Catalog& catalog, sequence_id_t sequence, KeypointSource source);
+// Whether any frame of `sequence` has a 2D keypoint row (of any source); stops at the first.
+bool HasKeypoints2d(const Catalog& catalog, sequence_id_t sequence);
 
 }  // namespace handrig

@@ -202,10 +202,12 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
   };
   std::vector<Chain> chains;
   int64_t total_present = 0;
+  bool any_rows = false;
   for (size_t s = 0; s < sequences.size(); ++s) {
     const auto frames = catalog.Frames(sequences[s].id);
     std::map<int64_t, Keypoints3dRow> rows;
     for (auto& r : catalog.Keypoints3dOfSequence(sequences[s].id)) rows.emplace(r.frame.value, std::move(r));
+    any_rows |= !rows.empty();
     for (Hand hand : {Hand::kLeft, Hand::kRight}) {
       Chain c;
       c.sequence = s;
@@ -224,6 +226,13 @@ nlohmann::json FitSession(Catalog& catalog, const FitStageOptions& options) {
       }
       chains.push_back(std::move(c));
     }
+  }
+  // Nothing to fit is the user's mistake (a forgotten triangulation), not a run of zero hand-frames.
+  if (!any_rows) {
+    ThrowInput("{}: {} of session '{}' {} no 3D joints: triangulate first (handrig-triangulate)",
+               catalog.path().string(),
+               sequences.size() == 1 ? "sequence '" + sequences[0].name + "'" : "the sequences", options.session,
+               sequences.size() == 1 ? "has" : "have");
   }
 
   const auto start = std::chrono::steady_clock::now();

@@ -19,6 +19,7 @@
 #include <unordered_set>
 
 #include "core/catalog_annotation.h"
+#include "core/catalog_keypoints.h"
 #include "core/catalog_rig.h"
 #include "core/catalog_runs.h"
 #include "core/catalog_triangulation.h"
@@ -179,8 +180,8 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
                                    const std::vector<TriangulationCamera>& cameras,
                                    const std::vector<camera_id_t>& camera_ids,
                                    const std::unordered_map<int64_t, int>& camera_index,
-                                   const TriangulateOptions& options, StageRun* run,
-                                   nlohmann::json* sequences_done, Totals* totals) {
+                                   const TriangulateOptions& options, StageRun* run, nlohmann::json* sequences_done,
+                                   Totals* totals) {
   options.temporal.Check(sequence.fps);
   const std::vector<FrameInfo> frames = catalog.Frames(sequence.id);
   const auto start = std::chrono::steady_clock::now();
@@ -223,7 +224,8 @@ nlohmann::json TriangulateSequence(Catalog& catalog, const SequenceInfo& sequenc
   auto check_stop = [] {
     if (const int signal = PendingStopSignal())
       throw Interrupted(signal, fmt::format("stopped by {} before anything was stored: the catalogue holds what it "
-                                            "held before", SignalName(signal)));
+                                            "held before",
+                                            SignalName(signal)));
   };
 
   tbb::parallel_pipeline(
@@ -518,6 +520,14 @@ nlohmann::json TriangulateSession(Catalog& catalog, const TriangulateOptions& op
   nlohmann::json per_sequence = nlohmann::json::array();
   // Rows of an import that did not complete are not triangulated (core/catalog_runs.h).
   RefuseUnfinishedRuns(catalog, sequences, "handrig-triangulate", {"import"});
+  // Nothing to triangulate is the user's mistake (a forgotten import), not a run of zero frames.
+  if (std::none_of(sequences.begin(), sequences.end(),
+                   [&](const SequenceInfo& s) { return HasKeypoints2d(catalog, s.id); })) {
+    ThrowInput("{}: {} of session '{}' {} no 2D keypoints: import the detections first (handrig-import)",
+               catalog.path().string(),
+               sequences.size() == 1 ? "sequence '" + sequences[0].name + "'" : "the sequences", session->name,
+               sequences.size() == 1 ? "has" : "have");
+  }
   RunInfo run_info;
   run_info.stage = "triangulate";
   run_info.session = session->id;

@@ -1,3 +1,5 @@
+#include <sqlite3.h>
+
 #include <catch2/catch.hpp>
 
 #include <cmath>
@@ -260,4 +262,23 @@ TEST_CASE("the full-mesh reference stage agrees with the compressed one, and mod
   CHECK(summary["models"]["left"] == "left");
   CHECK(summary["models"]["right"] == "right");  // the hand word of the name swapped
   CHECK(summary["totals"]["converged"] == 8);
+}
+
+TEST_CASE("handrig-fit on a session without 3D joints exits 1 saying to triangulate first, storing nothing",
+          "[fitting][stage][refuse]") {
+  test::TempDir dir;
+  const auto db = dir / "cat.db";
+  {
+    Catalog catalog(db, OpenMode::kCreate);
+    MakeSession(catalog, "bare", 6, 3);
+    REQUIRE(sqlite3_exec(catalog.handle(), "DELETE FROM keypoints3d", nullptr, nullptr, nullptr) == SQLITE_OK);
+  }
+  std::string out;
+  const std::string fit = (test::BinDir() / "handrig-fit").string();
+  CHECK(test::Run(fit + " --catalog " + db.string() + " --session bare", &out) == 1);
+  CHECK_THAT(out, Catch::Contains("sequence 'bare_seq' of session 'bare' has no 3D joints") &&
+                      Catch::Contains("handrig-triangulate"));
+  Catalog catalog(db, OpenMode::kReadOnly);
+  CHECK(catalog.HandFitsOfSequence(catalog.FindSequence("bare_seq")->id).empty());
+  CHECK(catalog.Runs().empty());
 }

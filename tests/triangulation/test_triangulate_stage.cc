@@ -296,5 +296,22 @@ TEST_CASE("handrig-triangulate --fill-gaps --cutoff-hz: filled joints flagged as
   CHECK((rows[5].flags[wrist] & kJointMeasured));
 }
 
+TEST_CASE("handrig-triangulate on a session without 2D keypoints exits 1 saying to import first, storing nothing",
+          "[triangulate][refuse]") {
+  TempDir dir;
+  const auto db = dir / "c.db";
+  {
+    Catalog catalog(db, OpenMode::kCreate);
+    test::MakeSyntheticSession(catalog, "bare", 8, 6, test::NoiseModel(), 2);  // frames and cameras, no detections
+  }
+  CHECK(Triangulate({"--catalog", db.string(), "--session", "bare"}) == 1);
+  Catalog catalog(db);
+  TriangulateOptions o;
+  o.session = "bare";
+  CHECK_THROWS_WITH(TriangulateSession(catalog, o),
+                    Catch::Contains("of session 'bare' has no 2D keypoints") && Catch::Contains("handrig-import"));
+  CHECK(catalog.Runs().empty());
+}
+
 }  // namespace
 }  // namespace handrig
