@@ -44,6 +44,7 @@ find_package(CLI11 REQUIRED)
 find_package(tomlplusplus REQUIRED)
 # libzip via pkg-config: Debian 12's libzip CMake config needs the zipcmp tools installed.
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
+pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
 # OpenCV YAML calibration files are read with libyaml (libyaml-dev): calibration/opencv_yaml.h says why.
 pkg_check_modules(LIBYAML REQUIRED IMPORTED_TARGET yaml-0.1)
 find_package(TBB REQUIRED)

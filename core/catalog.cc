@@ -1,6 +1,7 @@
 #include "core/catalog.h"
 #include "core/catalog_rig.h"
 
+#include <libpq-fe.h>
 #include <sqlite3.h>
 #include <unistd.h>
 
@@ -16,6 +17,7 @@
 
 #include "core/catalog_check.h"
 #include "core/catalog_internal.h"
+#include "core/catalog_postgres.h"
 #include "core/catalog_runs.h"
 #include "core/catalog_schema.h"
 #include "core/catalog_storage.h"
@@ -82,6 +84,7 @@ class Catalog::StatementCache {
     for (auto& [sql, stmt] : map) sqlite3_finalize(stmt);
   }
   std::unordered_map<const char*, sqlite3_stmt*> map;
+  std::unordered_map<const char*, std::unique_ptr<PgStatement>> pg;
 };
 
 // ---------------------------------------------------------------------------------------------------
@@ -204,6 +207,11 @@ bool ProbeExisting(const fs::path& path, bool check_contents) {
 }  // namespace
 
 Catalog::Catalog(const fs::path& path, OpenMode mode) : path_(path), mode_(mode), cache_(new StatementCache) {
+  if (IsPostgresUri(path.string())) {
+    path_ = MaskPostgresUri(path.string());
+    OpenPostgres(path.string());
+    return;
+  }
   std::error_code ec;
   // ":memory:" and URIs (tests, the fuzzer) are SQLite's own names, not files.
   const bool plain_file = !path.empty() && path != ":memory:" && path.string().rfind("file:", 0) != 0;
@@ -321,7 +329,36 @@ Catalog::~Catalog() {
   if (db_) sqlite3_close(db_);
 }
 
+void Catalog::OpenPostgres(const std::string& uri) {
+  pg_ = std::make_unique<PgConnection>(uri, mode_ == OpenMode::kReadOnly);
+  bool other_tables = false;
+  const std::optional<int> version = PostgresSchemaVersion(*pg_, &other_tables);
+  if (!version) {
+    if (other_tables)
+      ThrowInput("{}: the database holds tables but no handrig catalogue (no handrig_meta table); left as it is. "
+                 "Give handrig a database of its own (docs/team.md)", path_.string());
+    if (mode_ != OpenMode::kCreate)
+      ThrowInput("{}: no catalogue in this database (create one with 'handrig-catalog init --catalog URI')",
+                 path_.string());
+  }
+  if (version && *version > kCatalogSchemaVersion)
+    ThrowInput("{}: catalogue schema v{} is newer than this handrig understands (v{}); upgrade handrig. "
+               "The database was left as it is", path_.string(), *version, kCatalogSchemaVersion);
+  if (mode_ != OpenMode::kReadOnly) Migrate();
+}
+
+int64_t Catalog::LastInsertId() const { return pg_ ? pg_->last_insert_id : sqlite3_last_insert_rowid(db_); }
+int64_t Catalog::Changes() const { return pg_ ? pg_->last_changes : sqlite3_changes64(db_); }
+
+PgStatement* Catalog::PreparePg(const char* sql) const {
+  auto it = cache_->pg.find(sql);
+  if (it != cache_->pg.end()) return it->second.get();
+  auto st = std::make_unique<PgStatement>(*pg_, sql);
+  return cache_->pg.emplace(sql, std::move(st)).first->second.get();
+}
+
 void Catalog::Exec(const char* sql) const {
+  if (pg_) return pg_->Exec(sql, "running a statement");
   char* err = nullptr;
   const int rc = sqlite3_exec(db_, sql, nullptr, nullptr, &err);
   if (rc != SQLITE_OK) {
@@ -341,6 +378,10 @@ sqlite3_stmt* Catalog::Prepare(const char* sql) const {
 }
 
 int Catalog::schema_version() const {
+  if (pg_) {
+    bool other = false;
+    return PostgresSchemaVersion(*pg_, &other).value_or(0);
+  }
   Statement st(*this, "PRAGMA user_version");
   return st.Step() ? static_cast<int>(st.Int(0)) : 0;
 }
@@ -348,6 +389,13 @@ int Catalog::schema_version() const {
 void Catalog::Migrate() {
   if (schema_version() >= kCatalogSchemaVersion) return;
   Transaction tx(this);
+  if (pg_) {
+    // Under the write lock: another program may have created or migrated the catalogue meanwhile.
+    const int version = schema_version();
+    if (version < kCatalogSchemaVersion) MigratePostgres(*pg_, version);
+    tx.Commit();
+    return;
+  }
   // Read again under the write lock: another process may have migrated between the first read and BEGIN
   // IMMEDIATE, and its tables must not be created twice.
   const int version = schema_version();
@@ -373,8 +421,50 @@ void Catalog::Migrate() {
 // Transactions
 
 Catalog::Transaction::Transaction(Catalog* catalog) : catalog_(catalog), owner_(catalog->transaction_depth_ == 0) {
-  if (owner_) catalog_->Exec("BEGIN IMMEDIATE");
+  if (owner_ && catalog_->pg_) {
+    catalog_->Exec("BEGIN");
+    try {
+      LockPostgresForWriting(*catalog_->pg_);
+    } catch (...) {
+      catalog_->pg_->Exec("ROLLBACK", "rolling back");
+      throw;
+    }
+  } else if (owner_) {
+    catalog_->Exec("BEGIN IMMEDIATE");
+  }
   ++catalog_->transaction_depth_;
+}
+
+Catalog::Transaction::Transaction(Catalog* catalog, Adopt) : catalog_(catalog), owner_(true) {
+  ++catalog_->transaction_depth_;
+}
+
+std::optional<Catalog::Transaction> Catalog::TryBegin(int wait_ms) {
+  if (transaction_depth_ > 0) return Transaction(this);
+  if (pg_) {
+    Exec("BEGIN");
+    bool locked = false;
+    try {
+      locked = TryLockPostgresForWriting(*pg_, wait_ms);
+    } catch (...) {
+      pg_->Exec("ROLLBACK", "rolling back");
+      throw;
+    }
+    if (!locked) {
+      pg_->Exec("ROLLBACK", "rolling back");
+      return std::nullopt;
+    }
+    return Transaction(this, Transaction::Adopt{});
+  }
+  sqlite3_busy_timeout(db_, wait_ms);
+  struct Restore {
+    sqlite3* db;
+    ~Restore() { sqlite3_busy_timeout(db, 15000); }
+  } restore{db_};
+  const int rc = sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr);
+  if ((rc & 0xff) == SQLITE_BUSY || (rc & 0xff) == SQLITE_LOCKED) return std::nullopt;
+  if (rc != SQLITE_OK) ThrowSqlite(db_, rc, path_, "BEGIN IMMEDIATE");
+  return Transaction(this, Transaction::Adopt{});
 }
 
 Catalog::Transaction::Transaction(Transaction&& other) noexcept
@@ -394,7 +484,15 @@ void Catalog::Transaction::Commit() {
 Catalog::Transaction::~Transaction() {
   if (done_ || !catalog_) return;
   --catalog_->transaction_depth_;
-  if (owner_) sqlite3_exec(catalog_->db_, "ROLLBACK", nullptr, nullptr, nullptr);
+  if (owner_ && catalog_->pg_) {
+    try {
+      catalog_->pg_->Exec("ROLLBACK", "rolling back");
+    } catch (const std::exception&) {
+      // The server went away: the transaction is gone with the connection.
+    }
+  } else if (owner_) {
+    sqlite3_exec(catalog_->db_, "ROLLBACK", nullptr, nullptr, nullptr);
+  }
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -408,7 +506,7 @@ session_id_t Catalog::AddSession(const SessionInfo& s) {
   st.Bind(1, s.name).Bind(2, s.root_dir).Bind(3, s.source.empty() ? std::string("unknown") : s.source);
   st.Bind(4, s.created_at.empty() ? NowUtc() : s.created_at).Bind(5, s.options_json.empty() ? "{}" : s.options_json);
   st.Run();
-  return session_id_t(sqlite3_last_insert_rowid(db_));
+  return session_id_t(LastInsertId());
 }
 
 namespace {
@@ -452,7 +550,7 @@ camera_id_t Catalog::AddCamera(const CameraInfo& c) {
                "INSERT INTO cameras(session_id, name, width, height, backend, serial) VALUES(?1, ?2, ?3, ?4, ?5, ?6)");
   st.Bind(1, c.session).Bind(2, c.name).Bind(3, c.width).Bind(4, c.height).Bind(5, c.backend).Bind(6, c.serial);
   st.Run();
-  return camera_id_t(sqlite3_last_insert_rowid(db_));
+  return camera_id_t(LastInsertId());
 }
 
 namespace {
@@ -534,7 +632,7 @@ calibration_id_t Catalog::AddCalibration(const CalibrationInfo& info, const std:
     st.Bind(5, info.created_at.empty() ? NowUtc() : info.created_at);
     st.Bind(6, info.options_json.empty() ? "{}" : info.options_json).Run();
   }
-  const calibration_id_t id(sqlite3_last_insert_rowid(db_));
+  const calibration_id_t id(LastInsertId());
   Statement st(*this,
                "INSERT INTO camera_parameters(calibration_id, camera_id, model, intrinsics, distortion, cam_from_world, "
                "rms_px) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7)");
@@ -672,7 +770,7 @@ recording_id_t Catalog::AddRecording(const RecordingInfo& r) {
                "dropped, complete) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)");
   st.Bind(1, r.session).Bind(2, r.camera).Bind(3, r.kind).Bind(4, r.segment).Bind(5, r.path).Bind(6, r.sidecar_path);
   st.Bind(7, r.codec).Bind(8, r.frame_count).Bind(9, r.dropped).Bind(10, r.complete ? 1 : 0).Run();
-  return recording_id_t(sqlite3_last_insert_rowid(db_));
+  return recording_id_t(LastInsertId());
 }
 
 std::vector<RecordingInfo> Catalog::Recordings(session_id_t session) const {
@@ -740,7 +838,7 @@ sequence_id_t Catalog::AddSequence(const SequenceInfo& s) {
   if (!(s.fps > 0) || !std::isfinite(s.fps)) ThrowInput("sequence '{}': fps {} is not positive", s.name, s.fps);
   Statement st(*this, "INSERT INTO sequences(session_id, name, category, fps) VALUES(?1, ?2, ?3, ?4)");
   st.Bind(1, s.session).Bind(2, s.name).Bind(3, s.category).Bind(4, s.fps).Run();
-  return sequence_id_t(sqlite3_last_insert_rowid(db_));
+  return sequence_id_t(LastInsertId());
 }
 
 namespace {
@@ -778,7 +876,7 @@ std::vector<frame_id_t> Catalog::AddFrames(std::span<const FrameInfo> frames) {
   ids.reserve(frames.size());
   for (const auto& f : frames) {
     st.Bind(1, f.sequence).Bind(2, f.index).Bind(3, f.timestamp_s).Bind(4, f.needs_review ? 1 : 0).Run();
-    ids.emplace_back(sqlite3_last_insert_rowid(db_));
+    ids.emplace_back(LastInsertId());
   }
   tx.Commit();
   return ids;
@@ -838,7 +936,7 @@ int64_t Catalog::DeleteKeypoints2d(sequence_id_t sequence, KeypointSource source
                "DELETE FROM keypoints2d WHERE source = ?2 AND frame_id IN "
                "(SELECT frame_id FROM frames WHERE sequence_id = ?1)");
   st.Bind(1, sequence).Bind(2, static_cast<int>(source)).Run();
-  return sqlite3_changes64(db_);
+  return Changes();
 }
 
 void Catalog::PutKeypoints3d(std::span<const Keypoints3dRow> rows) {
@@ -970,7 +1068,7 @@ int64_t Catalog::AddAnnotation(const AnnotationRow& a) {
   if (a.before) st.BindArray(7, *a.before); else st.Bind(7, std::optional<int64_t>());
   if (a.after) st.BindArray(8, *a.after); else st.Bind(8, std::optional<int64_t>());
   st.Bind(9, a.note).Run();
-  return sqlite3_last_insert_rowid(db_);
+  return LastInsertId();
 }
 
 std::vector<AnnotationRow> Catalog::AnnotationsOfFrame(frame_id_t frame) const {
@@ -1147,7 +1245,7 @@ int64_t Catalog::AddGeneratedMotion(const GeneratedMotion& g) {
   st.Bind(1, g.model).Bind(2, g.task).Bind(3, g.seed).Bind(4, g.num_frames).BindArray(5, g.joints);
   st.Bind(6, g.condition_json.empty() ? "{}" : g.condition_json).Bind(7, g.created_at.empty() ? NowUtc() : g.created_at);
   st.Run();
-  return sqlite3_last_insert_rowid(db_);
+  return LastInsertId();
 }
 
 std::vector<GeneratedMotion> Catalog::GeneratedMotions(std::optional<model_id_t> model) const {
@@ -1178,7 +1276,7 @@ run_id_t Catalog::AddRun(const RunInfo& r) {
   if (r.session) st.Bind(2, *r.session); else st.Bind(2, std::optional<int64_t>());
   st.Bind(3, r.started_at.empty() ? NowUtc() : r.started_at).Bind(4, r.options_json.empty() ? "{}" : r.options_json);
   st.Bind(5, r.summary_json.empty() ? "{}" : r.summary_json).Run();
-  return run_id_t(sqlite3_last_insert_rowid(db_));
+  return run_id_t(LastInsertId());
 }
 
 std::vector<RunInfo> Catalog::Runs() const {
@@ -1210,6 +1308,11 @@ std::vector<std::pair<std::string, int64_t>> Catalog::TableCounts() const {
       continue;
     // Table names come from the schema constant, never from the user.
     const std::string sql = std::string("SELECT count(*) FROM ") + table;
+    if (pg_) {
+      PgResult r = pg_->Query(sql, "counting rows");
+      out.emplace_back(table, std::atoll(PQgetvalue(r.get(), 0, 0)));
+      continue;
+    }
     sqlite3_stmt* st = nullptr;
     int rc = sqlite3_prepare_v2(db_, sql.c_str(), -1, &st, nullptr);
     int64_t n = 0;
@@ -1222,13 +1325,6 @@ std::vector<std::pair<std::string, int64_t>> Catalog::TableCounts() const {
 }
 
 namespace {
-struct BlobRule {
-  const char* table;
-  const char* column;
-  int64_t bytes;  // exact size; -1: multiple of `unit`
-  int64_t unit;
-  bool nullable;
-};
 constexpr BlobRule kBlobRules[] = {
     {"camera_parameters", "intrinsics", 32, 8, false},
     {"camera_parameters", "distortion", -1, 8, false},
@@ -1256,6 +1352,11 @@ constexpr BlobRule kBlobRules[] = {
     {"ground_truth_views", "occlusion", kFrameJoints * 4, 4, false},
     {"generated_motions", "joints", -1, kFrameJoints * 3 * 4, false},
 };
+}  // namespace
+
+std::span<const BlobRule> BlobRules() { return kBlobRules; }
+
+namespace {
 
 // Runs `sql` (read-only) and returns each row's columns joined by spaces, at most `limit` rows (0: all).
 std::vector<std::string> QueryRows(sqlite3* db, const std::string& sql, int limit, const std::string& prefix) {
@@ -1438,9 +1539,13 @@ CheckReport CheckDatabase(sqlite3* db, int64_t version) {
 }
 }  // namespace
 
-CheckReport Catalog::Check() const { return CheckDatabase(db_, schema_version()); }
+CheckReport Catalog::Check() const {
+  if (pg_) return CheckPostgresCatalog(*this);
+  return CheckDatabase(db_, schema_version());
+}
 
 CheckReport CheckCatalogFile(const fs::path& path) {
+  if (IsPostgresUri(path.string())) return Catalog(path, OpenMode::kReadOnly).Check();
   std::error_code ec;
   if (fs::symlink_status(path, ec).type() == fs::file_type::not_found)
     ThrowInput("{}: no catalogue here (create one with 'handrig-catalog init --catalog {}')", path.string(),

@@ -21,6 +21,9 @@ struct sqlite3_stmt;
 
 namespace handrig {
 
+class PgConnection;
+class PgStatement;
+
 inline constexpr int kCatalogSchemaVersion = 3;
 inline constexpr int kCatalogApplicationId = 0x48524947;  // "HRIG"
 
@@ -264,11 +267,16 @@ class Catalog {
     void Commit();
 
    private:
+    friend class Catalog;
+    struct Adopt {};
+    Transaction(Catalog* catalog, Adopt);  // BEGIN was run by the caller
     Catalog* catalog_;
     bool owner_;
     bool done_ = false;
   };
   Transaction Begin() { return Transaction(this); }
+  // Begin, waiting at most `wait_ms` for another writer's lock: nullopt when it was held all that time.
+  std::optional<Transaction> TryBegin(int wait_ms);
 
   // Sessions.
   session_id_t AddSession(const SessionInfo& session);  // InputError if the name exists
@@ -355,19 +363,30 @@ class Catalog {
   // Integrity check, foreign-key check and blob shape check.
   CheckReport Check() const;
 
-  // Escape hatch for the catalogue's own tools and tests; not for stage code.
+  // Escape hatch for the catalogue's own tools and tests; not for stage code. nullptr on PostgreSQL.
   sqlite3* handle() const { return db_; }
+  // True when the catalogue is a PostgreSQL database (a postgresql:// URI), false for an SQLite file.
+  bool postgres() const { return pg_ != nullptr; }
+  PgConnection* pg() const { return pg_.get(); }  // the catalogue's own code only (core/)
+
+  // The id the last INSERT gave its row, the rows the last statement changed, whether a transaction is open.
+  int64_t LastInsertId() const;
+  int64_t Changes() const;
+  bool InTransaction() const { return transaction_depth_ > 0; }
 
  private:
   friend class Statement;
   class StatementCache;
   sqlite3_stmt* Prepare(const char* sql) const;
+  PgStatement* PreparePg(const char* sql) const;
   void Exec(const char* sql) const;
   void Migrate();
+  void OpenPostgres(const std::string& uri);
 
-  std::filesystem::path path_;
+  std::filesystem::path path_;  // the file, or the URI with its password masked
   OpenMode mode_;
   sqlite3* db_ = nullptr;
+  std::unique_ptr<PgConnection> pg_;
   int transaction_depth_ = 0;
   std::unique_ptr<StatementCache> cache_;
 };

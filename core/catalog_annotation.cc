@@ -12,7 +12,6 @@ namespace handrig {
 
 namespace {
 
-constexpr int kDefaultBusyTimeoutMs = 15000;  // the catalogue's own (core/catalog.cc)
 
 AnnotationState StateFrom(const std::string& s) {
   if (s == "in_progress") return AnnotationState::kInProgress;
@@ -101,7 +100,7 @@ FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& ann
   Statement put(catalog,
                 "INSERT INTO frame_claims(frame_id, annotator, claimed_at, heartbeat_at, expires_at) "
                 "VALUES(?1, ?2, ?3, ?3, ?4) ON CONFLICT(frame_id) DO UPDATE SET "
-                "claimed_at = CASE WHEN annotator = excluded.annotator THEN claimed_at ELSE excluded.claimed_at END, "
+                "claimed_at = CASE WHEN frame_claims.annotator = excluded.annotator THEN frame_claims.claimed_at ELSE excluded.claimed_at END, "
                 "annotator = excluded.annotator, heartbeat_at = excluded.heartbeat_at, "
                 "expires_at = excluded.expires_at");
   put.Bind(1, frame).Bind(2, annotator).Bind(3, now).Bind(4, now_s + ttl_s).Run();
@@ -280,22 +279,8 @@ void PutManualEdit(Catalog& catalog, const Keypoints2dRow& manual, const Annotat
 
 bool TryWrite(Catalog& catalog, int wait_ms, const std::function<void()>& body) {
   HR_CHECK(wait_ms >= 0, "wait {}", wait_ms);
-  sqlite3* db = catalog.handle();
-  struct Restore {
-    sqlite3* db;
-    ~Restore() { sqlite3_busy_timeout(db, kDefaultBusyTimeoutMs); }
-  } restore{db};
-  sqlite3_busy_timeout(db, wait_ms);
-  std::optional<Catalog::Transaction> tx;
-  try {
-    tx.emplace(&catalog);
-  } catch (const InputError&) {
-    // Only the lock may fail this way here; anything else is the caller's to see.
-    const int code = sqlite3_errcode(db) & 0xff;
-    if (code == SQLITE_BUSY || code == SQLITE_LOCKED) return false;
-    throw;
-  }
-  sqlite3_busy_timeout(db, kDefaultBusyTimeoutMs);
+  std::optional<Catalog::Transaction> tx = catalog.TryBegin(wait_ms);
+  if (!tx) return false;
   body();
   tx->Commit();
   return true;
@@ -317,9 +302,9 @@ AnnotationProgress ReadProgress(Statement& st) {
 
 AnnotationProgress ProgressOfSequence(const Catalog& catalog, sequence_id_t sequence) {
   Statement st(catalog,
-               "SELECT count(*), coalesce(sum(f.needs_review != 0), 0), coalesce(sum(s.state = 'in_progress'), 0), "
-               "coalesce(sum(s.state = 'submitted'), 0), "
-               "coalesce(sum(f.needs_review != 0 OR s.state IS NOT NULL), 0) "
+               "SELECT count(*), coalesce(sum(CASE WHEN f.needs_review != 0 THEN 1 ELSE 0 END), 0), coalesce(sum(CASE WHEN s.state = 'in_progress' THEN 1 ELSE 0 END), 0), "
+               "coalesce(sum(CASE WHEN s.state = 'submitted' THEN 1 ELSE 0 END), 0), "
+               "coalesce(sum(CASE WHEN f.needs_review != 0 OR s.state IS NOT NULL THEN 1 ELSE 0 END), 0) "
                "FROM frames f LEFT JOIN frame_status s ON s.frame_id = f.frame_id WHERE f.sequence_id = ?1");
   st.Bind(1, sequence);
   return ReadProgress(st);
@@ -327,9 +312,9 @@ AnnotationProgress ProgressOfSequence(const Catalog& catalog, sequence_id_t sequ
 
 AnnotationProgress ProgressOfSession(const Catalog& catalog, session_id_t session) {
   Statement st(catalog,
-               "SELECT count(*), coalesce(sum(f.needs_review != 0), 0), coalesce(sum(s.state = 'in_progress'), 0), "
-               "coalesce(sum(s.state = 'submitted'), 0), "
-               "coalesce(sum(f.needs_review != 0 OR s.state IS NOT NULL), 0) "
+               "SELECT count(*), coalesce(sum(CASE WHEN f.needs_review != 0 THEN 1 ELSE 0 END), 0), coalesce(sum(CASE WHEN s.state = 'in_progress' THEN 1 ELSE 0 END), 0), "
+               "coalesce(sum(CASE WHEN s.state = 'submitted' THEN 1 ELSE 0 END), 0), "
+               "coalesce(sum(CASE WHEN f.needs_review != 0 OR s.state IS NOT NULL THEN 1 ELSE 0 END), 0) "
                "FROM frames f JOIN sequences q ON q.sequence_id = f.sequence_id "
                "LEFT JOIN frame_status s ON s.frame_id = f.frame_id WHERE q.session_id = ?1");
   st.Bind(1, session);

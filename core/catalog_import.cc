@@ -9,13 +9,16 @@ namespace {
 // PRAGMA foreign_keys=OFF for the life of the object (outside a transaction), ON again afterwards.
 class ForeignKeysOff {
  public:
+  // PostgreSQL checks its foreign keys per row as it must (turning them off takes a superuser): nothing to do there.
   explicit ForeignKeysOff(Catalog& catalog) : db_(catalog.handle()) { Set("PRAGMA foreign_keys=OFF"); }
   ~ForeignKeysOff() { Set("PRAGMA foreign_keys=ON"); }
   ForeignKeysOff(const ForeignKeysOff&) = delete;
   ForeignKeysOff& operator=(const ForeignKeysOff&) = delete;
 
  private:
-  void Set(const char* sql) { sqlite3_exec(db_, sql, nullptr, nullptr, nullptr); }
+  void Set(const char* sql) {
+    if (db_) sqlite3_exec(db_, sql, nullptr, nullptr, nullptr);
+  }
   sqlite3* db_;
 };
 

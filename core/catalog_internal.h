@@ -8,13 +8,25 @@
 #include <cstring>
 #include <filesystem>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
 #include "core/catalog.h"
+#include "core/catalog_postgres.h"
 #include "core/error.h"
 
 namespace handrig {
+
+// The blob contract (docs/catalogue.md): each blob column's size, checked by `handrig-catalog check`.
+struct BlobRule {
+  const char* table;
+  const char* column;
+  int64_t bytes;  // exact size; -1: multiple of `unit`
+  int64_t unit;
+  bool nullable;
+};
+std::span<const BlobRule> BlobRules();
 
 // Maps an SQLite result code to InputError (corrupt, full, busy, constraint, I/O) or Bug.
 [[noreturn]] void ThrowSqlite(sqlite3* db, int rc, const std::filesystem::path& path, const char* context);
@@ -27,23 +39,37 @@ std::vector<T> BlobTo(const void* data, int bytes) {
   return out;
 }
 
-// A prepared statement from the cache, reset and unbound when it goes out of scope.
+// A prepared statement from the cache, reset and unbound when it goes out of scope. The same SQL runs on both
+// backends: on PostgreSQL it is translated once (core/catalog_postgres.h) and bound in binary.
 class Statement {
  public:
-  Statement(const Catalog& catalog, const char* sql) : catalog_(catalog), stmt_(catalog.Prepare(sql)), sql_(sql) {}
+  Statement(const Catalog& catalog, const char* sql) : catalog_(catalog), sql_(sql) {
+    if (catalog.pg_) pg_ = catalog.PreparePg(sql);
+    else stmt_ = catalog.Prepare(sql);
+  }
   ~Statement() {
+    if (pg_) {
+      pg_->Reset();
+      return;
+    }
     sqlite3_reset(stmt_);
     sqlite3_clear_bindings(stmt_);
   }
   Statement(const Statement&) = delete;
   Statement& operator=(const Statement&) = delete;
 
-  Statement& Bind(int i, int64_t v) { return Check(sqlite3_bind_int64(stmt_, i, v)); }
-  Statement& Bind(int i, int v) { return Check(sqlite3_bind_int64(stmt_, i, v)); }
+  Statement& Bind(int i, int64_t v) {
+    if (pg_) return pg_->BindInt(i, v), *this;
+    return Check(sqlite3_bind_int64(stmt_, i, v));
+  }
+  Statement& Bind(int i, int v) { return Bind(i, static_cast<int64_t>(v)); }
   Statement& Bind(int i, double v) {
-    return std::isfinite(v) ? Check(sqlite3_bind_double(stmt_, i, v)) : Check(sqlite3_bind_null(stmt_, i));
+    if (!std::isfinite(v)) return BindNull(i);
+    if (pg_) return pg_->BindReal(i, v), *this;
+    return Check(sqlite3_bind_double(stmt_, i, v));
   }
   Statement& Bind(int i, const std::string& v) {
+    if (pg_) return pg_->BindText(i, v), *this;
     return Check(sqlite3_bind_text(stmt_, i, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT));
   }
   Statement& Bind(int i, const char* v) { return Bind(i, std::string(v)); }
@@ -51,10 +77,15 @@ class Statement {
   Statement& Bind(int i, Id<Tag> id) { return Bind(i, id.value); }
   template <typename T>
   Statement& Bind(int i, const std::optional<T>& v) {
-    if (!v) return Check(sqlite3_bind_null(stmt_, i));
+    if (!v) return BindNull(i);
     return Bind(i, *v);
   }
+  Statement& BindNull(int i) {
+    if (pg_) return pg_->BindNull(i), *this;
+    return Check(sqlite3_bind_null(stmt_, i));
+  }
   Statement& BindBlob(int i, const void* data, size_t bytes) {
+    if (pg_) return pg_->BindBlob(i, data, bytes), *this;
     // SQLITE_STATIC is safe: the statement is stepped before the caller's data goes away.
     return Check(sqlite3_bind_blob(stmt_, i, bytes ? data : "", static_cast<int>(bytes), SQLITE_STATIC));
   }
@@ -63,6 +94,7 @@ class Statement {
 
   // Steps once: true when a row is available.
   bool Step() {
+    if (pg_) return pg_->Step();
     const int rc = sqlite3_step(stmt_);
     if (rc == SQLITE_ROW) return true;
     if (rc == SQLITE_DONE) return false;
@@ -71,42 +103,58 @@ class Statement {
   void Run() {
     while (Step()) {
     }
-    sqlite3_reset(stmt_);
+    if (pg_) pg_->ResetRows();
+    else sqlite3_reset(stmt_);
   }
   void Reset() {
+    if (pg_) return pg_->Reset();
     sqlite3_reset(stmt_);
     sqlite3_clear_bindings(stmt_);
   }
 
-  bool IsNull(int col) const { return sqlite3_column_type(stmt_, col) == SQLITE_NULL; }
-  int64_t Int(int col) const { return sqlite3_column_int64(stmt_, col); }
-  double Real(int col) const { return sqlite3_column_double(stmt_, col); }
+  bool IsNull(int col) const {
+    if (pg_) return pg_->IsNull(col);
+    return sqlite3_column_type(stmt_, col) == SQLITE_NULL;
+  }
+  int64_t Int(int col) const { return pg_ ? pg_->Int(col) : sqlite3_column_int64(stmt_, col); }
+  double Real(int col) const { return pg_ ? pg_->Real(col) : sqlite3_column_double(stmt_, col); }
   std::string Text(int col) const {
-    const auto* p = sqlite3_column_text(stmt_, col);
-    return p ? std::string(reinterpret_cast<const char*>(p), sqlite3_column_bytes(stmt_, col)) : std::string();
+    const std::string_view b = Bytes(col);
+    return std::string(b.data() ? b.data() : "", b.size());
   }
   std::optional<double> OptReal(int col) const { return IsNull(col) ? std::nullopt : std::optional(Real(col)); }
   std::optional<int64_t> OptInt(int col) const { return IsNull(col) ? std::nullopt : std::optional(Int(col)); }
   // A variable-length blob of T; InputError when its size is not a whole number of values.
   template <typename T>
   std::vector<T> Blob(int col) const {
-    const int bytes = sqlite3_column_bytes(stmt_, col);
-    if (bytes % sizeof(T) != 0)
+    const std::string_view b = Bytes(col, /*blob=*/true);
+    if (b.size() % sizeof(T) != 0)
       ThrowInput("{}: a blob of {} bytes is not a whole number of {}-byte values (the blob contract, "
-                 "docs/catalogue.md)", catalog_.path().string(), bytes, sizeof(T));
-    return BlobTo<T>(sqlite3_column_blob(stmt_, col), bytes);
+                 "docs/catalogue.md)", catalog_.path().string(), b.size(), sizeof(T));
+    return BlobTo<T>(b.data(), static_cast<int>(b.size()));
   }
   // Copies a fixed-size blob into `out`; throws InputError when its size breaks the contract.
   template <typename C>
   void BlobInto(int col, C& out, const char* what) const {
-    const int bytes = sqlite3_column_bytes(stmt_, col);
+    const std::string_view b = Bytes(col, /*blob=*/true);
     const size_t want = out.size() * sizeof(out[0]);
-    if (static_cast<size_t>(bytes) != want)
-      ThrowInput("{}: {} blob has {} bytes, the contract says {}", catalog_.path().string(), what, bytes, want);
-    if (bytes) std::memcpy(out.data(), sqlite3_column_blob(stmt_, col), want);
+    if (b.size() != want)
+      ThrowInput("{}: {} blob has {} bytes, the contract says {}", catalog_.path().string(), what, b.size(), want);
+    if (want) std::memcpy(out.data(), b.data(), want);
   }
 
  private:
+  // A column's bytes: text, or (blob) the blob's.
+  std::string_view Bytes(int col, bool blob = false) const {
+    if (pg_) return pg_->Bytes(col);
+    if (blob) {
+      const void* p = sqlite3_column_blob(stmt_, col);
+      return {static_cast<const char*>(p), static_cast<size_t>(sqlite3_column_bytes(stmt_, col))};
+    }
+    const auto* p = sqlite3_column_text(stmt_, col);
+    if (!p) return {};
+    return {reinterpret_cast<const char*>(p), static_cast<size_t>(sqlite3_column_bytes(stmt_, col))};
+  }
   Statement& Check(int rc) {
     if (rc != SQLITE_OK) ThrowSqlite(catalog_.handle(), rc, catalog_.path(), sql_context().c_str());
     return *this;
@@ -118,7 +166,8 @@ class Statement {
   }
 
   const Catalog& catalog_;
-  sqlite3_stmt* stmt_;
+  sqlite3_stmt* stmt_ = nullptr;
+  PgStatement* pg_ = nullptr;
   const char* sql_;
 };
 

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <functional>
 #include <map>
 
 #include "core/catalog_internal.h"
@@ -105,35 +106,19 @@ struct RunRow {
   nlohmann::json progress;
 };
 
-// Every import and triangulate run with its progress, oldest first; the unfinished ones that matter, in order.
-std::vector<UnfinishedRun> FindUnfinished(sqlite3* db, int64_t version, std::optional<int64_t> session) {
-  std::vector<UnfinishedRun> out;
-  if (version < 3) return out;
-  std::vector<RunRow> runs;
-  sqlite3_stmt* st = nullptr;
-  if (sqlite3_prepare_v2(db,
-                         "SELECT run_id, stage, started_at, state, progress_json FROM runs WHERE stage IN "
-                         "('import', 'triangulate') ORDER BY run_id",
-                         -1, &st, nullptr) != SQLITE_OK) {
-    sqlite3_finalize(st);
-    return out;
-  }
-  auto text = [&](int c) {
-    const auto* p = sqlite3_column_text(st, c);
-    return p ? std::string(reinterpret_cast<const char*>(p), sqlite3_column_bytes(st, c)) : std::string();
-  };
-  while (sqlite3_step(st) == SQLITE_ROW)
-    runs.push_back({sqlite3_column_int64(st, 0), text(1), text(2), text(3), ParseOr(text(4))});
-  sqlite3_finalize(st);
+// (name, session id) of a sequence; nullopt when it is gone.
+using SequenceLookup = std::function<std::optional<std::pair<std::string, int64_t>>(int64_t)>;
 
+// The unfinished runs that matter among every import and triangulate run (oldest first), in order.
+std::vector<UnfinishedRun> FindUnfinishedIn(const std::vector<RunRow>& runs, const SequenceLookup& lookup,
+                                            std::optional<int64_t> session) {
+  std::vector<UnfinishedRun> out;
   // The newest complete run of each stage over each sequence.
   std::map<std::pair<std::string, int64_t>, int64_t> complete;
   for (const RunRow& r : runs)
     if (ParseState(r.state) == RunState::kComplete)
       for (int64_t s : SequencesOf(r.progress)) complete[{r.stage, s}] = r.id;
 
-  sqlite3_stmt* seq = nullptr;
-  sqlite3_prepare_v2(db, "SELECT name, session_id FROM sequences WHERE sequence_id = ?1", -1, &seq, nullptr);
   for (const RunRow& r : runs) {
     const RunState state = ParseState(r.state);
     if (state == RunState::kComplete) continue;
@@ -142,24 +127,16 @@ std::vector<UnfinishedRun> FindUnfinished(sqlite3* db, int64_t version, std::opt
       if (done != complete.end() && done->second > r.id) continue;  // a later run over the sequence completed
       const auto what = WhatOf(r.stage, r.progress, s);
       if (!what) continue;
-      std::string name;
-      int64_t session_id = -1;
-      if (seq) {
-        sqlite3_reset(seq);
-        sqlite3_bind_int64(seq, 1, s);
-        if (sqlite3_step(seq) != SQLITE_ROW) continue;  // the sequence is gone (a take the failed import made)
-        const auto* p = sqlite3_column_text(seq, 0);
-        name = p ? reinterpret_cast<const char*>(p) : "";
-        session_id = sqlite3_column_int64(seq, 1);
-      }
-      if (session && session_id != *session) continue;
+      const auto seq = lookup(s);
+      if (!seq) continue;  // the sequence is gone (a take the failed import made)
+      if (session && seq->second != *session) continue;
       UnfinishedRun u;
       u.run = run_id_t(r.id);
       u.stage = r.stage;
       u.state = state;
       u.started_at = r.started_at;
       u.sequence = sequence_id_t(s);
-      u.sequence_name = name;
+      u.sequence_name = seq->first;
       u.what = *what;
       const std::string reason = Get<std::string>(r.progress, "stop_reason", "");
       u.status = state == RunState::kInProgress ? InProgressStatus(r.progress)
@@ -168,8 +145,60 @@ std::vector<UnfinishedRun> FindUnfinished(sqlite3* db, int64_t version, std::opt
       out.push_back(std::move(u));
     }
   }
+  return out;
+}
+
+constexpr const char* kRunsSql =
+    "SELECT run_id, stage, started_at, state, progress_json FROM runs WHERE stage IN ('import', 'triangulate') "
+    "ORDER BY run_id";
+constexpr const char* kSequenceSql = "SELECT name, session_id FROM sequences WHERE sequence_id = ?1";
+
+// On an SQLite handle of its own (handrig-catalog check of a file that may be damaged).
+std::vector<UnfinishedRun> FindUnfinished(sqlite3* db, int64_t version, std::optional<int64_t> session) {
+  if (version < 3) return {};
+  std::vector<RunRow> runs;
+  sqlite3_stmt* st = nullptr;
+  if (sqlite3_prepare_v2(db, kRunsSql, -1, &st, nullptr) != SQLITE_OK) {
+    sqlite3_finalize(st);
+    return {};
+  }
+  auto text = [&](sqlite3_stmt* q, int c) {
+    const auto* p = sqlite3_column_text(q, c);
+    return p ? std::string(reinterpret_cast<const char*>(p), sqlite3_column_bytes(q, c)) : std::string();
+  };
+  while (sqlite3_step(st) == SQLITE_ROW)
+    runs.push_back({sqlite3_column_int64(st, 0), text(st, 1), text(st, 2), text(st, 3), ParseOr(text(st, 4))});
+  sqlite3_finalize(st);
+  sqlite3_stmt* seq = nullptr;
+  sqlite3_prepare_v2(db, kSequenceSql, -1, &seq, nullptr);
+  auto out = FindUnfinishedIn(runs, [&](int64_t s) -> std::optional<std::pair<std::string, int64_t>> {
+    if (!seq) return std::pair<std::string, int64_t>{"", -1};
+    sqlite3_reset(seq);
+    sqlite3_bind_int64(seq, 1, s);
+    if (sqlite3_step(seq) != SQLITE_ROW) return std::nullopt;
+    return std::pair<std::string, int64_t>{text(seq, 0), sqlite3_column_int64(seq, 1)};
+  }, session);
   sqlite3_finalize(seq);
   return out;
+}
+
+// Through the catalogue's statements (either backend).
+std::vector<UnfinishedRun> FindUnfinished(const Catalog& catalog, std::optional<int64_t> session) {
+  if (catalog.schema_version() < 3) return {};
+  std::vector<RunRow> runs;
+  {
+    Statement st(catalog, kRunsSql);
+    while (st.Step()) runs.push_back({st.Int(0), st.Text(1), st.Text(2), st.Text(3), ParseOr(st.Text(4))});
+  }
+  Statement seq(catalog, kSequenceSql);
+  return FindUnfinishedIn(runs, [&](int64_t s) -> std::optional<std::pair<std::string, int64_t>> {
+    seq.Reset();
+    seq.Bind(1, s);
+    if (!seq.Step()) return std::nullopt;
+    auto found = std::pair<std::string, int64_t>{seq.Text(0), seq.Int(1)};
+    seq.Reset();
+    return found;
+  }, session);
 }
 
 std::string Remedy(const UnfinishedRun& u) {
@@ -232,7 +261,7 @@ nlohmann::json StageRun::Progress() const {
 }
 
 void StageRun::Mark(const nlohmann::json& progress) {
-  HR_CHECK(!sqlite3_get_autocommit(catalog_.handle()), "StageRun::Mark outside a transaction");
+  HR_CHECK(catalog_.InTransaction(), "StageRun::Mark outside a transaction");
   progress_ = progress;
   ++batches_;
   const std::string text = DumpJson(Progress());
@@ -242,7 +271,7 @@ void StageRun::Mark(const nlohmann::json& progress) {
                  "VALUES(?1, ?2, ?3, ?4, '{}', 'in_progress', ?5)");
     st.Bind(1, info_.stage).Bind(2, info_.session).Bind(3, info_.started_at).Bind(4, info_.options_json);
     st.Bind(5, text).Run();
-    id_ = run_id_t(sqlite3_last_insert_rowid(catalog_.handle()));
+    id_ = run_id_t(catalog_.LastInsertId());
   } else {
     Statement st(catalog_, "UPDATE runs SET progress_json = ?2 WHERE run_id = ?1");
     st.Bind(1, *id_).Bind(2, text).Run();
@@ -343,8 +372,7 @@ void WriteRun(StageRun& run, const std::function<void()>& write, const std::func
 }
 
 std::vector<UnfinishedRun> UnfinishedRuns(const Catalog& catalog, std::optional<session_id_t> session) {
-  return FindUnfinished(catalog.handle(), catalog.schema_version(),
-                        session ? std::optional<int64_t>(session->value) : std::nullopt);
+  return FindUnfinished(catalog, session ? std::optional<int64_t>(session->value) : std::nullopt);
 }
 
 std::string Describe(const UnfinishedRun& u) {
@@ -380,6 +408,13 @@ std::vector<std::string> WarnUnfinishedRuns(const Catalog& catalog, std::span<co
 std::vector<std::string> UnfinishedRunProblems(sqlite3* db, int64_t version) {
   std::vector<std::string> out;
   for (const auto& u : FindUnfinished(db, version, std::nullopt))
+    out.push_back(SafeText(fmt::format("unfinished run: {} ({} to finish it)", Describe(u), Remedy(u))));
+  return out;
+}
+
+std::vector<std::string> UnfinishedRunProblems(const Catalog& catalog) {
+  std::vector<std::string> out;
+  for (const auto& u : FindUnfinished(catalog, std::nullopt))
     out.push_back(SafeText(fmt::format("unfinished run: {} ({} to finish it)", Describe(u), Remedy(u))));
   return out;
 }

@@ -97,5 +97,6 @@ std::vector<std::string> WarnUnfinishedRuns(const Catalog& catalog, std::span<co
 
 // For `handrig-catalog check`: one problem line per unfinished run of a file of schema `version`.
 std::vector<std::string> UnfinishedRunProblems(sqlite3* db, int64_t version);
+std::vector<std::string> UnfinishedRunProblems(const Catalog& catalog);
 
 }  // namespace handrig

@@ -14,7 +14,8 @@ bool ConsecutiveFrameIds(std::span<const FrameInfo> frames) {
 }
 
 std::unique_ptr<Catalog> OpenConcurrentReader(const Catalog& catalog) {
-  if (!sqlite3_get_autocommit(catalog.handle())) return nullptr;
+  // PostgreSQL serves every connection's reads beside the writer anyway; the file's reader is SQLite's.
+  if (catalog.postgres() || catalog.InTransaction()) return nullptr;
   const std::string path = catalog.path().string();
   if (path.empty() || path == ":memory:" || path.rfind("file:", 0) == 0) return nullptr;
   std::error_code ec;

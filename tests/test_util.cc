@@ -68,4 +68,31 @@ void WriteFile(const fs::path& path, const std::string& bytes) {
   out << bytes;
 }
 
+bool TestingPostgres() {
+  const char* b = std::getenv("HANDRIG_TEST_BACKEND");
+  return b && std::string(b) == "postgresql";
+}
+
+std::string ShellQuote(const std::string& text) {
+  std::string out = "'";
+  for (char c : text) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return out + "'";
+}
+
+std::string CatalogTarget(const TempDir& dir, const std::string& name) {
+  if (!TestingPostgres()) return (dir / name).string();
+  static int counter = 0;
+  const std::string db = "hr" + std::to_string(getpid()) + "n" + std::to_string(++counter) + "_" + name;
+  std::string out;
+  if (Run("createdb " + ShellQuote(db), &out) != 0)
+    throw std::runtime_error("createdb " + db + " failed (is a PostgreSQL server in PG* of the environment?): " + out);
+  return "postgresql:///" + db;
+}
+
+int ExecSql(const std::string& target, const std::string& sql, std::string* output) {
+  if (target.rfind("postgresql://", 0) == 0)
+    return Run("psql -q -v ON_ERROR_STOP=1 -d " + ShellQuote(target) + " -c " + ShellQuote(sql), output);
+  return Run("sqlite3 " + ShellQuote(target) + " " + ShellQuote(sql), output);
+}
+
 }  // namespace handrig::test

@@ -20,9 +20,10 @@
 using namespace handrig;
 namespace fs = std::filesystem;
 
-TEST_CASE("a new catalogue has the current schema, WAL and every table", "[catalog]") {
+TEST_CASE("a new catalogue has the current schema and every table", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   CHECK(catalog.schema_version() == kCatalogSchemaVersion);
   const auto counts = catalog.TableCounts();
   CHECK(counts.size() == 23);
@@ -36,9 +37,10 @@ TEST_CASE("opening a missing catalogue without create names the file", "[catalog
   CHECK_FALSE(fs::exists(dir / "none.db"));
 }
 
-TEST_CASE("sessions, cameras, sequences and frames round trip", "[catalog]") {
+TEST_CASE("sessions, cameras, sequences and frames round trip", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   const auto session = catalog.FindSession("s1");
   REQUIRE(session);
@@ -60,9 +62,10 @@ TEST_CASE("sessions, cameras, sequences and frames round trip", "[catalog]") {
                     Catch::Contains("already exists"));
 }
 
-TEST_CASE("user-given names are data, never SQL or paths", "[catalog]") {
+TEST_CASE("user-given names are data, never SQL or paths", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   for (const std::string& bad : std::vector<std::string>{"x'; DROP TABLE sessions; --", "../../etc", "a/b", "", ".hidden", "-rf",
                                 std::string(65, 'a'), "tab\tname"}) {
     CHECK_THROWS_AS(catalog.AddSession({session_id_t(), bad, "", "synth", "", ""}), InputError);
@@ -74,9 +77,10 @@ TEST_CASE("user-given names are data, never SQL or paths", "[catalog]") {
   CHECK(catalog.TableCounts().size() == 23);
 }
 
-TEST_CASE("2D keypoints keep NaN and their source, re-putting replaces only that source", "[catalog]") {
+TEST_CASE("2D keypoints keep NaN and their source, re-putting replaces only that source", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   std::vector<Keypoints2dRow> rows;
   for (auto f : small.frames)
@@ -98,9 +102,10 @@ TEST_CASE("2D keypoints keep NaN and their source, re-putting replaces only that
   CHECK(catalog.Keypoints2dOfSequence(small.sequence, KeypointSource::kManual).size() == 1);
 }
 
-TEST_CASE("a failed batch stores nothing of itself and keeps what was stored", "[catalog]") {
+TEST_CASE("a failed batch stores nothing of itself and keeps what was stored", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   catalog.PutKeypoints2d(std::vector<Keypoints2dRow>{
       {small.frames[0], small.cameras[0], KeypointSource::kDetector, test::MakePoints(1)}});
@@ -118,9 +123,10 @@ TEST_CASE("a failed batch stores nothing of itself and keeps what was stored", "
   CHECK(catalog.Keypoints2dOfSequence(small.sequence, KeypointSource::kDetector).size() == 1);
 }
 
-TEST_CASE("calibrations are versioned and load as a rig", "[catalog]") {
+TEST_CASE("calibrations are versioned and load as a rig", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   CHECK_THROWS_WITH(catalog.LoadRig(small.session), Catch::Contains("no calibration"));
   std::vector<CameraParameters> params;
@@ -151,9 +157,10 @@ TEST_CASE("calibrations are versioned and load as a rig", "[catalog]") {
   CHECK(catalog.Calibrations(small.session).size() == 2);
 }
 
-TEST_CASE("a calibration's lens model reaches the rig, and a mismatched row is refused", "[catalog]") {
+TEST_CASE("a calibration's lens model reaches the rig, and a mismatched row is refused", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   std::vector<CameraParameters> params;
   for (size_t i = 0; i < small.cameras.size(); ++i) {
@@ -188,15 +195,15 @@ TEST_CASE("a calibration's lens model reaches the rig, and a mismatched row is r
                     Catch::Contains("kannala"));
   CHECK(catalog.Calibrations(small.session).size() == 1);
   // A row damaged behind the catalogue's back is refused when loaded, naming the file, calibration and camera.
-  REQUIRE(sqlite3_exec(catalog.handle(), "UPDATE camera_parameters SET model = 'fisheye4' WHERE model = 'opencv8'",
-                       nullptr, nullptr, nullptr) == SQLITE_OK);
+  REQUIRE(test::ExecSql(target, "UPDATE camera_parameters SET model = 'fisheye4' WHERE model = 'opencv8'") == 0);
   CHECK_THROWS_WITH(catalog.LoadRig(small.session, good),
                     Catch::Contains("c.db") && Catch::Contains("fisheye4") && Catch::Contains("8 distortion values"));
 }
 
-TEST_CASE("3D joints, view scores, fits, annotations and ground truth round trip", "[catalog]") {
+TEST_CASE("3D joints, view scores, fits, annotations and ground truth round trip", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   Keypoints3dRow k;
   k.frame = small.frames[2];
@@ -261,15 +268,16 @@ TEST_CASE("3D joints, view scores, fits, annotations and ground truth round trip
   CHECK(catalog.Check().problems.empty());
 }
 
-TEST_CASE("check finds a blob that breaks its contract", "[catalog]") {
+TEST_CASE("check finds a blob that breaks its contract", "[catalog][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   catalog.PutKeypoints2d(std::vector<Keypoints2dRow>{
       {small.frames[0], small.cameras[0], KeypointSource::kDetector, test::MakePoints(1)}});
   REQUIRE(catalog.Check().problems.empty());
-  REQUIRE(sqlite3_exec(catalog.handle(), "UPDATE keypoints2d SET points = zeroblob(100)", nullptr, nullptr, nullptr) ==
-          SQLITE_OK);
+  REQUIRE(test::ExecSql(target, test::TestingPostgres() ? "UPDATE keypoints2d SET points = decode(repeat('00', 100), 'hex')"
+                                                       : "UPDATE keypoints2d SET points = zeroblob(100)") == 0);
   const auto report = catalog.Check();
   REQUIRE(report.problems.size() == 1);
   CHECK_THAT(report.problems[0], Catch::Contains("keypoints2d.points"));

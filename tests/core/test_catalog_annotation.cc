@@ -109,9 +109,10 @@ TEST_CASE("two processes' opens of one v1 catalogue migrate it once", "[catalog]
   }
 }
 
-TEST_CASE("a frame claim is exclusive until it expires or is released", "[catalog][annotation]") {
+TEST_CASE("a frame claim is exclusive until it expires or is released", "[catalog][annotation][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   const frame_id_t f = small.frames[2];
   const double t0 = 1000.0;
@@ -138,9 +139,9 @@ TEST_CASE("a frame claim is exclusive until it expires or is released", "[catalo
 }
 
 TEST_CASE("a submitted frame stays its submitter's, and only the claim's holder may Save or Submit a frame",
-          "[catalog][annotation][submitted]") {
+          "[catalog][annotation][submitted][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  Catalog catalog(test::CatalogTarget(dir), OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   const double t0 = 1000.0;
   const frame_id_t f = small.frames[1];
@@ -207,9 +208,10 @@ TEST_CASE("a submitted frame stays its submitter's, and only the claim's holder 
   CHECK(sg->annotator == "carol");
 }
 
-TEST_CASE("frame status, view choices and progress round trip", "[catalog][annotation]") {
+TEST_CASE("frame status, view choices and progress round trip", "[catalog][annotation][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   for (int i = 0; i < 4; ++i) catalog.SetNeedsReview(small.frames[i], true);
   PutFrameStatus(catalog, {small.frames[0], AnnotationState::kInProgress, "alice", "", "", true});
@@ -246,9 +248,10 @@ TEST_CASE("frame status, view choices and progress round trip", "[catalog][annot
 }
 
 TEST_CASE("AnnotatedFramesOf: submitted frames and frames in progress with saved joints, in the frames' order",
-          "[catalog][annotation]") {
+          "[catalog][annotation][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   auto joints = [&](frame_id_t frame, const char* method) {
     Keypoints3dRow row;
@@ -283,9 +286,10 @@ TEST_CASE("AnnotatedFramesOf: submitted frames and frames in progress with saved
   CHECK(AnnotatedFramesOf(catalog, std::span<const FrameInfo>()).empty());
 }
 
-TEST_CASE("a manual edit stores its row and its log entry together", "[catalog][annotation]") {
+TEST_CASE("a manual edit stores its row and its log entry together", "[catalog][annotation][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
   Keypoints2dRow row{small.frames[0], small.cameras[1], KeypointSource::kManual, {}};
   row.points.fill(kNaN);
@@ -316,21 +320,23 @@ TEST_CASE("a manual edit stores its row and its log entry together", "[catalog][
   CHECK(catalog.AnnotationsOfFrame(small.frames[0]).size() == 2);
 }
 
-TEST_CASE("TryWrite gives up while another connection holds the write lock and writes after", "[catalog][annotation]") {
+TEST_CASE("TryWrite gives up while another connection holds the write lock and writes after", "[catalog][annotation][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
   const auto small = test::FillSmallCatalog(catalog);
-  sqlite3* other = nullptr;
-  REQUIRE(sqlite3_open((dir / "c.db").c_str(), &other) == SQLITE_OK);
-  ExecOrFail(other, "BEGIN IMMEDIATE");
-  bool ran = false;
-  CHECK_FALSE(TryWrite(catalog, 20, [&] {
-    ran = true;
-    catalog.SetNeedsReview(small.frames[0], true);
-  }));
-  CHECK_FALSE(ran);
-  ExecOrFail(other, "COMMIT");
-  sqlite3_close(other);
+  {
+    // Another process's writer: its transaction holds the catalogue's write lock.
+    Catalog other(target, OpenMode::kReadWrite);
+    auto held = other.Begin();
+    bool ran = false;
+    CHECK_FALSE(TryWrite(catalog, 20, [&] {
+      ran = true;
+      catalog.SetNeedsReview(small.frames[0], true);
+    }));
+    CHECK_FALSE(ran);
+    held.Commit();
+  }
   CHECK(TryWrite(catalog, 20, [&] { catalog.SetNeedsReview(small.frames[0], true); }));
   CHECK(catalog.Frames(small.sequence)[0].needs_review);
   // A failure inside the body rolls back and propagates.

@@ -125,9 +125,9 @@ TEST_CASE("a v2 file with the v3 columns is a half-made migration: refused, list
   CHECK_THROWS_WITH(Catalog(lost, OpenMode::kReadOnly), Catch::Contains("column runs.finished_at is missing"));
 }
 
-TEST_CASE("StageRun: no row before the first batch, in progress after it, complete at the end", "[catalog][runs]") {
+TEST_CASE("StageRun: no row before the first batch, in progress after it, complete at the end", "[catalog][runs][backends]") {
   test::TempDir dir;
-  Catalog catalog(dir / "c.db", OpenMode::kCreate);
+  Catalog catalog(test::CatalogTarget(dir), OpenMode::kCreate);
   const session_id_t session = catalog.AddSession({session_id_t(), "s", "", "synth", "", "{}"});
   SequenceInfo seq;
   seq.session = session;
