@@ -347,6 +347,12 @@ void Catalog::OpenPostgres(const std::string& uri) {
   if (mode_ != OpenMode::kReadOnly) Migrate();
 }
 
+std::string CatalogDisplayName(const std::string& target) {
+  return IsPostgresUri(target) ? MaskPostgresUri(target) : target;
+}
+
+std::string CatalogServer(const Catalog& catalog) { return catalog.pg() ? catalog.pg()->server() : std::string(); }
+
 int64_t Catalog::LastInsertId() const { return pg_ ? pg_->last_insert_id : sqlite3_last_insert_rowid(db_); }
 int64_t Catalog::Changes() const { return pg_ ? pg_->last_changes : sqlite3_changes64(db_); }
 

@@ -244,8 +244,9 @@ struct CheckReport {
 
 class Catalog {
  public:
-  // Opens (or creates) a catalogue. A file that is not a handrig catalogue, of a newer schema, or
-  // corrupt raises InputError naming the file, and the file is left byte-for-byte as it was.
+  // Opens (or creates) a catalogue: an SQLite file, or a PostgreSQL database given as a postgresql:// URI
+  // (docs/team.md). A file or database that is not a handrig catalogue, of a newer schema, or corrupt raises
+  // InputError naming it, and it is left byte-for-byte as it was.
   explicit Catalog(const std::filesystem::path& path, OpenMode mode = OpenMode::kReadWrite);
   ~Catalog();
   Catalog(const Catalog&) = delete;
@@ -390,6 +391,11 @@ class Catalog {
   int transaction_depth_ = 0;
   std::unique_ptr<StatementCache> cache_;
 };
+
+// A --catalog value as messages and logs show it: the file's path, or the PostgreSQL URI with its password masked.
+std::string CatalogDisplayName(const std::string& target);
+// The server and database of a PostgreSQL catalogue ("host:port/database"); "" for an SQLite file.
+std::string CatalogServer(const Catalog& catalog);
 
 // The current time as ISO 8601 UTC ("2026-12-14T17:43:50Z").
 std::string NowUtc();

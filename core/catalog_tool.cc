@@ -1,5 +1,7 @@
 #include "core/catalog_tool.h"
 
+#include "core/catalog_postgres.h"
+
 #include <spdlog/spdlog.h>
 
 #include <cmath>
@@ -334,31 +336,44 @@ int RunCatalog(int argc, char** argv) {
   eval->add_option("--pck-mm", evaluate_options.pck_threshold_mm, "PCK threshold in mm")->capture_default_str();
 
   return RunStage(app, argc, argv, common, [&]() -> int {
-    nlohmann::json summary = {{"catalog", common.catalog}};
+    const std::string shown = CatalogDisplayName(common.catalog);
+    nlohmann::json summary = {{"catalog", shown}};
     if (*init) {
-      const bool existed = fs::exists(common.catalog);
+      bool existed = fs::exists(common.catalog);
+      if (IsPostgresUri(common.catalog)) {
+        try {
+          Catalog probe(common.catalog, OpenMode::kReadOnly);
+          existed = true;
+        } catch (const InputError&) {
+          // No catalogue in the database yet (anything else, as an unreachable server, fails the open below too).
+        }
+      }
       Catalog catalog(common.catalog, OpenMode::kCreate);
-      spdlog::info("{}: {} catalogue, schema v{}", common.catalog, existed ? "existing" : "new",
-                   catalog.schema_version());
+      spdlog::info("{}: {} catalogue, schema v{}", shown, existed ? "existing" : "new", catalog.schema_version());
       summary["schema_version"] = catalog.schema_version();
       summary["created"] = !existed;
     } else if (*info) {
       Catalog catalog(common.catalog, OpenMode::kReadOnly);
-      const auto size = fs::file_size(common.catalog);
-      std::printf("catalogue       %s\nschema version  %d\nfile size       %.1f MB\n", common.catalog.c_str(),
-                  catalog.schema_version(), size / 1e6);
+      std::printf("catalogue       %s\nschema version  %d\n", shown.c_str(), catalog.schema_version());
+      if (catalog.postgres()) {
+        std::printf("server          %s (PostgreSQL)\n", CatalogServer(catalog).c_str());
+        summary["server"] = CatalogServer(catalog);
+      } else {
+        const auto size = fs::file_size(common.catalog);
+        std::printf("file size       %.1f MB\n", size / 1e6);
+        summary["file_size_bytes"] = size;
+      }
       nlohmann::json counts = nlohmann::json::object();
       for (const auto& [table, n] : catalog.TableCounts()) {
         std::printf("  %-22s %12lld\n", table.c_str(), static_cast<long long>(n));
         counts[table] = n;
       }
       summary["schema_version"] = catalog.schema_version();
-      summary["file_size_bytes"] = size;
       summary["counts"] = counts;
     } else if (*check) {
       const auto report = CheckCatalogFile(common.catalog);
       for (const auto& p : report.problems) std::printf("problem: %s\n", p.c_str());
-      std::printf("%s: %zu problem(s); %lld blob rows checked\n", common.catalog.c_str(), report.problems.size(),
+      std::printf("%s: %zu problem(s); %lld blob rows checked\n", shown.c_str(), report.problems.size(),
                   static_cast<long long>(report.blobs_checked));
       summary["problems"] = report.problems;
       summary["blob_rows_checked"] = report.blobs_checked;

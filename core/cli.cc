@@ -15,7 +15,10 @@ namespace handrig {
 void AddCommonOptions(CLI::App& app, CommonOptions* options, bool catalog_required) {
   // Subcommands created after this accept the common options anywhere on the line.
   app.fallthrough();
-  auto* opt = app.add_option("--catalog", options->catalog, "The SQLite dataset catalogue");
+  auto* opt = app.add_option("--catalog", options->catalog,
+                             "The dataset catalogue: an SQLite file, or a team's shared PostgreSQL database as "
+                             "postgresql://user@host:port/db (docs/team.md)")
+                  ->envname("HANDRIG_CATALOG");
   if (catalog_required) opt->required();
   app.add_option("--summary-json", options->summary_json, "Write this run's figures as JSON to PATH");
   app.add_option("--log-level", options->log_level, "trace, debug, info, warn, error or off")

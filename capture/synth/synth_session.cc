@@ -399,7 +399,7 @@ int RunSynth(int argc, char** argv) {
       corpus.Check();
       Catalog catalog(common.catalog, OpenMode::kCreate);
       nlohmann::json summary = WriteSynthCorpus(catalog, corpus);
-      spdlog::info("{}: session '{}', {} sequences x {} frames ({} frames) in {:.1f} s", common.catalog, corpus.session,
+      spdlog::info("{}: session '{}', {} sequences x {} frames ({} frames) in {:.1f} s", CatalogDisplayName(common.catalog), corpus.session,
                    corpus.sequences, corpus.frames, summary["frames"].get<int64_t>(), summary["seconds"].get<double>());
       WriteSummaryJson(common.summary_json, summary);
       return 0;
@@ -429,7 +429,7 @@ int RunSynth(int argc, char** argv) {
       reg.session_name = o.session;
       const RegisterResult result = RegisterSessionFolder(catalog, o.out_dir, reg);
       RegisterGroundTruth(catalog, result.session, o.out_dir);
-      summary["registered"] = {{"catalog", common.catalog}, {"frames", result.frames}, {"images", result.images}};
+      summary["registered"] = {{"catalog", CatalogDisplayName(common.catalog)}, {"frames", result.frames}, {"images", result.images}};
       const nlohmann::json options = {
           {"out", out}, {"session", o.session}, {"cameras", o.cameras}, {"frames", o.frames}, {"seed", o.seed},
           {"category", o.category}, {"resolution", resolution}, {"fps", o.fps}, {"codec", o.codec}, {"color", o.color},
@@ -439,7 +439,7 @@ int RunSynth(int argc, char** argv) {
           {"detections_format", o.detector.format}, {"calibration_frames", o.calibration_frames}};
       catalog.AddRun({run_id_t(), "synth", result.session, "", options.dump(), summary.dump()});
       tx.Commit();
-      spdlog::info("registered session '{}' in {}", o.session, common.catalog);
+      spdlog::info("registered session '{}' in {}", o.session, CatalogDisplayName(common.catalog));
     }
     WriteSummaryJson(common.summary_json, summary);
     return 0;
