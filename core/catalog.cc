@@ -805,6 +805,17 @@ std::vector<RecordingInfo> Catalog::Recordings(session_id_t session) const {
 
 void Catalog::PutFrameImages(std::span<const FrameImage> images) {
   Transaction tx(this);
+  if (pg_) {
+    PgCopyRows copy;
+    for (const auto& im : images) {
+      copy.Row(7).Int(im.frame.value).Int(im.camera.value);
+      copy.OptInt(im.recording ? std::optional<int64_t>(im.recording->value) : std::nullopt).OptInt(im.position);
+      copy.OptInt(im.camera_frame_id).OptInt(im.device_timestamp_ns).OptInt(im.host_timestamp_ns);
+    }
+    UpsertByCopy(*pg_, "frame_images", copy);
+    tx.Commit();
+    return;
+  }
   Statement st(*this,
                "INSERT OR REPLACE INTO frame_images(frame_id, camera_id, recording_id, position, camera_frame_id, "
                "device_timestamp_ns, host_timestamp_ns) VALUES(?1, ?2, ?3, ?4, ?5, ?6, ?7)");
@@ -876,6 +887,19 @@ std::vector<SequenceInfo> Catalog::Sequences(std::optional<session_id_t> session
 
 std::vector<frame_id_t> Catalog::AddFrames(std::span<const FrameInfo> frames) {
   Transaction tx(this);
+  if (pg_ && frames.size() > 8) {
+    // Ids drawn from the identity's sequence, then one COPY of the rows with them.
+    const std::vector<int64_t> drawn = NextIdentityValues(*pg_, "frames", "frame_id", frames.size());
+    std::vector<frame_id_t> ids(drawn.begin(), drawn.end());
+    PgCopyRows copy;
+    for (size_t i = 0; i < frames.size(); ++i) {
+      const auto& f = frames[i];
+      copy.Row(5).Int(ids[i].value).Int(f.sequence.value).Int(f.index).OptReal(f.timestamp_s).Int(f.needs_review);
+    }
+    UpsertByCopy(*pg_, "frames", copy);
+    tx.Commit();
+    return ids;
+  }
   Statement st(*this,
                "INSERT INTO frames(sequence_id, frame_index, timestamp_s, needs_review) VALUES(?1, ?2, ?3, ?4)");
   std::vector<frame_id_t> ids;
@@ -909,6 +933,11 @@ void Catalog::SetNeedsReview(frame_id_t frame, bool needs_review) {
 
 void Catalog::PutKeypoints2d(std::span<const Keypoints2dRow> rows) {
   Transaction tx(this);
+  if (pg_) {
+    CopyKeypoints2d(*pg_, rows);
+    tx.Commit();
+    return;
+  }
   Statement st(*this, "INSERT OR REPLACE INTO keypoints2d(frame_id, camera_id, source, points) VALUES(?1, ?2, ?3, ?4)");
   for (const auto& r : rows) {
     st.Bind(1, r.frame).Bind(2, r.camera).Bind(3, static_cast<int>(r.source)).BindArray(4, r.points).Run();
@@ -947,6 +976,14 @@ int64_t Catalog::DeleteKeypoints2d(sequence_id_t sequence, KeypointSource source
 
 void Catalog::PutKeypoints3d(std::span<const Keypoints3dRow> rows) {
   Transaction tx(this);
+  if (pg_) {
+    PgCopyRows copy;
+    for (const auto& r : rows)
+      copy.Row(5).Int(r.frame.value).Array(r.joints).Array(r.flags).Array(r.inliers).Text(r.method);
+    UpsertByCopy(*pg_, "keypoints3d", copy);
+    tx.Commit();
+    return;
+  }
   Statement st(*this,
                "INSERT OR REPLACE INTO keypoints3d(frame_id, joints, flags, inliers, method) VALUES(?1, ?2, ?3, ?4, ?5)");
   for (const auto& r : rows)
@@ -1105,6 +1142,21 @@ std::vector<AnnotationRow> Catalog::AnnotationsOfFrame(frame_id_t frame) const {
 
 void Catalog::PutGroundTruthFrames(std::span<const GroundTruthFrame> frames) {
   Transaction tx(this);
+  if (pg_) {
+    PgCopyRows joints, hands;
+    for (const auto& f : frames) {
+      joints.Row(2).Int(f.frame.value).Array(f.joints);
+      for (int h = 0; h < 2; ++h) {
+        const auto& p = f.hands[h];
+        hands.Row(6).Int(f.frame.value).Int(h).Array(p.betas).Array(p.global_orient).Array(p.hand_pose);
+        hands.Array(p.translation);
+      }
+    }
+    UpsertByCopy(*pg_, "ground_truth_joints", joints);
+    UpsertByCopy(*pg_, "ground_truth_hands", hands);
+    tx.Commit();
+    return;
+  }
   Statement joints(*this, "INSERT OR REPLACE INTO ground_truth_joints(frame_id, joints) VALUES(?1, ?2)");
   Statement hands(*this,
                   "INSERT OR REPLACE INTO ground_truth_hands(frame_id, hand, betas, global_orient, hand_pose, "
@@ -1172,6 +1224,13 @@ std::vector<CameraParameters> Catalog::GroundTruthCameras(session_id_t session) 
 
 void Catalog::PutGroundTruthViews(std::span<const GroundTruthView> views) {
   Transaction tx(this);
+  if (pg_) {
+    PgCopyRows copy;
+    for (const auto& v : views) copy.Row(3).Int(v.frame.value).Int(v.camera.value).Array(v.occlusion);
+    UpsertByCopy(*pg_, "ground_truth_views", copy);
+    tx.Commit();
+    return;
+  }
   Statement st(*this, "INSERT OR REPLACE INTO ground_truth_views(frame_id, camera_id, occlusion) VALUES(?1, ?2, ?3)");
   for (const auto& v : views) st.Bind(1, v.frame).Bind(2, v.camera).BindArray(3, v.occlusion).Run();
   tx.Commit();

@@ -31,6 +31,12 @@ int64_t BulkPutKeypoints2d(Catalog& catalog, std::span<const Keypoints2dRow> row
   int64_t deleted = 0;
   auto tx = catalog.Begin();
   if (replace_sequence) deleted = catalog.DeleteKeypoints2d(*replace_sequence, replace_source);
+  if (catalog.postgres()) {
+    CopyKeypoints2d(*catalog.pg(), rows);
+    if (in_transaction) in_transaction(deleted);
+    tx.Commit();
+    return deleted;
+  }
   Statement st(catalog,
                "INSERT OR REPLACE INTO keypoints2d(frame_id, camera_id, source, points) VALUES(?1, ?2, ?3, ?4)");
   for (const auto& r : rows)

@@ -557,6 +557,123 @@ bool TryLockPostgresForWriting(const PgConnection& c, int wait_ms) {
 }
 
 // ---------------------------------------------------------------------------------------------------
+// Bulk rows
+
+PgCopyRows::PgCopyRows() : buf_("PGCOPY\n\377\r\n\0", 11) { buf_ += WriteBig(0, 4) + WriteBig(0, 4); }
+
+PgCopyRows& PgCopyRows::Row(int fields) {
+  buf_ += WriteBig(static_cast<uint64_t>(fields), 2);
+  ++rows_;
+  return *this;
+}
+PgCopyRows& PgCopyRows::Int(int64_t v) {
+  buf_ += WriteBig(8, 4);
+  buf_ += WriteBig(static_cast<uint64_t>(v), 8);
+  return *this;
+}
+PgCopyRows& PgCopyRows::OptInt(const std::optional<int64_t>& v) {
+  if (!v) return Null();
+  return Int(*v);
+}
+PgCopyRows& PgCopyRows::Null() {
+  buf_ += WriteBig(0xffffffffu, 4);
+  return *this;
+}
+PgCopyRows& PgCopyRows::Real(double v) {
+  if (!std::isfinite(v)) return Null();
+  uint64_t bits;
+  std::memcpy(&bits, &v, 8);
+  buf_ += WriteBig(8, 4);
+  buf_ += WriteBig(bits, 8);
+  return *this;
+}
+PgCopyRows& PgCopyRows::Bytes(const void* data, size_t bytes) {
+  buf_ += WriteBig(static_cast<uint64_t>(bytes), 4);
+  buf_.append(static_cast<const char*>(data), bytes);
+  return *this;
+}
+
+namespace {
+// COPY of `rows` into `table`(`columns`). False with SQLSTATE 23505 (a row of the same key exists) when
+// `unique_may_fail`; any other failure throws.
+bool CopyInto(const PgConnection& c, const std::string& table, const std::string& columns, const std::string& data,
+              bool unique_may_fail) {
+  const std::string what = "COPY into " + table;
+  {
+    PgResult r(PQexec(c.conn(), fmt::format("COPY {}({}) FROM STDIN (FORMAT binary)", table, columns).c_str()));
+    if (!r || PQresultStatus(r.get()) != PGRES_COPY_IN) c.Fail(r.get(), what);
+  }
+  const std::string trailer = WriteBig(0xffff, 2);
+  for (size_t at = 0; at < data.size(); at += 1u << 20) {
+    const size_t n = std::min<size_t>(1u << 20, data.size() - at);
+    if (PQputCopyData(c.conn(), data.data() + at, static_cast<int>(n)) != 1) c.Fail(nullptr, what);
+  }
+  if (PQputCopyData(c.conn(), trailer.data(), 2) != 1 || PQputCopyEnd(c.conn(), nullptr) != 1) c.Fail(nullptr, what);
+  PgResult r(PQgetResult(c.conn()));
+  while (PgResult more{PQgetResult(c.conn())}) {
+  }
+  if (r && PQresultStatus(r.get()) == PGRES_COMMAND_OK) return true;
+  const char* state = r ? PQresultErrorField(r.get(), PG_DIAG_SQLSTATE) : nullptr;
+  if (unique_may_fail && state && std::string(state) == "23505") return false;
+  c.Fail(r.get(), what);
+}
+}  // namespace
+
+void UpsertByCopy(const PgConnection& c, const std::string& table, const PgCopyRows& rows) {
+  if (rows.rows() == 0) return;
+  const auto pk = PrimaryKeys().at(table);
+  // The columns in the table's order, as the rows were written.
+  std::vector<std::string> columns;
+  {
+    PgResult r = c.Query(fmt::format("SELECT column_name FROM information_schema.columns WHERE table_schema = "
+                                     "current_schema() AND table_name = '{}' ORDER BY ordinal_position",
+                                     table),
+                         "reading the schema");
+    for (int i = 0; i < PQntuples(r.get()); ++i) columns.push_back(PQgetvalue(r.get(), i, 0));
+  }
+  std::string list, set, keys;
+  for (const auto& col : columns) {
+    list += (list.empty() ? "" : ", ") + col;
+    if (std::find(pk.begin(), pk.end(), col) == pk.end()) set += (set.empty() ? "" : ", ") + col + " = EXCLUDED." + col;
+  }
+  for (const auto& k : pk) keys += (keys.empty() ? "" : ", ") + k;
+  // New rows (an import after its sequence's rows were deleted, a first triangulation) go straight in; when a row of
+  // the same key is there, that attempt is rolled back to the savepoint and the rows merge through a staging table.
+  c.Exec("SAVEPOINT bulk_copy", "storing rows");
+  if (CopyInto(c, table, list, rows.data(), /*unique_may_fail=*/true)) {
+    c.Exec("RELEASE SAVEPOINT bulk_copy", "storing rows");
+    return;
+  }
+  c.Exec("ROLLBACK TO SAVEPOINT bulk_copy; RELEASE SAVEPOINT bulk_copy", "storing rows");
+  const std::string staging = table + "_load";
+  c.Exec(fmt::format("CREATE TEMP TABLE IF NOT EXISTS {} (LIKE {}) ON COMMIT DELETE ROWS", staging, table),
+         "preparing a bulk load");
+  CopyInto(c, staging, list, rows.data(), false);
+  c.Exec(fmt::format("INSERT INTO {0}({1}) SELECT {1} FROM {2} ON CONFLICT ({3}) DO {4}; TRUNCATE {2}", table, list,
+                     staging, keys, set.empty() ? "NOTHING" : "UPDATE SET " + set),
+         "storing rows");
+}
+
+std::vector<int64_t> NextIdentityValues(const PgConnection& c, const std::string& table, const std::string& column,
+                                        size_t n) {
+  PgResult r = c.Query(fmt::format("SELECT nextval(pg_get_serial_sequence('{}', '{}')) FROM generate_series(1, {}) "
+                                   "ORDER BY 1",
+                                   table, column, n),
+                       "drawing ids");
+  std::vector<int64_t> out;
+  for (int i = 0; i < PQntuples(r.get()); ++i) out.push_back(std::atoll(PQgetvalue(r.get(), i, 0)));
+  HR_CHECK(out.size() == n, "drew {} ids of {}", out.size(), n);
+  return out;
+}
+
+void CopyKeypoints2d(const PgConnection& c, std::span<const Keypoints2dRow> rows) {
+  PgCopyRows copy;
+  for (const Keypoints2dRow& r : rows)
+    copy.Row(4).Int(r.frame.value).Int(r.camera.value).Int(static_cast<int64_t>(r.source)).Array(r.points);
+  UpsertByCopy(c, "keypoints2d", copy);
+}
+
+// ---------------------------------------------------------------------------------------------------
 // handrig-catalog check
 
 CheckReport CheckPostgresCatalog(const Catalog& catalog) {

@@ -8,6 +8,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <span>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -118,6 +119,36 @@ void MigratePostgres(PgConnection& connection, int from_version);
 void LockPostgresForWriting(const PgConnection& connection);
 // As LockPostgresForWriting, but gives up after `wait_ms`: false when another writer held it all that time.
 bool TryLockPostgresForWriting(const PgConnection& connection, int wait_ms);
+
+// Rows in COPY's binary format, every column of the table in its order (NULL where absent).
+class PgCopyRows {
+ public:
+  PgCopyRows();
+  PgCopyRows& Row(int fields);
+  PgCopyRows& Int(int64_t v);
+  PgCopyRows& OptInt(const std::optional<int64_t>& v);
+  PgCopyRows& Null();
+  PgCopyRows& Real(double v);  // NULL when not finite, as a bound double
+  PgCopyRows& OptReal(const std::optional<double>& v) { return v ? Real(*v) : Null(); }
+  PgCopyRows& Bytes(const void* data, size_t bytes);
+  PgCopyRows& Text(const std::string& s) { return Bytes(s.data(), s.size()); }
+  template <typename C>
+  PgCopyRows& Array(const C& c) { return Bytes(c.data(), c.size() * sizeof(c[0])); }
+  const std::string& data() const { return buf_; }
+  int64_t rows() const { return rows_; }
+
+ private:
+  std::string buf_;
+  int64_t rows_ = 0;
+};
+// INSERT OR REPLACE of many rows with COPY (the bulk paths: import, the frame map, 3D joints), inside the
+// caller's transaction: straight into the table, or through a staging table when rows of the same key exist.
+void UpsertByCopy(const PgConnection& connection, const std::string& table, const PgCopyRows& rows);
+// `n` new values of a table's identity column, in order (ids for rows then written with COPY).
+std::vector<int64_t> NextIdentityValues(const PgConnection& connection, const std::string& table,
+                                        const std::string& column, size_t n);
+struct Keypoints2dRow;
+void CopyKeypoints2d(const PgConnection& connection, std::span<const Keypoints2dRow> rows);
 
 // handrig-catalog check on PostgreSQL: the schema, the blob contract and the project's rules.
 CheckReport CheckPostgresCatalog(const Catalog& catalog);

@@ -96,6 +96,16 @@ void ReplaceViewScores(Catalog& catalog, std::span<const FrameInfo> frames, std:
     Statement st(catalog, "DELETE FROM view_scores WHERE frame_id = ?1");
     for (const FrameInfo& f : frames) st.Bind(1, f.id).Run();
   }
+  if (catalog.postgres()) {
+    PgCopyRows copy;
+    for (const ViewScore& v : scores) {
+      copy.Row(7).Int(v.frame.value).Int(v.camera.value).Real(v.occlusion).OptReal(v.agreement_px).OptReal(v.overlap);
+      copy.Real(v.score).OptInt(v.rank ? std::optional<int64_t>(*v.rank) : std::nullopt);
+    }
+    UpsertByCopy(*catalog.pg(), "view_scores", copy);
+    tx.Commit();
+    return;
+  }
   size_t i = 0;
   if (scores.size() >= kScoresPerInsert) {
     Statement st(catalog, ScoreInsertSql());

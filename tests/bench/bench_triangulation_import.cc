@@ -5,7 +5,9 @@
 // user and system CPU seconds, the load average, and checks the stored rows against the generated ones.
 //   bench_triangulation_import [--frames N] [--cameras C] [--layouts files,jsonl] [--checks 10,0]
 //                              [--threads T] [--batch-frames B] [--dir DIR] [--json PATH] [--keep] [--reuse]
-//                              [--no-parse-only] [--no-store-only]
+//                              [--no-parse-only] [--no-store-only] [--catalog postgresql://...]
+// --catalog: store into that PostgreSQL database (emptied before each run: its schema public is dropped) instead
+// of an SQLite file in --dir, for the two backends' figures side by side (docs/benchmarks.md).
 // The full HandDiffuse12.5M scale is `--frames 250000` (JSON Lines only by default: 12.5M per-frame files are
 // not a layout anyone keeps; about 38 GB of JSON plus a 7 GB catalogue; the free space is checked first).
 #include <fmt/format.h>
@@ -27,6 +29,7 @@
 #include <vector>
 
 #include "core/catalog.h"
+#include "core/catalog_postgres.h"
 #include "tests/bench/bench_dome.h"
 #include "core/catalog_import.h"
 #include "core/catalog_keypoints.h"
@@ -183,6 +186,7 @@ int main(int argc, char** argv) {
   int cameras = 50, threads = 0, batch_frames = 0;
   std::string dir = fs::temp_directory_path().string(), json_path, layouts_arg, checks_arg = "10,0";
   bool keep = false, reuse = false, parse_only = true, store_only = true;
+  std::string pg_target;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -212,6 +216,8 @@ int main(int argc, char** argv) {
       parse_only = false;
     else if (a == "--no-store-only")
       store_only = false;
+    else if (a == "--catalog")
+      pg_target = next();
     else if (a == "--keep")
       keep = true;
     else if (a == "--reuse")
@@ -357,8 +363,13 @@ int main(int argc, char** argv) {
   }
 
   // A fresh catalogue: session, calibrated cameras, one sequence of `frames` frames.
-  auto MakeCatalogue = [&](const fs::path& db) {
-    for (const char* suffix : {"", "-wal", "-shm"}) fs::remove(db.string() + suffix);
+  auto MakeCatalogue = [&](fs::path& db) {
+    if (!pg_target.empty()) {
+      db = pg_target;
+      PgConnection(pg_target, false).Exec("DROP SCHEMA public CASCADE; CREATE SCHEMA public", "emptying");
+    } else {
+      for (const char* suffix : {"", "-wal", "-shm"}) fs::remove(db.string() + suffix);
+    }
     Catalog catalog(db, OpenMode::kCreate);
     bench::AddBenchSession(catalog, rig, frames);
   };
@@ -369,7 +380,7 @@ int main(int argc, char** argv) {
     std::vector<std::vector<Keypoints2d>> data(n);
     tbb::parallel_for(int64_t(0), n, [&](int64_t i) { data[i] = MakeViews(rig, i); });
     for (int bulk : {0, 1}) {
-      const fs::path db = work / "store.db";
+      fs::path db = work / "store.db";
       MakeCatalogue(db);
       Catalog catalog(db, OpenMode::kReadWrite);
       const auto cams = catalog.Cameras(catalog.FindSession("bench")->id);
@@ -402,7 +413,7 @@ int main(int argc, char** argv) {
   bool all_ok = true;
   for (const auto& layout : layouts) {
     for (int check : checks) {
-      const fs::path db = work / "c.db";
+      fs::path db = work / "c.db";
       MakeCatalogue(db);
       Catalog catalog(db, OpenMode::kReadWrite);
       ImportOptions o;

@@ -3,9 +3,9 @@ handrig_add_test(test_core
   DEPS handrig_core SQLite::SQLite3)
 
 # The catalogue tests tagged [backends] again on PostgreSQL: pg_virtualenv starts a throwaway server (initdb as the
-# postgres user when run as root), sets PG* for it, runs the tests and removes the server.
+# postgres user when run as root; -t: in a temporary folder, never /etc/postgresql), sets PG* for it, runs the tests and removes the server.
 find_program(PG_VIRTUALENV pg_virtualenv REQUIRED)
 add_test(NAME test_core_postgresql
-  COMMAND ${PG_VIRTUALENV} env HANDRIG_TEST_BACKEND=postgresql $<TARGET_FILE:test_core> "[backends],[postgres]")
-set_tests_properties(test_core_postgresql PROPERTIES TIMEOUT 600 LABELS "test_core;postgresql"
+  COMMAND ${PG_VIRTUALENV} -t env HANDRIG_TEST_BACKEND=postgresql $<TARGET_FILE:test_core> "[backends],[postgres]")
+set_tests_properties(test_core_postgresql PROPERTIES TIMEOUT 600 LABELS "test_core;postgresql" RESOURCE_LOCK postgresql
   ENVIRONMENT "HANDRIG_BUILD_DIR=${PROJECT_BINARY_DIR};HANDRIG_SOURCE_DIR=${PROJECT_SOURCE_DIR}")

@@ -10,7 +10,7 @@ BIN=$1
 OUT=$2
 CAT=$3
 SRC=$(cd "$(dirname "$0")/../.." && pwd)
-SAMPLE=$SRC/data-samples/session
+SAMPLE=${HANDRIG_PIPELINE_SESSION:-$SRC/data-samples/session}  # a session folder whose session is "demo"
 mkdir -p "$OUT"
 : >"$OUT/times.txt"
 stage() {
