@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <memory>
 #include <optional>
 #include <span>
 #include <string>
@@ -28,6 +29,9 @@ struct BlobRule {
 };
 std::span<const BlobRule> BlobRules();
 
+// A table's primary key columns (every table of the schema has one, of integers).
+const std::vector<std::string>& PrimaryKeyColumns(const std::string& table);
+
 // Maps an SQLite result code to InputError (corrupt, full, busy, constraint, I/O) or Bug.
 [[noreturn]] void ThrowSqlite(sqlite3* db, int rc, const std::filesystem::path& path, const char* context);
 
@@ -47,9 +51,28 @@ class Statement {
     if (catalog.pg_) pg_ = catalog.PreparePg(sql);
     else stmt_ = catalog.Prepare(sql);
   }
+  // A statement of SQL built at run time (the cache keys on the text's address, which a later text may reuse):
+  // prepared for this object alone and finalized with it.
+  enum UncachedTag { kUncached };
+  Statement(const Catalog& catalog, const char* sql, UncachedTag) : catalog_(catalog), sql_(sql), owned_(true) {
+    if (catalog.pg_) {
+      owned_pg_ = std::make_unique<PgStatement>(*catalog.pg_, sql);
+      pg_ = owned_pg_.get();
+      return;
+    }
+    const int rc = sqlite3_prepare_v2(catalog.handle(), sql, -1, &stmt_, nullptr);
+    if (rc != SQLITE_OK) {
+      sqlite3_finalize(stmt_);
+      ThrowSqlite(catalog.handle(), rc, catalog.path(), "preparing a statement");
+    }
+  }
   ~Statement() {
     if (pg_) {
       pg_->Reset();
+      return;
+    }
+    if (owned_) {
+      sqlite3_finalize(stmt_);
       return;
     }
     sqlite3_reset(stmt_);
@@ -123,6 +146,31 @@ class Statement {
     return std::string(b.data() ? b.data() : "", b.size());
   }
   std::optional<double> OptReal(int col) const { return IsNull(col) ? std::nullopt : std::optional(Real(col)); }
+  // A row's shape, for code that reads any table (handrig-catalog copy): the number of columns, each one's name,
+  // and the kind of one value (NULL, integer, real, text, blob).
+  enum class Kind { kNull, kInt, kReal, kText, kBlob };
+  int ColumnCount() const { return pg_ ? pg_->ColumnCount() : sqlite3_column_count(stmt_); }
+  std::string ColumnName(int col) const {
+    if (pg_) return pg_->ColumnName(col);
+    const char* n = sqlite3_column_name(stmt_, col);
+    return n ? n : "";
+  }
+  Kind KindOf(int col) const {
+    if (pg_) return static_cast<Kind>(pg_->KindOf(col));
+    switch (sqlite3_column_type(stmt_, col)) {
+      case SQLITE_INTEGER:
+        return Kind::kInt;
+      case SQLITE_FLOAT:
+        return Kind::kReal;
+      case SQLITE_TEXT:
+        return Kind::kText;
+      case SQLITE_BLOB:
+        return Kind::kBlob;
+      default:
+        return Kind::kNull;
+    }
+  }
+  std::string_view Raw(int col) const { return Bytes(col, KindOf(col) == Kind::kBlob); }
   std::optional<int64_t> OptInt(int col) const { return IsNull(col) ? std::nullopt : std::optional(Int(col)); }
   // A variable-length blob of T; InputError when its size is not a whole number of values.
   template <typename T>
@@ -169,6 +217,8 @@ class Statement {
   sqlite3_stmt* stmt_ = nullptr;
   PgStatement* pg_ = nullptr;
   const char* sql_;
+  bool owned_ = false;
+  std::unique_ptr<PgStatement> owned_pg_;
 };
 
 // A keypoints2d row from a statement whose columns 0-3 are frame_id, camera_id, source, points.

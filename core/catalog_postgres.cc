@@ -139,6 +139,12 @@ void IgnoreNotice(void*, const char*) {}
 
 }  // namespace
 
+const std::vector<std::string>& PrimaryKeyColumns(const std::string& table) {
+  const auto it = PrimaryKeys().find(table);
+  HR_CHECK(it != PrimaryKeys().end(), "table {} has no known primary key", table);
+  return it->second;
+}
+
 bool IsPostgresUri(std::string_view t) {
   return t.rfind("postgresql://", 0) == 0 || t.rfind("postgres://", 0) == 0;
 }
@@ -412,6 +418,31 @@ std::string_view PgStatement::Bytes(int col) const {
   if (type == kFloat8 || type == kFloat4 || type == kNumeric) text = fmt::format("{}", Real(col));
   else text = std::to_string(Int(col));
   return text;
+}
+
+int PgStatement::ColumnCount() const { return result_ ? PQnfields(result_.get()) : 0; }
+std::string PgStatement::ColumnName(int col) const {
+  const char* n = result_ ? PQfname(result_.get(), col) : nullptr;
+  return n ? n : "";
+}
+int PgStatement::KindOf(int col) const {
+  if (IsNull(col)) return 0;
+  switch (PQftype(result_.get(), col)) {
+    case kInt8:
+    case kInt4:
+    case kInt2:
+    case kBool:
+    case kOid:
+      return 1;
+    case kFloat8:
+    case kFloat4:
+    case kNumeric:
+      return 2;
+    case kBytea:
+      return 4;
+    default:
+      return 3;
+  }
 }
 
 // ---------------------------------------------------------------------------------------------------

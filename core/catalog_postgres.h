@@ -85,6 +85,9 @@ class PgStatement {
   int64_t Int(int col) const;
   double Real(int col) const;
   std::string_view Bytes(int col) const;  // text or bytea, raw
+  int ColumnCount() const;
+  std::string ColumnName(int col) const;
+  int KindOf(int col) const;  // as Statement::Kind: 0 NULL, 1 integer, 2 real, 3 text, 4 blob
 
  private:
   void Bind(int i, unsigned type, std::string value, bool null);

@@ -1,5 +1,6 @@
 #include "core/catalog_tool.h"
 
+#include "core/catalog_copy.h"
 #include "core/catalog_postgres.h"
 
 #include <spdlog/spdlog.h>
@@ -305,9 +306,15 @@ nlohmann::json ExportSession(const Catalog& catalog, const ExportOptions& option
 int RunCatalog(int argc, char** argv) {
   CLI::App app{"handrig-catalog: create, inspect, check and export a handrig dataset catalogue"};
   CommonOptions common;
-  AddCommonOptions(app, &common);
+  AddCommonOptions(app, &common, /*catalog_required=*/false);  // copy names its two catalogues itself
   app.require_subcommand(1);
-  auto* init = app.add_subcommand("init", "Create an empty catalogue (schema v1) at --catalog");
+  auto* init = app.add_subcommand("init", "Create an empty catalogue at --catalog (a file or a postgresql:// URI)");
+  auto* copy = app.add_subcommand("copy",
+                                  "Copy every table of catalogue SRC into the empty catalogue DST (SQLite or "
+                                  "PostgreSQL either side), ids kept, blobs bit-exact, verified by digests");
+  std::string copy_src, copy_dst;
+  copy->add_option("SRC", copy_src, "Source catalogue: a file or a postgresql:// URI")->required();
+  copy->add_option("DST", copy_dst, "Destination: a new file, or an empty PostgreSQL database")->required();
   auto* info = app.add_subcommand("info", "Row counts per table, file size and schema version");
   auto* check = app.add_subcommand("check", "Integrity, foreign-key and blob-shape check; exit 1 on problems");
   auto* list = app.add_subcommand("list", "List sessions, sequences or cameras");
@@ -336,6 +343,8 @@ int RunCatalog(int argc, char** argv) {
   eval->add_option("--pck-mm", evaluate_options.pck_threshold_mm, "PCK threshold in mm")->capture_default_str();
 
   return RunStage(app, argc, argv, common, [&]() -> int {
+    if (!*copy && common.catalog.empty())
+      ThrowInput("--catalog is required (a file or a postgresql:// URI; or set HANDRIG_CATALOG)");
     const std::string shown = CatalogDisplayName(common.catalog);
     nlohmann::json summary = {{"catalog", shown}};
     if (*init) {
@@ -370,6 +379,34 @@ int RunCatalog(int argc, char** argv) {
       }
       summary["schema_version"] = catalog.schema_version();
       summary["counts"] = counts;
+    } else if (*copy) {
+      const CopyResult r = CopyCatalog(copy_src, copy_dst);
+      const std::string src = CatalogDisplayName(copy_src), dst = CatalogDisplayName(copy_dst);
+      std::printf("%-22s %12s %18s %18s\n", "table", "rows", "digest (source)", "digest (copy)");
+      nlohmann::json tables = nlohmann::json::array();
+      int64_t rows = 0;
+      for (size_t i = 0; i < r.source.size(); ++i) {
+        const auto& a = r.source[i];
+        const auto& b = i < r.destination.size() ? r.destination[i] : TableDigest{};
+        const bool same = a.rows == b.rows && a.digest == b.digest;
+        std::printf("%-22s %12lld %18s %18s%s\n", a.table.c_str(), static_cast<long long>(a.rows),
+                    DigestText(a.digest).c_str(), DigestText(b.digest).c_str(), same ? "" : "  DIFFERENT");
+        tables.push_back({{"table", a.table}, {"rows", a.rows}, {"source_digest", DigestText(a.digest)},
+                          {"copy_rows", b.rows}, {"copy_digest", DigestText(b.digest)}});
+        rows += a.rows;
+      }
+      summary["source"] = src;
+      summary["destination"] = dst;
+      summary["tables"] = tables;
+      summary["rows"] = rows;
+      summary["identical"] = r.identical;
+      WriteSummaryJson(common.summary_json, summary);
+      if (!r.identical) {
+        spdlog::error("copy: {} differs from {} after the copy (the tables marked DIFFERENT)", dst, src);
+        return 1;
+      }
+      spdlog::info("copied {} rows of {} into {}: every table's rows and digest match", rows, src, dst);
+      return 0;
     } else if (*check) {
       const auto report = CheckCatalogFile(common.catalog);
       for (const auto& p : report.problems) std::printf("problem: %s\n", p.c_str());

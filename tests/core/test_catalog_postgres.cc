@@ -6,6 +6,7 @@
 #include <cstdlib>
 
 #include "core/catalog.h"
+#include "core/catalog_copy.h"
 #include "core/catalog_postgres.h"
 #include "core/error.h"
 #include "tests/core/catalog_fixture.h"
@@ -128,4 +129,61 @@ TEST_CASE("PostgreSQL: handrig-catalog init, info and check on a URI, and two pr
                                 "'\\x0102', '\\x', '\\x' FROM frames LIMIT 1") == 0);
   CHECK(test::Run(tool + " check --catalog " + target, &out) == 1);
   CHECK_THAT(out, Catch::Contains("keypoints3d.joints"));
+}
+
+TEST_CASE("PostgreSQL: handrig-catalog copy from SQLite to PostgreSQL and back keeps every row, id and blob",
+          "[.postgres]") {
+  test::TempDir dir;
+  const std::string file = (dir / "first.db").string();
+  {
+    Catalog c(file, OpenMode::kCreate);
+    const auto small = test::FillSmallCatalog(c, 3, 6);
+    std::vector<Keypoints2dRow> rows;
+    for (auto f : small.frames)
+      for (auto cam : small.cameras) rows.push_back({f, cam, KeypointSource::kDetector, test::MakePoints(f.value)});
+    c.PutKeypoints2d(rows);
+    AnnotationRow a;
+    a.frame = small.frames[1];
+    a.joint = 3;
+    a.annotator = "ana";
+    a.action = "move";
+    a.after = std::array<float, 3>{1.5f, -2.25f, 1};
+    c.AddAnnotation(a);
+    // A gap in the ids: the copy keeps them, and the next id continues after them.
+    test::FillSmallCatalog(c, 2, 3, "s2");
+    REQUIRE(test::ExecSql(file, "PRAGMA foreign_keys = ON; DELETE FROM sequences WHERE name = 's2_seq'") == 0);
+  }
+  const std::string server = test::CatalogTarget(dir);
+  const std::string back = (dir / "back.db").string();
+  const std::string tool = test::BinDir().string() + "/handrig-catalog";
+  std::string out;
+  const int copied = test::Run(tool + " copy " + file + " " + server + " --summary-json " + (dir / "c1.json").string(), &out);
+  INFO(out);
+  REQUIRE(copied == 0);
+  CHECK_THAT(out, Catch::Contains("keypoints2d") && !Catch::Contains("DIFFERENT"));
+  REQUIRE(test::Run(tool + " copy " + server + " " + back, &out) == 0);
+  CHECK_FALSE(test::ReadFile(dir / "c1.json").empty());
+  Catalog a(file, OpenMode::kReadOnly), b(back, OpenMode::kReadOnly);
+  const auto da = DigestCatalog(a), db = DigestCatalog(b);
+  REQUIRE(da.size() == db.size());
+  for (size_t i = 0; i < da.size(); ++i) {
+    CAPTURE(da[i].table);
+    CHECK(da[i].rows == db[i].rows);
+    CHECK(da[i].digest == db[i].digest);
+  }
+  const auto frames_a = a.Frames(a.FindSequence("s1_seq")->id);
+  const auto frames_b = b.Frames(b.FindSequence("s1_seq")->id);
+  REQUIRE(frames_a.size() == frames_b.size());
+  CHECK(frames_a.back().id == frames_b.back().id);
+  CHECK(b.AnnotationsOfFrame(frames_a[1].id).at(0).after->at(1) == -2.25f);
+  {
+    // New rows on the server continue after the copied ids.
+    Catalog c(server, OpenMode::kReadWrite);
+    const auto s3 = test::FillSmallCatalog(c, 1, 1, "s3");
+    CHECK(s3.session.value > a.FindSession("s2")->id.value);
+  }
+  // Into a catalogue that holds rows: refused, and it keeps what it held.
+  CHECK(test::Run(tool + " copy " + file + " " + server, &out) == 1);
+  CHECK_THAT(out, Catch::Contains("not empty"));
+  CHECK(Catalog(server, OpenMode::kReadOnly).FindSession("s3"));
 }
