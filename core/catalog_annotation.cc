@@ -1,5 +1,7 @@
 #include "core/catalog_annotation.h"
 
+#include <libpq-fe.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -50,6 +52,12 @@ bool AllNaN(const Keypoints2d& p) {
 
 double UnixNow() { return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(); }
 
+double CatalogClock(const Catalog& catalog) {
+  if (!catalog.postgres()) return UnixNow();
+  PgResult r = catalog.pg()->Query("SELECT extract(epoch FROM clock_timestamp())::float8", "reading the server's clock");
+  return std::atof(PQgetvalue(r.get(), 0, 0));
+}
+
 const char* ToString(AnnotationState state) {
   switch (state) {
     case AnnotationState::kInProgress:
@@ -65,6 +73,7 @@ const char* ToString(AnnotationState state) {
 FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& annotator, double ttl_s, double now_s) {
   HR_CHECK(ttl_s > 0, "claim ttl {}", ttl_s);
   auto tx = catalog.Begin();
+  if (now_s == kCatalogClock) now_s = CatalogClock(catalog);  // under the write lock
   {
     // A submitted frame stays its submitter's: nobody else claims it, so nobody else edits or submits it.
     Statement by(catalog,
@@ -159,6 +168,7 @@ std::string FrameRefusal::Describe(int64_t frame_index, const std::string& annot
 }
 
 FrameRefusal WriteRefusal(const Catalog& catalog, frame_id_t frame, const std::string& annotator, double now_s) {
+  if (now_s == kCatalogClock) now_s = CatalogClock(catalog);
   {
     Statement by(catalog, "SELECT annotator FROM frame_status WHERE frame_id = ?1 AND state = 'submitted'");
     by.Bind(1, frame);
@@ -192,6 +202,7 @@ void ReleaseClaim(Catalog& catalog, frame_id_t frame, const std::string& annotat
 }
 
 std::vector<FrameClaim> LiveClaimsOfSequence(const Catalog& catalog, sequence_id_t sequence, double now_s) {
+  if (now_s == kCatalogClock) now_s = CatalogClock(catalog);
   Statement st(catalog,
                "SELECT c.frame_id, c.annotator, c.claimed_at, c.heartbeat_at, c.expires_at FROM frame_claims c "
                "JOIN frames f ON f.frame_id = c.frame_id WHERE f.sequence_id = ?1 AND c.expires_at > ?2 "

@@ -20,8 +20,12 @@ inline constexpr float kMarkDetectorCleared = -1.0f;  // Clear Auto: the frame's
 // The method of the keypoints3d rows an annotator stores (Save, Submit).
 inline constexpr char kAnnotatedMethod[] = "annotated";
 
-// Seconds since the Unix epoch (claims expire on this clock).
+// Seconds since the Unix epoch on this machine's clock.
 double UnixNow();
+// The clock claims expire on: the server's on PostgreSQL (annotators' PCs may disagree by minutes), this
+// machine's for an SQLite file. kCatalogClock as a `now_s` below means "read it at the write".
+double CatalogClock(const Catalog& catalog);
+inline constexpr double kCatalogClock = -1;
 
 // Who holds a frame. A claim lives until expires_at_s unless renewed (a heartbeat) or released.
 struct FrameClaim {
@@ -29,7 +33,7 @@ struct FrameClaim {
   std::string annotator;
   std::string claimed_at;    // ISO 8601 UTC
   std::string heartbeat_at;  // ISO 8601 UTC, last renewal
-  double expires_at_s = 0;   // UnixNow() clock
+  double expires_at_s = 0;   // CatalogClock() clock
   // `annotator` submitted the frame: it stays theirs and nobody else may claim it (no claim row; the times are
   // empty, submitted_at in claimed_at).
   bool submitted = false;
@@ -39,11 +43,11 @@ struct FrameClaim {
 // holds afterwards: the caller's when granted, another annotator's live claim otherwise, or (`submitted`) the
 // annotator who submitted the frame when that is someone else: a submitted frame stays its submitter's.
 FrameClaim ClaimFrame(Catalog& catalog, frame_id_t frame, const std::string& annotator, double ttl_s,
-                      double now_s = UnixNow());
+                      double now_s = kCatalogClock);
 // Drops `annotator`'s claim on `frame` (another's claim stays).
 void ReleaseClaim(Catalog& catalog, frame_id_t frame, const std::string& annotator);
 // Claims of a sequence's frames that have not expired at now_s.
-std::vector<FrameClaim> LiveClaimsOfSequence(const Catalog& catalog, sequence_id_t sequence, double now_s = UnixNow());
+std::vector<FrameClaim> LiveClaimsOfSequence(const Catalog& catalog, sequence_id_t sequence, double now_s = kCatalogClock);
 
 enum class AnnotationState { kNone, kInProgress, kSubmitted };
 const char* ToString(AnnotationState state);
@@ -85,14 +89,14 @@ struct FrameRefusal {
 // Whether `annotator` may store `frame`'s result now: nobody else submitted it and they hold its claim (their
 // claim row; one past its expiry still counts while nobody took it over: nobody else can have written since).
 FrameRefusal WriteRefusal(const Catalog& catalog, frame_id_t frame, const std::string& annotator,
-                          double now_s = UnixNow());
+                          double now_s = kCatalogClock);
 
 // An annotator's Save (status.state kInProgress) or Submit (kSubmitted) of status.frame, by status.annotator, in
 // one transaction, decided here so that a write that waited (a busy catalogue) is judged when it is made:
 // refused as WriteRefusal says, nothing written; granted, `write` runs (the joints, needs_review, the log row)
 // and the status is put.
 FrameRefusal StoreFrame(Catalog& catalog, const FrameStatus& status, const std::function<void()>& write,
-                        double now_s = UnixNow());
+                        double now_s = kCatalogClock);
 
 // The view picker: camera shown in slot 1..6 of a frame instead of the ranked one.
 struct ViewChoice {

@@ -1,7 +1,11 @@
 #include <sqlite3.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <catch2/catch.hpp>
 #include <cmath>
+#include <fstream>
+#include <map>
 #include <limits>
 #include <thread>
 
@@ -347,4 +351,57 @@ TEST_CASE("TryWrite gives up while another connection holds the write lock and w
                            }),
                   InputError);
   CHECK_FALSE(catalog.Frames(small.sequence)[1].needs_review);
+}
+
+TEST_CASE("annotators in separate processes racing for the same frames: each frame is granted to one of them",
+          "[catalog][annotation][backends][concurrency]") {
+  test::TempDir dir;
+  const std::string target = test::CatalogTarget(dir);
+  std::vector<frame_id_t> frames;
+  {
+    Catalog catalog(target, OpenMode::kCreate);
+    frames = test::FillSmallCatalog(catalog, 2, 40).frames;
+  }
+  // Eight processes, each its own connection as on its own PC, claim every frame in their own order; each
+  // writes the frames it was granted to a file. The frames are claimed for an hour: nobody's claim expires.
+  constexpr int kAnnotators = 8;
+  std::vector<pid_t> children;
+  for (int a = 0; a < kAnnotators; ++a) {
+    const pid_t pid = fork();
+    REQUIRE(pid >= 0);
+    if (pid == 0) {
+      int code = 0;
+      try {
+        Catalog c(target, OpenMode::kReadWrite);
+        std::ofstream out(dir / ("granted" + std::to_string(a)));
+        for (size_t k = 0; k < frames.size(); ++k) {
+          const frame_id_t f = frames[(k * 7 + a * 5) % frames.size()];
+          const std::string me = "annotator" + std::to_string(a);
+          if (ClaimFrame(c, f, me, 3600).annotator == me) out << f.value << "\n";
+        }
+      } catch (const std::exception& e) {
+        std::fprintf(stderr, "annotator %d: %s\n", a, e.what());
+        code = 1;
+      }
+      std::_Exit(code);
+    }
+    children.push_back(pid);
+  }
+  for (pid_t pid : children) {
+    int status = 0;
+    REQUIRE(waitpid(pid, &status, 0) == pid);
+    CHECK((WIFEXITED(status) && WEXITSTATUS(status) == 0));
+  }
+  std::map<int64_t, int> holders;
+  for (int a = 0; a < kAnnotators; ++a) {
+    std::ifstream in(dir / ("granted" + std::to_string(a)));
+    for (int64_t f; in >> f;) ++holders[f];
+  }
+  CHECK(holders.size() == frames.size());
+  for (const auto& [frame, n] : holders) {
+    CAPTURE(frame);
+    CHECK(n == 1);
+  }
+  Catalog catalog(target, OpenMode::kReadOnly);
+  CHECK(LiveClaimsOfSequence(catalog, catalog.Frames(catalog.Sequences()[0].id)[0].sequence).size() == frames.size());
 }
