@@ -134,6 +134,7 @@ void AnnotationModelOptions::Check() const {
     ThrowInput("heartbeat_s {}: must be > 0 and below claim_ttl_s ({})", heartbeat_s, claim_ttl_s);
   if (save_wait_ms < 0) ThrowInput("save_wait_ms {}: must be >= 0", save_wait_ms);
   if (retry_ms < 1) ThrowInput("retry_ms {}: must be >= 1", retry_ms);
+  if (watch_ms < 10) ThrowInput("watch_ms {}: must be >= 10", watch_ms);
   if (!(check_bone_rel > 0)) ThrowInput("check_bone_rel {}: must be > 0", check_bone_rel);
   if (!(check_bone_mm >= 0)) ThrowInput("check_bone_mm {}: must be >= 0", check_bone_mm);
   if (!(check_error_px >= 0)) ThrowInput("check_error_px {}: must be >= 0", check_error_px);
@@ -223,6 +224,16 @@ AnnotationModel::AnnotationModel(Catalog* catalog, const AnnotationModelOptions&
     Q_EMIT framesChanged();
   });
   heartbeat_timer_.start();
+  watch_timer_.setInterval(options_.watch_ms);
+  connect(&watch_timer_, &QTimer::timeout, this, [this] {
+    try {
+      if (catalog_->ChangedElsewhere()) Q_EMIT framesChanged();
+    } catch (const std::exception& e) {
+      Say(std::string("cannot watch the catalogue: ") + e.what());
+    }
+  });
+  catalog_->ChangedElsewhere();  // starts watching
+  watch_timer_.start();
 }
 
 AnnotationModel::~AnnotationModel() {

@@ -35,6 +35,7 @@ struct AnnotationModelOptions {
   double heartbeat_s = 30;      // renewal period of the current frame's claim
   int save_wait_ms = 100;       // how long one write waits for another process's lock before retrying
   int retry_ms = 250;           // retry period of writes that found the catalogue busy
+  int watch_ms = 250;           // how often the frame list looks for other annotators' claims and submits
   double check_bone_rel = 0.2;  // Check Label: bone length off the fitted hand by more than this share ...
   double check_bone_mm = 6;     // ... and more than this
   double check_error_px = 0;    // reprojection error limit per view (0: 3x the triangulation threshold)
@@ -210,6 +211,7 @@ class AnnotationModel : public QObject {
   std::deque<std::function<void(Catalog&)>> pending_;
   QTimer retry_timer_;
   QTimer heartbeat_timer_;
+  QTimer watch_timer_;  // other annotators' claims and submits reach the frame list (Catalog::ChangedElsewhere)
   std::string message_;
   std::string refusal_;
   bool refused_in_queue_ = false;  // a queued Save/Submit was refused while the queue drained

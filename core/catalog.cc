@@ -347,6 +347,31 @@ void Catalog::OpenPostgres(const std::string& uri) {
   if (mode_ != OpenMode::kReadOnly) Migrate();
 }
 
+bool Catalog::ChangedElsewhere() {
+  if (pg_) {
+    if (!watching_) {
+      pg_->Exec("LISTEN handrig_changes", "watching for changes");
+      watching_ = true;
+      return false;
+    }
+    if (!PQconsumeInput(pg_->conn())) pg_->Fail(nullptr, "watching for changes");
+    bool changed = false;
+    const int self = PQbackendPID(pg_->conn());
+    while (PGnotify* n = PQnotifies(pg_->conn())) {
+      if (n->be_pid != self) changed = true;
+      PQfreemem(n);
+    }
+    return changed;
+  }
+  Statement st(*this, "PRAGMA data_version");
+  const int64_t version = st.Step() ? st.Int(0) : 0;
+  st.Reset();
+  const bool changed = watching_ && version != data_version_;
+  watching_ = true;
+  data_version_ = version;
+  return changed;
+}
+
 std::string CatalogDisplayName(const std::string& target) {
   return IsPostgresUri(target) ? MaskPostgresUri(target) : target;
 }
@@ -484,7 +509,8 @@ void Catalog::Transaction::Commit() {
   HR_CHECK(!done_, "transaction committed twice");
   done_ = true;
   --catalog_->transaction_depth_;
-  if (owner_) catalog_->Exec("COMMIT");
+  // On PostgreSQL every committed write tells the others (Catalog::ChangedElsewhere); delivered at the commit.
+  if (owner_) catalog_->Exec(catalog_->pg_ ? "NOTIFY handrig_changes; COMMIT" : "COMMIT");
 }
 
 Catalog::Transaction::~Transaction() {

@@ -370,6 +370,11 @@ class Catalog {
   bool postgres() const { return pg_ != nullptr; }
   PgConnection* pg() const { return pg_.get(); }  // the catalogue's own code only (core/)
 
+  // Whether another connection (another process, another PC) committed a change since the last call: SQLite's
+  // data_version, PostgreSQL's NOTIFY on the channel every committing writer signals. Cheap: poll it from a timer
+  // (the annotator's frame list, 250 ms). The first call only starts watching and returns false.
+  bool ChangedElsewhere();
+
   // The id the last INSERT gave its row, the rows the last statement changed, whether a transaction is open.
   int64_t LastInsertId() const;
   int64_t Changes() const;
@@ -389,6 +394,8 @@ class Catalog {
   sqlite3* db_ = nullptr;
   std::unique_ptr<PgConnection> pg_;
   int transaction_depth_ = 0;
+  bool watching_ = false;
+  int64_t data_version_ = 0;
   std::unique_ptr<StatementCache> cache_;
 };
 

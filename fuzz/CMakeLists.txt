@@ -13,6 +13,7 @@ add_library(handrig_fuzz_parsers STATIC
   ${_src}/core/catalog_annotation.cc ${_src}/core/catalog_fits.cc ${_src}/core/catalog_import.cc
   ${_src}/core/catalog_runs.cc ${_src}/core/catalog_storage.cc ${_src}/core/machine.cc ${_src}/core/stop_signals.cc
   ${_src}/core/catalog_keypoints.cc ${_src}/core/catalog_sessions.cc ${_src}/core/catalog_triangulation.cc
+  ${_src}/core/catalog_postgres.cc
   ${_src}/triangulation/keypoint_formats.cc ${_src}/triangulation/json_scan.cc
   ${_src}/calibration/formats.cc ${_src}/calibration/lens_model.cc ${_src}/calibration/opencv_yaml.cc)
 target_include_directories(handrig_fuzz_parsers BEFORE PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/compat)
@@ -20,7 +21,7 @@ target_include_directories(handrig_fuzz_parsers PUBLIC ${_src})
 target_include_directories(handrig_fuzz_parsers SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(handrig_fuzz_parsers PUBLIC
   Eigen3::Eigen spdlog::spdlog fmt::fmt nlohmann_json::nlohmann_json CLI11::CLI11 Threads::Threads
-  SQLite::SQLite3 PkgConfig::LIBZIP PkgConfig::LIBYAML ${OpenCV_LIBS} tomlplusplus::tomlplusplus)
+  SQLite::SQLite3 PkgConfig::LIBZIP PkgConfig::LIBPQ PkgConfig::LIBYAML ${OpenCV_LIBS} tomlplusplus::tomlplusplus)
 handrig_target_defaults(handrig_fuzz_parsers)
 
 # The rig config reader checks cameras with CameraSettings::Check (frame_source.cc), whose file opens every

@@ -326,5 +326,35 @@ TEST_CASE("a screenshot shows the six views with footage and overlays, and the j
   CHECK(dark > 500);  // text is drawn
 }
 
+TEST_CASE("another annotator's claim and submit show in the frame list within a second", "[annotator][window][live]") {
+  test::EnsureQtApp();
+  TempDir dir;
+  const fs::path db = test::CopyCatalog(dir);
+  Window w(db);
+  auto* list = w.window->findChild<QTreeWidget*>("frame_list");
+  REQUIRE(list);
+  // Frame 3 (list row 3: the list shows every frame by default) claimed by bob on his PC: his own connection.
+  Catalog bob(db, OpenMode::kReadWrite);
+  const auto frames = bob.Frames(bob.Sequences()[0].id);
+  REQUIRE(frames.size() > 3);
+  auto shows = [&](const QString& text) {
+    for (int waited = 0; waited < 1000; waited += 20) {
+      if (list->topLevelItem(3)->text(1) == text) return true;
+      QTest::qWait(20);
+    }
+    return false;
+  };
+  CHECK_FALSE(list->topLevelItem(3)->text(1).startsWith("in progress"));
+  REQUIRE(ClaimFrame(bob, frames[3].id, "bob", 60).annotator == "bob");
+  CHECK(shows("in progress by bob"));
+  FrameStatus status;
+  status.frame = frames[3].id;
+  status.state = AnnotationState::kSubmitted;
+  status.annotator = "bob";
+  REQUIRE_FALSE(StoreFrame(bob, status, [] {}));
+  CHECK(shows("submitted"));
+  CHECK(list->topLevelItem(3)->text(2) == "bob");
+}
+
 }  // namespace
 }  // namespace handrig

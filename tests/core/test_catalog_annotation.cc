@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <catch2/catch.hpp>
+#include <chrono>
 #include <cmath>
 #include <fstream>
 #include <map>
@@ -404,4 +405,27 @@ TEST_CASE("annotators in separate processes racing for the same frames: each fra
   }
   Catalog catalog(target, OpenMode::kReadOnly);
   CHECK(LiveClaimsOfSequence(catalog, catalog.Frames(catalog.Sequences()[0].id)[0].sequence).size() == frames.size());
+}
+
+TEST_CASE("another connection's claim is seen as a change within a second, one's own is not",
+          "[catalog][annotation][backends][live]") {
+  test::TempDir dir;
+  const std::string target = test::CatalogTarget(dir);
+  Catalog mine(target, OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(mine);
+  CHECK_FALSE(mine.ChangedElsewhere());  // starts watching
+  CHECK_FALSE(mine.ChangedElsewhere());
+  ClaimFrame(mine, small.frames[0], "ana", 60);
+  CHECK_FALSE(mine.ChangedElsewhere());
+  Catalog other(target, OpenMode::kReadWrite);
+  const auto t0 = std::chrono::steady_clock::now();
+  ClaimFrame(other, small.frames[1], "ben", 60);
+  bool seen = false;
+  while (!seen && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(1)) {
+    seen = mine.ChangedElsewhere();
+    if (!seen) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  CHECK(seen);
+  CHECK(LiveClaimsOfSequence(mine, small.sequence).size() == 2);
+  CHECK_FALSE(mine.ChangedElsewhere());  // seen once
 }
