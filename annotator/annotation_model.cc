@@ -672,6 +672,9 @@ void AnnotationModel::RetryPending() {
     bool written = false;
     try {
       written = TryWrite(*catalog_, options_.save_wait_ms, [&] { pending_.front()(*catalog_); });
+    } catch (const CatalogOffline& e) {
+      // The server went away: the edits wait, in order, and are written when it is back (each retry reconnects).
+      Say(fmt::format("offline — {} edit(s) waiting: {}", pending_.size(), e.what()));
     } catch (const InputError& e) {
       // Kept and retried: an edit is never dropped (a full disk may be freed, a lock released).
       Say(std::string("saving… failed, will retry: ") + e.what());
@@ -679,7 +682,7 @@ void AnnotationModel::RetryPending() {
     if (!written) {
       if (!retry_timer_.isActive()) {
         retry_timer_.start();
-        if (message_.rfind("saving… failed", 0) != 0)
+        if (message_.rfind("saving… failed", 0) != 0 && message_.rfind("offline", 0) != 0)
           Say(fmt::format("saving… (catalogue busy, {} edit(s) waiting)", pending_.size()));
         Q_EMIT savingChanged(true);
       }

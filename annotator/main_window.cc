@@ -389,6 +389,15 @@ void MainWindow::RefreshJoints() {
 }
 
 void MainWindow::RefreshFrames() {
+  try {
+    RefreshFrameList();
+  } catch (const InputError& e) {
+    refreshing_ = false;
+    statusBar()->showMessage(QString::fromStdString(std::string("frame list not updated: ") + e.what()), 8000);
+  }
+}
+
+void MainWindow::RefreshFrameList() {
   refreshing_ = true;
   const auto statuses = model_->Statuses();
   const auto claims = model_->Claims();

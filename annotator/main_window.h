@@ -57,7 +57,8 @@ class MainWindow : public QMainWindow {
                    const QString& extra_keys = QString());
   void RefreshViews();
   void RefreshJoints();
-  void RefreshFrames();
+  void RefreshFrames();     // the list, or (catalogue unreachable) a message: the list keeps what it showed
+  void RefreshFrameList();
   void RefreshStatus();
   void Download();
 

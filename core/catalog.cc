@@ -347,12 +347,23 @@ void Catalog::OpenPostgres(const std::string& uri) {
   if (mode_ != OpenMode::kReadOnly) Migrate();
 }
 
+void Catalog::Reconnect() const {
+  // The server came back after it went away: a new session, LISTEN again; the change is reported as one.
+  if (pg_ && transaction_depth_ == 0 && pg_->EnsureConnected() && watching_) {
+    watching_ = false;
+    missed_changes_ = true;
+  }
+}
+
 bool Catalog::ChangedElsewhere() {
   if (pg_) {
+    Reconnect();
     if (!watching_) {
       pg_->Exec("LISTEN handrig_changes", "watching for changes");
       watching_ = true;
-      return false;
+      const bool missed = missed_changes_;
+      missed_changes_ = false;
+      return missed;
     }
     if (!PQconsumeInput(pg_->conn())) pg_->Fail(nullptr, "watching for changes");
     bool changed = false;
@@ -453,6 +464,7 @@ void Catalog::Migrate() {
 
 Catalog::Transaction::Transaction(Catalog* catalog) : catalog_(catalog), owner_(catalog->transaction_depth_ == 0) {
   if (owner_ && catalog_->pg_) {
+    catalog_->Reconnect();
     catalog_->Exec("BEGIN");
     try {
       LockPostgresForWriting(*catalog_->pg_);
@@ -473,6 +485,7 @@ Catalog::Transaction::Transaction(Catalog* catalog, Adopt) : catalog_(catalog), 
 std::optional<Catalog::Transaction> Catalog::TryBegin(int wait_ms) {
   if (transaction_depth_ > 0) return Transaction(this);
   if (pg_) {
+    Reconnect();
     Exec("BEGIN");
     bool locked = false;
     try {
@@ -1565,17 +1578,7 @@ std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_
   // Names people type (annotators; a take's category) follow the text rule (core/safe_text.h TextNameProblem):
   // another program, or a handrig before issue 19, may have stored bytes that are no text. Readers escape them;
   // check lists them, quoted printable. A table missing here (a v1 catalogue) is the schema check's to report.
-  struct TextColumn {
-    const char* table;
-    const char* key;
-    const char* column;
-    bool may_be_empty;
-  };
-  for (const TextColumn& c : {TextColumn{"annotations", "annotation_id", "annotator", false},
-                              TextColumn{"frame_claims", "frame_id", "annotator", false},
-                              TextColumn{"frame_status", "frame_id", "annotator", false},
-                              TextColumn{"view_choices", "frame_id", "annotator", false},
-                              TextColumn{"sequences", "sequence_id", "category", true}}) {
+  for (const TextColumn& c : kTextNameColumns) {
     sqlite3_stmt* st = nullptr;
     // Distinct values: one problem per bad name, with the first row that holds it and how many do.
     const std::string sql = fmt::format("SELECT CAST({2} AS BLOB), min({1}), count(*) FROM {0} GROUP BY 1 ORDER BY 2",

@@ -388,13 +388,15 @@ class Catalog {
   void Exec(const char* sql) const;
   void Migrate();
   void OpenPostgres(const std::string& uri);
+  void Reconnect() const;  // PostgreSQL, outside a transaction: a new session when the server went away
 
   std::filesystem::path path_;  // the file, or the URI with its password masked
   OpenMode mode_;
   sqlite3* db_ = nullptr;
   std::unique_ptr<PgConnection> pg_;
   int transaction_depth_ = 0;
-  bool watching_ = false;
+  mutable bool watching_ = false;
+  mutable bool missed_changes_ = false;
   int64_t data_version_ = 0;
   std::unique_ptr<StatementCache> cache_;
 };

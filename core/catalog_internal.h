@@ -29,6 +29,20 @@ struct BlobRule {
 };
 std::span<const BlobRule> BlobRules();
 
+// Columns of names people type (annotators; a take's category), checked against the text rule
+// (core/safe_text.h TextNameProblem) by `handrig-catalog check` on both engines.
+struct TextColumn {
+  const char* table;
+  const char* key;
+  const char* column;
+  bool may_be_empty;
+};
+inline constexpr TextColumn kTextNameColumns[] = {{"annotations", "annotation_id", "annotator", false},
+                                                  {"frame_claims", "frame_id", "annotator", false},
+                                                  {"frame_status", "frame_id", "annotator", false},
+                                                  {"view_choices", "frame_id", "annotator", false},
+                                                  {"sequences", "sequence_id", "category", true}};
+
 // A table's primary key columns (every table of the schema has one, of integers).
 const std::vector<std::string>& PrimaryKeyColumns(const std::string& table);
 
@@ -48,8 +62,12 @@ std::vector<T> BlobTo(const void* data, int bytes) {
 class Statement {
  public:
   Statement(const Catalog& catalog, const char* sql) : catalog_(catalog), sql_(sql) {
-    if (catalog.pg_) pg_ = catalog.PreparePg(sql);
-    else stmt_ = catalog.Prepare(sql);
+    if (catalog.pg_) {
+      catalog.Reconnect();
+      pg_ = catalog.PreparePg(sql);
+    } else {
+      stmt_ = catalog.Prepare(sql);
+    }
   }
   // A statement of SQL built at run time (the cache keys on the text's address, which a later text may reuse):
   // prepared for this object alone and finalized with it.

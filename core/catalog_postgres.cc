@@ -202,6 +202,7 @@ PgConnection::PgConnection(const std::string& uri, bool read_only) : display_(Ma
   PQsetNoticeProcessor(conn_, IgnoreNotice, nullptr);
   Exec("SET client_min_messages = warning", "configuring the session");
   if (read_only) Exec("SET default_transaction_read_only = on", "configuring the session");
+  read_only_ = read_only;
 }
 
 PgConnection::~PgConnection() {
@@ -223,8 +224,9 @@ void PgConnection::Fail(const pg_result* r, const std::string& context) const {
   if (msg.empty()) msg = FirstLine(PQerrorMessage(conn_));
   if (PQstatus(conn_) == CONNECTION_BAD || state.rfind("08", 0) == 0 || state == "57P01" || state == "57P02" ||
       state == "57P03")
-    ThrowInput("{}: the PostgreSQL server {} went away while {} ({}); nothing of this transaction was stored",
-               display_, server(), context, msg);
+    throw CatalogOffline(SafeText(fmt::format(
+        "{}: offline: the PostgreSQL server {} went away while {} ({}); nothing of this transaction was stored",
+        display_, server(), context, msg)));
   if (state.rfind("23", 0) == 0)
     ThrowInput("{}: {} violates the catalogue's constraints: {}", display_, context, msg);
   if (state == "53100")
@@ -242,6 +244,20 @@ void PgConnection::Fail(const pg_result* r, const std::string& context) const {
   if (state == "22P02" || state == "22003" || state == "22021")
     ThrowInput("{}: a value the catalogue cannot hold while {} ({})", display_, context, msg);
   ThrowBug(fmt::format("{}: PostgreSQL error {} ({}) while {}", display_, state, msg, context));
+}
+
+bool PgConnection::EnsureConnected() {
+  if (PQstatus(conn_) == CONNECTION_OK) return false;
+  PQreset(conn_);
+  if (PQstatus(conn_) != CONNECTION_OK)
+    throw CatalogOffline(SafeText(fmt::format("{}: offline: cannot reach the PostgreSQL server {} ({})", display_,
+                                              server(), FirstLine(PQerrorMessage(conn_)))));
+  // A new session: its server-side statements and settings are gone.
+  prepared_.clear();
+  PQsetNoticeProcessor(conn_, IgnoreNotice, nullptr);
+  Exec("SET client_min_messages = warning", "configuring the session");
+  if (read_only_) Exec("SET default_transaction_read_only = on", "configuring the session");
+  return true;
 }
 
 void PgConnection::Exec(const std::string& sql, const char* context) const {
@@ -753,6 +769,7 @@ CheckReport CheckPostgresCatalog(const Catalog& catalog) {
   }
   for (const auto& [table, key] : {std::pair{"sessions", "session_id"}, std::pair{"cameras", "camera_id"},
                                    std::pair{"sequences", "sequence_id"}, std::pair{"models", "model_id"}}) {
+    if (!present.count(table)) continue;
     PgResult r = c.Query(fmt::format("SELECT {}, name FROM {}", key, table), "checking names");
     for (int i = 0; i < PQntuples(r.get()); ++i) {
       try {
@@ -762,17 +779,8 @@ CheckReport CheckPostgresCatalog(const Catalog& catalog) {
       }
     }
   }
-  struct TextColumn {
-    const char* table;
-    const char* key;
-    const char* column;
-    bool may_be_empty;
-  };
-  for (const TextColumn& t : {TextColumn{"annotations", "annotation_id", "annotator", false},
-                              TextColumn{"frame_claims", "frame_id", "annotator", false},
-                              TextColumn{"frame_status", "frame_id", "annotator", false},
-                              TextColumn{"view_choices", "frame_id", "annotator", false},
-                              TextColumn{"sequences", "sequence_id", "category", true}}) {
+  for (const TextColumn& t : kTextNameColumns) {
+    if (!present.count(t.table)) continue;  // the schema check lists it
     PgResult r = c.Query(fmt::format("SELECT {2}, min({1}), count(*) FROM {0} GROUP BY 1 ORDER BY 2", t.table,
                                      t.key, t.column),
                          "checking names");

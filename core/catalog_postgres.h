@@ -53,6 +53,10 @@ class PgConnection {
   // Throws the InputError (or Bug) a failed result means, naming the catalogue and `context`.
   [[noreturn]] void Fail(const pg_result* r, const std::string& context) const;
 
+  // Outside a transaction: reconnects when the server went away since (true when it did); CatalogOffline when
+  // it cannot be reached.
+  bool EnsureConnected();
+
   // Named server-side statement for (sql, parameter types), prepared on first use.
   const std::string& Prepared(const std::string& sql, const std::vector<unsigned>& types) const;
 
@@ -63,6 +67,7 @@ class PgConnection {
  private:
   pg_conn* conn_ = nullptr;
   std::string display_;
+  bool read_only_ = false;
   mutable std::map<std::string, std::string> prepared_;
 };
 

@@ -15,6 +15,13 @@ class InputError : public std::runtime_error {
   explicit InputError(const std::string& what) : std::runtime_error(what) {}
 };
 
+// The catalogue's server cannot be reached now (it went away, or does not answer): nothing of the transaction
+// was stored; the same write may succeed once it is back (the next transaction reconnects). Exit code 1.
+class CatalogOffline : public InputError {
+ public:
+  using InputError::InputError;
+};
+
 // An invariant of the program is broken. Carries file:line. Exit code 2.
 class Bug : public std::logic_error {
  public:

@@ -6,6 +6,7 @@
 #include <cstdlib>
 
 #include "core/catalog.h"
+#include "core/catalog_annotation.h"
 #include "core/catalog_copy.h"
 #include "core/catalog_postgres.h"
 #include "core/error.h"
@@ -186,4 +187,26 @@ TEST_CASE("PostgreSQL: handrig-catalog copy from SQLite to PostgreSQL and back k
   CHECK(test::Run(tool + " copy " + file + " " + server, &out) == 1);
   CHECK_THAT(out, Catch::Contains("not empty"));
   CHECK(Catalog(server, OpenMode::kReadOnly).FindSession("s3"));
+}
+
+TEST_CASE("PostgreSQL: the server going away and coming back: writes fail as offline, then the catalogue reconnects",
+          "[.postgres]") {
+  test::TempDir dir;
+  const std::string target = test::CatalogTarget(dir);
+  Catalog catalog(target, OpenMode::kCreate);
+  const auto small = test::FillSmallCatalog(catalog);
+  CHECK_FALSE(catalog.ChangedElsewhere());  // watching
+  const char* version = std::getenv("PGVERSION");
+  REQUIRE(version);
+  // pg_virtualenv's cluster "regress" (PG_CLUSTER_CONF_ROOT is its own).
+  const std::string cluster = std::string("pg_ctlcluster ") + version + " regress ";
+  REQUIRE(test::Run(cluster + "stop -m fast") == 0);
+  CHECK_THROWS_AS(catalog.SetNeedsReview(small.frames[0], true), CatalogOffline);
+  CHECK_THROWS_WITH(catalog.SetNeedsReview(small.frames[0], true),
+                    Catch::Contains("offline") && Catch::Contains(std::getenv("PGPORT") ? std::getenv("PGPORT") : ""));
+  REQUIRE(test::Run(cluster + "start") == 0);
+  catalog.SetNeedsReview(small.frames[0], true);  // a new session
+  CHECK(catalog.Frames(small.sequence)[0].needs_review);
+  CHECK(catalog.ChangedElsewhere());  // what happened while away is reported as a change
+  CHECK(LiveClaimsOfSequence(catalog, small.sequence).empty());
 }
