@@ -287,6 +287,18 @@ const std::string& PgConnection::Prepared(const std::string& sql, const std::vec
   return prepared_.emplace(std::move(key), name).first->second;
 }
 
+const std::vector<std::string>& PgConnection::Columns(const std::string& table) const {
+  auto it = columns_.find(table);
+  if (it != columns_.end()) return it->second;
+  PgResult r = Query(fmt::format("SELECT column_name FROM information_schema.columns WHERE table_schema = "
+                                 "current_schema() AND table_name = '{}' ORDER BY ordinal_position",
+                                 table),
+                     "reading the schema");
+  std::vector<std::string> names;
+  for (int i = 0; i < PQntuples(r.get()); ++i) names.push_back(PQgetvalue(r.get(), i, 0));
+  return columns_.emplace(table, std::move(names)).first->second;
+}
+
 // ---------------------------------------------------------------------------------------------------
 // Statements
 
@@ -670,14 +682,7 @@ void UpsertByCopy(const PgConnection& c, const std::string& table, const PgCopyR
   if (rows.rows() == 0) return;
   const auto pk = PrimaryKeys().at(table);
   // The columns in the table's order, as the rows were written.
-  std::vector<std::string> columns;
-  {
-    PgResult r = c.Query(fmt::format("SELECT column_name FROM information_schema.columns WHERE table_schema = "
-                                     "current_schema() AND table_name = '{}' ORDER BY ordinal_position",
-                                     table),
-                         "reading the schema");
-    for (int i = 0; i < PQntuples(r.get()); ++i) columns.push_back(PQgetvalue(r.get(), i, 0));
-  }
+  const std::vector<std::string>& columns = c.Columns(table);
   std::string list, set, keys;
   for (const auto& col : columns) {
     list += (list.empty() ? "" : ", ") + col;

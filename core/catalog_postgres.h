@@ -59,6 +59,8 @@ class PgConnection {
 
   // Named server-side statement for (sql, parameter types), prepared on first use.
   const std::string& Prepared(const std::string& sql, const std::vector<unsigned>& types) const;
+  // A table's columns in their order (read once per connection).
+  const std::vector<std::string>& Columns(const std::string& table) const;
 
   int transaction_depth = 0;   // kept by Catalog::Transaction
   int64_t last_changes = 0;    // rows the last statement changed (INSERT/UPDATE/DELETE)
@@ -69,6 +71,7 @@ class PgConnection {
   std::string display_;
   bool read_only_ = false;
   mutable std::map<std::string, std::string> prepared_;
+  mutable std::map<std::string, std::vector<std::string>> columns_;
 };
 
 // A statement of the catalogue on PostgreSQL: binds in binary, runs on the first Step, then walks the rows.
