@@ -1557,8 +1557,7 @@ std::vector<std::string> ContentProblems(sqlite3* db, int limit, int64_t* blobs_
   add(QueryRows(db, "SELECT camera_id, name, width, height FROM cameras WHERE width <= 0 OR height <= 0 "
                 "OR typeof(width) != 'integer' OR typeof(height) != 'integer'",
                 limit, "rule cameras (camera_id name width height): image size must be positive: "));
-  for (const auto& [table, key] : {std::pair{"sessions", "session_id"}, std::pair{"cameras", "camera_id"},
-                                   std::pair{"sequences", "sequence_id"}, std::pair{"models", "model_id"}}) {
+  for (const auto& [table, key] : kNamedTables) {
     sqlite3_stmt* st = nullptr;
     const std::string sql = fmt::format("SELECT {}, name FROM {}", key, table);
     if (sqlite3_prepare_v2(db, sql.c_str(), -1, &st, nullptr) != SQLITE_OK) continue;

@@ -29,6 +29,15 @@ struct BlobRule {
 };
 std::span<const BlobRule> BlobRules();
 
+// Tables whose `name` column holds names CheckName accepts (session, camera, sequence, model), with their keys:
+// checked by `handrig-catalog check` on both engines.
+struct NamedTable {
+  const char* table;
+  const char* key;
+};
+inline constexpr NamedTable kNamedTables[] = {
+    {"sessions", "session_id"}, {"cameras", "camera_id"}, {"sequences", "sequence_id"}, {"models", "model_id"}};
+
 // Columns of names people type (annotators; a take's category), checked against the text rule
 // (core/safe_text.h TextNameProblem) by `handrig-catalog check` on both engines.
 struct TextColumn {

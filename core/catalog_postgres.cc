@@ -772,8 +772,7 @@ CheckReport CheckPostgresCatalog(const Catalog& catalog) {
     PgResult n = c.Query(fmt::format("SELECT count(*) FROM {}", rule.table), "counting rows");
     report.blobs_checked += std::atoll(PQgetvalue(n.get(), 0, 0));
   }
-  for (const auto& [table, key] : {std::pair{"sessions", "session_id"}, std::pair{"cameras", "camera_id"},
-                                   std::pair{"sequences", "sequence_id"}, std::pair{"models", "model_id"}}) {
+  for (const auto& [table, key] : kNamedTables) {
     if (!present.count(table)) continue;
     PgResult r = c.Query(fmt::format("SELECT {}, name FROM {}", key, table), "checking names");
     for (int i = 0; i < PQntuples(r.get()); ++i) {
